@@ -1,0 +1,117 @@
+"""The ``semnav`` command: run a scenario with the semantic MPC, draw maps, run the benchmark.
+
+Examples::
+
+    semnav run scenario3 --coordination dynamic          # metrics + out/scenario3_dynamic.png
+    semnav run scenario4 --coordination always --video   # also an MP4 of the episode
+    semnav draw scenario2 -o scenario2.png                # the map with the scenario's routes
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+
+def _draw(args: argparse.Namespace) -> int:
+    from semnav_env.plot import save_map_png
+    from semnav_env.semantics import load_map, load_scenario
+
+    if args.target.endswith(".ttl"):
+        world, routes, title = load_map(args.target).world, (), Path(args.target).stem
+    else:
+        scenario = load_scenario(args.target)
+        world, routes = load_map(scenario.map_path).world, scenario.routes
+        title = f"{scenario.name}: {scenario.description}"
+    out = save_map_png(world, args.output, routes=routes, title=_wrap(title))
+    print(f"wrote {out}")
+    return 0
+
+
+def _run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    import semnav_env
+    from controllers import SemanticMPC
+    from semnav_bench.metrics import summarise_episode
+    from semnav_bench.rollout import run_episode
+    from semnav_env.plot import save_map_png
+
+    render_mode = "rgb_array" if args.video else None
+    env = semnav_env.parallel_env(args.scenario, render_mode=render_mode)
+    policy = SemanticMPC(coordination=args.coordination, formulation=args.formulation)
+    frames: list = []
+    with tqdm(total=env.unwrapped.max_cycles, desc=f"{args.scenario} {args.coordination}",
+              unit="step", file=sys.stderr) as bar:
+
+        def on_step(_step: int) -> None:
+            bar.update(1)
+            if args.video:
+                env.set_overlay(policy.overlay())
+                frames.append(env.render())
+
+        record = run_episode(env, policy, seed=args.seed, scenario=args.scenario,
+                             configuration=args.coordination, on_step=on_step)
+    env.close()
+
+    summary = summarise_episode(record)
+    for key, value in summary.items():
+        print(f"{key:>28}: {value}")
+    out_dir = Path(args.out)
+    stem = f"{args.scenario}_{args.coordination}_seed{args.seed}"
+    view_world = env.world_view.world
+    png = save_map_png(view_world, out_dir / f"{stem}.png",
+                       routes=env.world_view.scenario.routes,
+                       trajectories={a: p for a, p in record.trajectories.items()},
+                       title=f"{args.scenario}, {args.coordination}, seed {args.seed}")
+    print(f"wrote {png}")
+    (out_dir / f"{stem}.json").write_text(json.dumps(record.to_dict()), encoding="utf-8")
+    if args.video:
+        from semnav_env.render import write_video
+
+        video = write_video(frames, out_dir / f"{stem}.mp4", fps=env.metadata["render_fps"])
+        print(f"wrote {video}")
+    return 0
+
+
+def _wrap(text: str, width: int = 70) -> str:
+    import textwrap
+
+    return "\n".join(textwrap.wrap(text, width))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="semnav", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run one episode with the semantic MPC")
+    run.add_argument("scenario", help="built-in name (scenario1..scenario4) or a scenario file")
+    run.add_argument("--coordination", default="dynamic",
+                     help="never, always, dynamic, distance or learned (default: dynamic)")
+    run.add_argument("--formulation", default="fast", help="fast (default) or paper")
+    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--out", default="out", help="folder for the PNG, JSON record and video")
+    run.add_argument("--video", action="store_true", help="also write an MP4 of the episode")
+    run.set_defaults(func=_run)
+
+    draw = sub.add_parser("draw", help="draw a map, or a scenario's map with its routes, to PNG")
+    draw.add_argument("target", help="scenario name or file, or a .ttl map")
+    draw.add_argument("-o", "--output", required=True, help="PNG file to write")
+    draw.set_defaults(func=_draw)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, KeyError, FileNotFoundError) as exc:
+        print(f"semnav: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

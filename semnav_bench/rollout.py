@@ -1,0 +1,172 @@
+"""One episode of a policy in the env, recorded as plain data (the benchmark's unit of work).
+
+The same loop evaluates every policy (semantic MPC, an SB3 model, a heuristic): the policy protocol
+of ``controllers.policy`` is all it relies on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import shapely
+
+from semnav_env.semantics.model import WorldModel
+
+
+@dataclass(kw_only=True)
+class EpisodeRecord:
+    """Everything the benchmark's metrics need from one run (JSON-serialisable via ``to_dict``)."""
+
+    scenario: str
+    configuration: str
+    seed: int
+    agents: list[str]
+    steps: int = 0  # control steps taken
+    completion_step: dict[str, int] = field(default_factory=dict)  # agent -> step it reached goal
+    collisions: list[dict[str, Any]] = field(default_factory=list)  # step, agent, with, kind, depth
+    solver_failures: list[dict[str, Any]] = field(default_factory=list)  # step, set, status
+    solve_time_max_s: list[float] = field(default_factory=list)  # per step: max over sets
+    solve_time_sum_s: list[float] = field(default_factory=list)  # per step: sum over sets
+    config_time_s: list[float] = field(default_factory=list)  # at steps that reconfigured
+    set_count: list[int] = field(default_factory=list)  # per step
+    set_mean_size: list[float] = field(default_factory=list)  # per step
+    min_agent_distance_m: float = math.inf  # centre to centre, over the episode
+    min_wall_clearance_m: float = math.inf  # centre to nearest physical boundary
+    trajectories: dict[str, list[list[float]]] = field(default_factory=dict)  # agent -> [[x, y]]
+    wall_time_s: float = 0.0
+
+    @property
+    def completed(self) -> bool:
+        return len(self.completion_step) == len(self.agents)
+
+    @property
+    def task_time_steps(self) -> int | None:
+        """Completion time of the last agent, in control steps (paper, Table III)."""
+        return max(self.completion_step.values()) if self.completed else None
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        for key in ("min_agent_distance_m", "min_wall_clearance_m"):
+            if math.isinf(d[key]):
+                d[key] = None
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> EpisodeRecord:
+        d = dict(d)
+        for key in ("min_agent_distance_m", "min_wall_clearance_m"):
+            if d.get(key) is None:
+                d[key] = math.inf
+        return cls(**d)
+
+
+class _WallDistance:
+    """Distance from points to the physical boundaries of a world snapshot (shapely STRtree)."""
+
+    def __init__(self, world: WorldModel) -> None:
+        self.version = world.version
+        shapes = [
+            shapely.Polygon(b.vertices) if b.closed else shapely.LineString(b.vertices)
+            for b in world.boundaries.values()
+            if b.kind.physical
+        ]
+        self._union = shapely.union_all(shapes) if shapes else None
+
+    def __call__(self, xy: np.ndarray) -> float:
+        if self._union is None or len(xy) == 0:
+            return math.inf
+        return float(np.min(shapely.distance(shapely.points(xy), self._union)))
+
+
+def run_episode(
+    env: Any,
+    policy: Any,
+    *,
+    seed: int,
+    scenario: str,
+    configuration: str,
+    on_step: Callable[[int], None] | None = None,
+) -> EpisodeRecord:
+    """Run one seeded episode of ``policy`` in ``env`` and record it.
+
+    Args:
+        env: a ``semnav_env`` ParallelEnv (not yet reset).
+        policy: anything with ``reset(view)`` and ``predict(observations, view)``.
+        seed: passed to ``env.reset``; the same seed gives the same record.
+        scenario, configuration: labels stored in the record.
+        on_step: called with the step index after every step (progress bars).
+
+    Example:
+        >>> import semnav_env
+        >>> from controllers import SemanticMPC
+        >>> env = semnav_env.parallel_env("scenario1")
+        >>> record = run_episode(env, SemanticMPC(coordination="dynamic"), seed=0,
+        ...                      scenario="scenario1", configuration="dynamic")  # doctest: +SKIP
+    """
+    import time
+
+    start = time.perf_counter()
+    observations, infos = env.reset(seed=seed)
+    view = env.world_view
+    policy.reset(view)
+    record = EpisodeRecord(
+        scenario=scenario, configuration=configuration, seed=seed, agents=list(env.possible_agents)
+    )
+    walls = _WallDistance(view.world)
+    _record_positions(record, view, walls)
+
+    step = 0
+    while env.agents:
+        actions, telemetry = policy.predict(observations, view)
+        observations, _rewards, _terminations, _truncations, infos = env.step(actions)
+        step += 1
+        _record_telemetry(record, step, telemetry)
+        for agent, info in infos.items():
+            for hit in info.get("collisions", ()):
+                record.collisions.append({"step": step, "agent": agent, **hit})
+            if info.get("reached_goal"):
+                record.completion_step.setdefault(agent, step)
+        if walls.version != view.world.version:
+            walls = _WallDistance(view.world)
+        _record_positions(record, view, walls)
+        if on_step is not None:
+            on_step(step)
+    record.steps = step
+    record.wall_time_s = time.perf_counter() - start
+    return record
+
+
+def _record_telemetry(record: EpisodeRecord, step: int, telemetry: Mapping[str, Any]) -> None:
+    solve = telemetry.get("solve_time_s") or {}
+    if solve:
+        record.solve_time_max_s.append(max(solve.values()))
+        record.solve_time_sum_s.append(sum(solve.values()))
+    config = telemetry.get("config_time_s")
+    if config is not None:
+        record.config_time_s.append(float(config))
+    sets = telemetry.get("sets")
+    if sets:
+        record.set_count.append(len(sets))
+        record.set_mean_size.append(float(np.mean([len(s) for s in sets])))
+    for key, status in (telemetry.get("status") or {}).items():
+        if status not in ("ok", "Solve_Succeeded", "Solved_To_Acceptable_Level"):
+            record.solver_failures.append({"step": step, "set": str(key), "status": str(status)})
+
+
+def _record_positions(record: EpisodeRecord, view: Any, walls: _WallDistance) -> None:
+    states = view.states()
+    if not states:
+        return
+    names = sorted(states)
+    xy = np.array([states[a][:2] for a in names], dtype=float)
+    for agent, p in zip(names, xy, strict=True):
+        record.trajectories.setdefault(agent, []).append([float(p[0]), float(p[1])])
+    record.min_wall_clearance_m = min(record.min_wall_clearance_m, walls(xy))
+    if len(xy) > 1:
+        d = np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=-1)
+        d[np.diag_indices(len(xy))] = np.inf
+        record.min_agent_distance_m = min(record.min_agent_distance_m, float(d.min()))
