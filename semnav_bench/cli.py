@@ -77,6 +77,39 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench(args: argparse.Namespace) -> int:
+    import time
+
+    from tqdm import tqdm
+
+    from semnav_bench.report import write_report
+    from semnav_bench.sweep import plan, run_sweep
+
+    jobs = plan(args.scenarios, args.configurations, args.runs, base_seed=args.seed)
+    results = Path(args.results)
+    start = time.perf_counter()
+    with tqdm(total=len(jobs), desc="sweep", unit="run", file=sys.stderr) as bar:
+        records = run_sweep(jobs, results, backend=args.backend, workers=args.workers,
+                            ray_address=args.ray_address, on_record=lambda _r: bar.update(1))
+        bar.update(len(jobs) - bar.n)
+    print(f"{len(records)} runs in {results / 'records.jsonl'} "
+          f"(this invocation: {time.perf_counter() - start:.0f} s)")
+    report = write_report(records, results, command="semnav " + " ".join(args.argv))
+    print(f"wrote {report}")
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from semnav_bench.report import write_report
+    from semnav_bench.sweep import load_records
+
+    records = load_records(Path(args.results))
+    if not records:
+        raise FileNotFoundError(f"no records in {args.results}/records.jsonl")
+    print(f"wrote {write_report(records, Path(args.results))}")
+    return 0
+
+
 def _wrap(text: str, width: int = 70) -> str:
     import textwrap
 
@@ -97,6 +130,24 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--video", action="store_true", help="also write an MP4 of the episode")
     run.set_defaults(func=_run)
 
+    from semnav_bench.sweep import PAPER_CONFIGURATIONS, PAPER_SCENARIOS
+
+    bench = sub.add_parser("bench", help="sweep scenarios x configurations x runs, then report")
+    bench.add_argument("--scenarios", nargs="+", default=list(PAPER_SCENARIOS))
+    bench.add_argument("--configurations", nargs="+", default=list(PAPER_CONFIGURATIONS),
+                       help="coordination[/formulation], e.g. always dynamic never always/paper")
+    bench.add_argument("--runs", type=int, default=25, help="seeded runs per cell (default 25)")
+    bench.add_argument("--seed", type=int, default=0, help="seed of the first run")
+    bench.add_argument("--results", default="results/bench", help="folder for records and report")
+    bench.add_argument("--backend", choices=("process", "ray"), default="process")
+    bench.add_argument("--workers", type=int, default=None, help="parallel runs (default: cores)")
+    bench.add_argument("--ray-address", default=None, help="attach to this Ray cluster")
+    bench.set_defaults(func=_bench)
+
+    report = sub.add_parser("report", help="rewrite the report of a results folder")
+    report.add_argument("results")
+    report.set_defaults(func=_report)
+
     draw = sub.add_parser("draw", help="draw a map, or a scenario's map with its routes, to PNG")
     draw.add_argument("target", help="scenario name or file, or a .ttl map")
     draw.add_argument("-o", "--output", required=True, help="PNG file to write")
@@ -105,7 +156,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv
     try:
         return args.func(args)
     except (ValueError, KeyError, FileNotFoundError) as exc:

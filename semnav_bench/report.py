@@ -1,0 +1,245 @@
+"""The benchmark report: the paper's Tables II–VI with its figures beside ours, plots, machine."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+import os
+import platform
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from semnav_bench.metrics import CellMetrics, Stat, cell_metrics
+from semnav_bench.rollout import EpisodeRecord
+
+# The paper's Tables II–VI (Intel i5-13500, do-mpc + IPOPT/MA27), DESIGN section 6.
+# (scenario, configuration) -> infeasible runs, collision runs, T_task [steps] (min, avg, max),
+# T_mpc [ms] (min, avg, max), T_conf [s] (min, avg, max), sets (count, size).
+PAPER: dict[tuple[str, str], dict[str, tuple]] = {
+    ("scenario1", "always"): {"fail": (0, 0), "task": (74, 95.2, 143), "mpc": (29, 66, 195),
+                              "conf": (.18, .25, .35), "sets": (1.0, 2.0)},
+    ("scenario1", "dynamic"): {"fail": (0, 0), "task": (78, 96.0, 138), "mpc": (14, 29, 93),
+                               "conf": (.10, .14, .28), "sets": (2.0, 1.0)},
+    ("scenario1", "never"): {"fail": (0, 0), "task": (78, 96.0, 138), "mpc": (14, 29, 89),
+                             "conf": (.10, .14, .37), "sets": (2.0, 1.0)},
+    ("scenario2", "always"): {"fail": (2, 0), "task": (84, 121.1, 161), "mpc": (26, 54, 345),
+                              "conf": (.18, .25, .37), "sets": (1.0, 2.0)},
+    ("scenario2", "dynamic"): {"fail": (1, 0), "task": (84, 114.0, 142), "mpc": (13, 34, 250),
+                               "conf": (.10, .20, .37), "sets": (1.6, 1.4)},
+    ("scenario2", "never"): {"fail": (1, 17), "task": (78, 102.8, 121), "mpc": (14, 24, 243),
+                             "conf": (.10, .15, .35), "sets": (2.0, 1.0)},
+    ("scenario3", "always"): {"fail": (0, 0), "task": (98, 133, 167), "mpc": (68, 157, 656),
+                              "conf": (.36, .50, .76), "sets": (1.0, 4.0)},
+    ("scenario3", "dynamic"): {"fail": (0, 0), "task": (97, 128.5, 155), "mpc": (15, 50, 326),
+                               "conf": (.10, .19, .60), "sets": (3.2, 1.3)},
+    ("scenario3", "never"): {"fail": (0, 25), "task": (84, 124.7, 162), "mpc": (17, 30, 124),
+                             "conf": (.10, .15, .91), "sets": (4.0, 1.0)},
+    ("scenario4", "always"): {"fail": (0, 5), "task": (74, 101.7, 140), "mpc": (62, 145, 781),
+                              "conf": (.35, .53, .80), "sets": (1.0, 4.0)},
+    ("scenario4", "dynamic"): {"fail": (0, 6), "task": (74, 101.4, 140), "mpc": (15, 82, 768),
+                               "conf": (.10, .35, .76), "sets": (3.0, 1.9)},
+    ("scenario4", "never"): {"fail": (0, 25), "task": (81, 93.6, 116), "mpc": (14, 25, 107),
+                             "conf": (.10, .15, .48), "sets": (4.0, 1.0)},
+}
+
+
+def machine_description() -> str:
+    """CPU, cores, memory, OS and solver versions of the machine the figures came from."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    memory = ""
+    try:
+        pages = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        memory = f", {pages / 2**30:.0f} GiB"
+    except (ValueError, OSError, AttributeError):
+        pass
+    import casadi
+
+    return (f"{cpu}, {os.cpu_count()} cores{memory}; {platform.system()} {platform.release()}; "
+            f"Python {platform.python_version()}, CasADi {casadi.__version__}")
+
+
+def _triple(values: Sequence[float] | None, digits: int = 1) -> str:
+    if values is None:
+        return "–"
+    return ", ".join(f"{v:.{digits}f}" for v in values)
+
+
+def _cells(records: Sequence[EpisodeRecord]) -> dict[tuple[str, str], CellMetrics]:
+    grouped: dict[tuple[str, str], list[EpisodeRecord]] = defaultdict(list)
+    for r in records:
+        grouped[(r.scenario, r.configuration)].append(r)
+    return {key: cell_metrics(rs) for key, rs in grouped.items()}
+
+
+def markdown_tables(records: Sequence[EpisodeRecord]) -> str:
+    """Tables II–VI in the paper's layout: one row per scenario, one column per configuration,
+    each cell "ours (paper)"; configurations the paper does not have show ours alone."""
+    cells = _cells(records)
+    scenarios = sorted({s for s, _ in cells})
+    configurations = list(dict.fromkeys(c for _, c in sorted(cells, key=_config_order)))
+
+    def paper(s: str, c: str, field: str):
+        return PAPER.get((s, c), {}).get(field)
+
+    def table(title: str, fmt_ours, fmt_paper) -> str:
+        head = "| scenario | " + " | ".join(configurations) + " |"
+        rule = "|---|" + "---|" * len(configurations)
+        rows = []
+        for s in scenarios:
+            row = []
+            for c in configurations:
+                m = cells.get((s, c))
+                ours = fmt_ours(m) if m else "–"
+                p = fmt_paper(s, c)
+                row.append(f"{ours} ({p})" if p else ours)
+            rows.append(f"| {s} | " + " | ".join(row) + " |")
+        return "\n".join([f"**{title}**", "", head, rule, *rows, ""])
+
+    def stat(x: Stat, scale: float = 1.0, digits: int = 1) -> str:
+        return x.fmt(scale, digits)
+
+    out = [
+        table("Table II: failed runs, infeasible / collision, of " +
+              "/".join(sorted({str(m.runs) for m in cells.values()})) + " runs",
+              lambda m: f"{m.infeasible_runs}/{m.collision_runs}",
+              lambda s, c: "/".join(map(str, paper(s, c, "fail"))) if paper(s, c, "fail") else ""),
+        table("Table III: task completion time of the last agent [control steps], min, avg, max "
+              "over completed runs",
+              lambda m: stat(m.task_time_steps),
+              lambda s, c: _triple(paper(s, c, "task"))),
+        table("Table IV: MPC solve time per step (max over sets) [ms], min, avg, max",
+              lambda m: stat(m.solve_time_s, 1e3),
+              lambda s, c: _triple(paper(s, c, "mpc"), 0)),
+        table("Table V: configuration time at reconfiguration steps [ms], min, avg, max "
+              "(the paper's in brackets, converted from s)",
+              lambda m: stat(m.config_time_s, 1e3, 2),
+              lambda s, c: _triple([v * 1e3 for v in paper(s, c, "conf")], 0)
+              if paper(s, c, "conf") else ""),
+        table("Table VI: average number of coordinating sets / average set size",
+              lambda m: f"{m.set_count:.1f}/{m.set_size:.1f}" if not math.isnan(m.set_count)
+              else "–",
+              lambda s, c: "/".join(f"{v:.1f}" for v in paper(s, c, "sets"))
+              if paper(s, c, "sets") else ""),
+        table("Beyond the paper: completed runs; median and max solve time per step, max over "
+              "sets / sum over sets [ms]; smallest gap between footprints agent–agent / "
+              "agent–wall [m] (negative: overlap)",
+              _extra, lambda s, c: ""),
+    ]
+    return "\n".join(out)
+
+
+def _extra(m: CellMetrics) -> str:
+    from semnav_env.robot import RobotParams
+
+    r = RobotParams().footprint_radius_m
+    aa = "–" if math.isinf(m.min_agent_distance_m) else f"{m.min_agent_distance_m - 2 * r:.2f}"
+    aw = "–" if math.isinf(m.min_wall_clearance_m) else f"{m.min_wall_clearance_m - r:.2f}"
+    med = f"{m.solve_time_s.median * 1e3:.1f}/{m.solve_time_sum_s.median * 1e3:.1f}"
+    mx = f"{m.solve_time_s.max * 1e3:.0f}/{m.solve_time_sum_s.max * 1e3:.0f}"
+    return f"{m.completed_runs}/{m.runs}; {med}; {mx}; {aa} / {aw}"
+
+
+def _config_order(key: tuple[str, str]) -> tuple[int, str]:
+    order = {"always": 0, "dynamic": 1, "never": 2, "distance": 3, "learned": 4}
+    coordination = key[1].split("/")[0]
+    return (order.get(coordination, 9), key[1])
+
+
+def write_plots(records: Sequence[EpisodeRecord], out: Path) -> list[Path]:
+    """Trajectory overlay per scenario (paper, Fig. 4: one run of dynamic), solve and
+    configuration time distributions, sets over time. Returns the files written."""
+    from matplotlib.figure import Figure
+
+    from semnav_env.plot import save_map_png
+    from semnav_env.semantics import load_map, load_scenario
+
+    out.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    by_scenario: dict[str, list[EpisodeRecord]] = defaultdict(list)
+    for r in records:
+        by_scenario[r.scenario].append(r)
+
+    for scenario_name, rs in sorted(by_scenario.items()):
+        scenario = load_scenario(scenario_name)
+        world = load_map(scenario.map_path).world
+        example = min((r for r in rs if r.configuration == "dynamic"),
+                      key=lambda r: r.seed, default=min(rs, key=lambda r: r.seed))
+        written.append(save_map_png(
+            world, out / f"trajectories_{scenario_name}.png", routes=scenario.routes,
+            trajectories={a: np.asarray(p) for a, p in example.trajectories.items()},
+            title=f"{scenario_name}: {example.configuration}, seed {example.seed}"))
+
+    configurations = sorted({r.configuration for r in records},
+                            key=lambda c: _config_order(("", c)))
+    scenarios = sorted(by_scenario)
+    for name, attr, scale, unit in (("solve_time", "solve_time_max_s", 1e3, "ms"),
+                                    ("config_time", "config_time_s", 1e3, "ms")):
+        fig = Figure(figsize=(3.2 * len(scenarios), 3.2), dpi=120)
+        axes = fig.subplots(1, len(scenarios), squeeze=False)[0]
+        for ax, s in zip(axes, scenarios, strict=True):
+            data = [[v * scale for r in by_scenario[s] if r.configuration == c
+                     for v in getattr(r, attr)] or [math.nan] for c in configurations]
+            ax.boxplot(data, tick_labels=configurations, showfliers=True)
+            ax.set_title(s)
+            ax.set_yscale("log")
+            ax.tick_params(axis="x", labelrotation=30)
+        axes[0].set_ylabel(f"{name.replace('_', ' ')} [{unit}]")
+        fig.tight_layout()
+        path = out / f"{name}.png"
+        fig.savefig(path)
+        written.append(path)
+
+    fig = Figure(figsize=(3.2 * len(scenarios), 3.0), dpi=120)
+    axes = fig.subplots(1, len(scenarios), squeeze=False)[0]
+    for ax, s in zip(axes, scenarios, strict=True):
+        for c in configurations:
+            rs = sorted((r for r in by_scenario[s] if r.configuration == c), key=lambda r: r.seed)
+            if rs and rs[0].set_count:
+                ax.step(range(1, len(rs[0].set_count) + 1), rs[0].set_count, where="post",
+                        label=c)
+        ax.set_title(s)
+        ax.set_xlabel("control step")
+    axes[0].set_ylabel("coordinating sets")
+    axes[-1].legend(fontsize=7)
+    fig.tight_layout()
+    path = out / "sets_over_time.png"
+    fig.savefig(path)
+    written.append(path)
+    return written
+
+
+def write_report(records: Sequence[EpisodeRecord], out: Path, *, command: str = "") -> Path:
+    """Write ``report.md`` (tables, machine, plots) into ``out`` and return its path."""
+    out = Path(out)
+    plots = write_plots(records, out / "plots")
+    lines = [
+        "# semnav benchmark report",
+        "",
+        f"Generated {_dt.datetime.now(_dt.timezone.utc):%Y-%m-%d %H:%M} UTC"
+        + (f" by `{command}`" if command else "") + ".",
+        "",
+        f"Machine: {machine_description()}.",
+        "",
+        "Each cell: ours (the paper's figure in brackets, Intel i5-13500, do-mpc + IPOPT/MA27).",
+        "Solve times of ours are wall-clock on the machine above, with as many runs in parallel "
+        "as it has cores.",
+        "",
+        markdown_tables(records),
+        "## Plots",
+        "",
+        *[f"![{p.stem}](plots/{p.name})" for p in plots],
+        "",
+    ]
+    path = out / "report.md"
+    path.write_text("\n".join(lines), encoding="utf-8")
+    return path
