@@ -68,7 +68,9 @@ def draw_map(
 
     for index, route in enumerate(routes):
         colour = agent_colour(index)
-        centres = np.array([np.mean(np.asarray(world.areas[a].polygon), axis=0)
+        # A small diagonal offset per agent keeps shared stretches of routes apart.
+        offset = 0.3 * (index - (len(routes) - 1) / 2.0)
+        centres = np.array([np.mean(np.asarray(world.areas[a].polygon), axis=0) + offset
                             for a in route.areas])
         ax.plot(centres[:, 0], centres[:, 1], color=colour, lw=6, alpha=0.25,
                 solid_capstyle="round", label=f"{route.agent} route")

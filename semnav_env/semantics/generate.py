@@ -14,13 +14,15 @@ interface ``I_<A>_<B>`` with objective ``O_<A>_<B>`` and event ``E_<A>_<B>``; wa
 from __future__ import annotations
 
 import argparse
+import itertools
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from rdflib import BNode, Graph, Literal, Namespace
-from rdflib.namespace import GEO, RDF, XSD
+from rdflib.namespace import GEO, RDF
 
+from semnav_env.semantics.model import Route, WorldModel
 from semnav_env.semantics.vocab import SEMNAV
 
 Edge = tuple[tuple[int, int], tuple[int, int]]
@@ -48,7 +50,7 @@ class GridWarehouse:
         for label, centres in (("columns_x_m", self.columns_x_m), ("rows_y_m", self.rows_y_m)):
             if len(centres) < 1:
                 raise ValueError(f"GridWarehouse.{label} must not be empty")
-            gaps = [b - a for a, b in zip(centres, centres[1:], strict=False)]
+            gaps = [b - a for a, b in itertools.pairwise(centres)]
             if any(g <= 2 * half for g in gaps):
                 raise ValueError(
                     f"GridWarehouse.{label} must increase by more than the corridor width "
@@ -164,6 +166,84 @@ def paper_warehouse() -> GridWarehouse:
     return GridWarehouse(columns_x_m=(1.0, 10.0, 19.0), rows_y_m=(1.0, 8.0, 15.0, 22.0))
 
 
+def random_scenario(
+    world: WorldModel,
+    *,
+    agents: int,
+    seed: int,
+    min_length_m: float = 15.0,
+    max_length_m: float = 60.0,
+    max_tries: int = 10_000,
+) -> tuple[Route, ...]:
+    """Random routes: shortest paths over the area graph between distinct start and goal areas.
+
+    Path length is measured along the area centroids. Starts are distinct corridor areas (areas
+    with two interfaces, so start poses have room), and so are goals; no route enters a keep-out
+    area. Seeded: the same arguments give the same routes.
+
+    Example:
+        >>> import semnav_env.semantics as sem
+        >>> world = sem.load_map(sem.maps_dir() / "warehouse.ttl").world
+        >>> [len(r.areas) > 1 for r in random_scenario(world, agents=2, seed=0)]
+        [True, True]
+    """
+    import networkx as nx
+    import numpy as np
+
+    graph = nx.Graph()
+    centre = {n: np.mean(np.asarray(a.polygon), axis=0) for n, a in world.areas.items()}
+    for i in world.interfaces.values():
+        a, b = i.areas
+        if not (world.areas[a].keep_out or world.areas[b].keep_out):
+            graph.add_edge(a, b, length=float(np.linalg.norm(centre[a] - centre[b])))
+    corridors = sorted(n for n in graph if len(world.areas[n].interfaces) == 2)
+    if len(corridors) < 2 * agents:
+        raise ValueError(
+            f"random_scenario: {world.source} has {len(corridors)} corridor areas, "
+            f"too few for {agents} agents with distinct starts and goals"
+        )
+    lengths = dict(nx.all_pairs_dijkstra_path_length(graph, weight="length"))
+    rng = np.random.default_rng(seed)
+    routes: list[Route] = []
+    used: set[str] = set()
+    for _ in range(max_tries):
+        if len(routes) == agents:
+            break
+        start, goal = (corridors[k] for k in rng.choice(len(corridors), size=2, replace=False))
+        if (
+            start in used
+            or goal in used
+            or not (min_length_m <= lengths[start].get(goal, np.inf) <= max_length_m)
+        ):
+            continue
+        path = nx.dijkstra_path(graph, start, goal, weight="length")
+        routes.append(Route(agent=f"robot_{len(routes)}", areas=tuple(path)))
+        used.update((start, goal))
+    if len(routes) < agents:
+        raise ValueError(
+            f"random_scenario: found {len(routes)} of {agents} routes of "
+            f"{min_length_m}-{max_length_m} m in {world.source}"
+        )
+    return tuple(routes)
+
+
+def scenario_toml(
+    name: str, description: str, map_file: str, routes: Sequence[Route], max_cycles: int
+) -> str:
+    """A scenario file (the format of ``maps/README.md``) for the given routes."""
+    import tomli_w
+
+    return tomli_w.dumps(
+        {
+            "name": name,
+            "description": description,
+            "map": map_file,
+            "max_cycles": max_cycles,
+            "agents": [{"name": r.agent, "route": list(r.areas)} for r in routes],
+        }
+    )
+
+
 def _polygon_wkt(box: tuple[float, float, float, float]) -> str:
     x0, y0, x1, y1 = box
     ring = [(x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0)]  # counter-clockwise
@@ -179,10 +259,28 @@ def _num(v: float) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description="Write the paper's warehouse map as Turtle.")
+    parser = argparse.ArgumentParser(
+        description="Write a grid warehouse map as Turtle (default: the paper's environment)."
+    )
     parser.add_argument("output", type=Path, help="the .ttl file to write")
+    parser.add_argument("--columns", type=int, help="intersection columns (aisles)")
+    parser.add_argument("--rows", type=int, help="intersection rows (cross-aisles)")
+    parser.add_argument("--spacing-x", type=float, default=9.0, help="column spacing [m]")
+    parser.add_argument("--spacing-y", type=float, default=7.0, help="row spacing [m]")
+    parser.add_argument("--corridor-width", type=float, default=2.0, help="corridor width [m]")
     args = parser.parse_args(argv)
-    args.output.write_text(paper_warehouse().to_turtle(), encoding="utf-8")
+    if args.columns is None and args.rows is None:
+        warehouse = paper_warehouse()
+    else:
+        if not (args.columns and args.rows):
+            parser.error("--columns and --rows go together")
+        warehouse = GridWarehouse(
+            columns_x_m=tuple(1.0 + args.spacing_x * c for c in range(args.columns)),
+            rows_y_m=tuple(1.0 + args.spacing_y * r for r in range(args.rows)),
+            corridor_width_m=args.corridor_width,
+            name=args.output.stem,
+        )
+    args.output.write_text(warehouse.to_turtle(), encoding="utf-8")
     print(f"wrote {args.output}")
 
 

@@ -1,0 +1,197 @@
+"""Scenarios: a map plus agents with routes, from TOML files.
+
+Format (see ``maps/README.md``)::
+
+    name = "scenario1"
+    description = "Two agents whose routes never overlap."
+    map = "warehouse.ttl"          # relative to the scenario file
+    max_cycles = 400
+    [[agents]]
+    name = "robot_0"
+    route = ["X_0_0", "H_0_0", "X_1_0"]
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+from semnav_env.semantics.errors import ScenarioError
+from semnav_env.semantics.model import Route, Scenario
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on 3.10 only
+    import tomli as tomllib
+
+_TOP_KEYS = {"name": str, "description": str, "map": str, "max_cycles": int, "agents": list}
+_REQUIRED_TOP = ("map", "agents")
+_AGENT_KEYS = {"name": str, "route": list}
+
+
+def maps_dir() -> Path:
+    """The folder of the built-in maps and scenarios.
+
+    The installed copy ``semnav_env/maps`` (the wheel force-includes ``maps/`` there) if present,
+    else the repository's top-level ``maps/`` (editable and development installs).
+
+    Example:
+        >>> (maps_dir() / "example.ttl").exists()
+        True
+    """
+    package = Path(__file__).resolve().parent.parent
+    installed = package / "maps"
+    return installed if installed.is_dir() else package.parent / "maps"
+
+
+def _natural(name: str) -> list[Any]:
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", name)]
+
+
+def builtin_scenarios() -> tuple[str, ...]:
+    """Names of the built-in scenarios: the ``*.toml`` stems in :func:`maps_dir`, natural order.
+
+    Example:
+        >>> "scenario1" in builtin_scenarios()
+        True
+    """
+    return tuple(sorted((p.stem for p in maps_dir().glob("*.toml")), key=_natural))
+
+
+def _resolve(name_or_path: str | Path) -> Path:
+    if isinstance(name_or_path, str) and name_or_path in builtin_scenarios():
+        return maps_dir() / f"{name_or_path}.toml"
+    path = Path(name_or_path)
+    if not path.exists():
+        known = ", ".join(builtin_scenarios())
+        raise ScenarioError(
+            str(path), f"no such scenario file or built-in scenario (built-in: {known})"
+        )
+    return path
+
+
+def _type_name(t: type) -> str:
+    return {str: "a string", int: "an integer", list: "an array"}[t]
+
+
+def _check_type(source: str, value: Any, t: type, *, field: str, agent: str | None = None) -> None:
+    ok = isinstance(value, t) and not (t is int and isinstance(value, bool))
+    if not ok:
+        raise ScenarioError(
+            source, f"must be {_type_name(t)}, got {value!r}", agent=agent, field=field
+        )
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a scenario by built-in name (``"scenario1"``) or path, with routes checked on its map.
+
+    Checks: unknown keys, missing fields, wrong types, duplicate agent names, empty routes, routes
+    naming unknown areas, consecutive route areas that share no interface, routes entering a
+    keep-out area. The map itself is loaded and validated too (a bad map raises MapError).
+
+    Raises:
+        ScenarioError: naming the file, and the agent and field when there is one.
+        MapError: the scenario's map is invalid.
+
+    Example:
+        >>> s = load_scenario("scenario1")
+        >>> s.agents
+        ('robot_0', 'robot_1')
+    """
+    from semnav_env.semantics.loader import load_map  # loader -> scenario.maps_dir at call time
+
+    path = _resolve(name_or_path)
+    src = str(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ScenarioError(src, f"cannot read: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(src, f"not valid TOML: {exc}") from None
+
+    for key in sorted(data):
+        if key not in _TOP_KEYS:
+            raise ScenarioError(src, f"unknown key (allowed: {', '.join(_TOP_KEYS)})", field=key)
+    for key in _REQUIRED_TOP:
+        if key not in data:
+            raise ScenarioError(src, "missing required field", field=key)
+    for key, t in _TOP_KEYS.items():
+        if key in data:
+            _check_type(src, data[key], t, field=key)
+    max_cycles = data.get("max_cycles", 400)
+    if max_cycles <= 0:
+        raise ScenarioError(src, f"must be > 0, got {max_cycles}", field="max_cycles")
+    if not data["agents"]:
+        raise ScenarioError(src, "a scenario needs at least one agent", field="agents")
+
+    routes: list[Route] = []
+    seen: set[str] = set()
+    for k, entry in enumerate(data["agents"]):
+        label = f"agents[{k}]"
+        if not isinstance(entry, dict):
+            raise ScenarioError(src, f"must be a table ([[agents]]), got {entry!r}", field=label)
+        agent = entry.get("name")
+        who = agent if isinstance(agent, str) else label
+        for key in sorted(entry):
+            if key not in _AGENT_KEYS:
+                raise ScenarioError(
+                    src, f"unknown key (allowed: {', '.join(_AGENT_KEYS)})", agent=who, field=key
+                )
+        for key, t in _AGENT_KEYS.items():
+            if key not in entry:
+                raise ScenarioError(src, "missing required field", agent=who, field=key)
+            _check_type(src, entry[key], t, field=key, agent=who)
+        if agent in seen:
+            raise ScenarioError(src, "duplicate agent name", agent=agent, field="name")
+        seen.add(agent)
+        route = entry["route"]
+        if not route:
+            raise ScenarioError(src, "route is empty", agent=agent, field="route")
+        for i, area in enumerate(route):
+            if not isinstance(area, str):
+                raise ScenarioError(
+                    src,
+                    f"route[{i}] must be an area name, got {area!r}",
+                    agent=agent,
+                    field="route",
+                )
+        routes.append(Route(agent=agent, areas=tuple(route)))
+
+    map_path = (path.parent / data["map"]).resolve()
+    if not map_path.exists():
+        raise ScenarioError(src, f"map file {str(map_path)!r} does not exist", field="map")
+    world = load_map(map_path).world  # a bad map raises MapError naming the map and its nodes
+    for r in routes:
+        for i, area in enumerate(r.areas):
+            if area not in world.areas:
+                raise ScenarioError(
+                    src,
+                    f"route[{i}] names unknown area {area!r} (not in {map_path.name})",
+                    agent=r.agent,
+                    field="route",
+                )
+            if world.areas[area].keep_out:
+                raise ScenarioError(
+                    src, f"route[{i}] enters keep-out area {area!r}", agent=r.agent, field="route"
+                )
+        for i, (a, b) in enumerate(zip(r.areas, r.areas[1:], strict=False)):
+            if world.interface_between(a, b) is None:
+                raise ScenarioError(
+                    src,
+                    f"route[{i}] {a!r} and route[{i + 1}] {b!r} share no interface",
+                    agent=r.agent,
+                    field="route",
+                )
+    return Scenario(
+        name=data.get("name", path.stem),
+        source=src,
+        map_path=str(map_path),
+        routes=tuple(routes),
+        max_cycles=max_cycles,
+        description=data.get("description", ""),
+    )
+
+
+__all__ = ["builtin_scenarios", "load_scenario", "maps_dir"]
