@@ -1,0 +1,690 @@
+"""The semnav PettingZoo ``ParallelEnv``: multi-robot navigation over a semantic map.
+
+``step`` is a fixed sequence of small stages (HighwayEnv style):
+validate and clip actions -> physics substeps -> events (modes) -> observations -> reward terms ->
+terminations/truncations -> infos -> remove finished agents.
+
+Decisions (also in the README of the env contract):
+
+* Actions ``[a, omega]`` (float, shape ``(2,)``): NaN/inf, a wrong shape or an unknown/finished
+  agent is an error; finite out-of-bound values are **clipped** to Table I's bounds and
+  ``infos[agent]["action_clipped"]`` says so. Every live agent must get an action.
+* Speed: ``v`` is clipped to ``[v_min, min(v_max, speed limit of the current area)]``; the area
+  is the one at the start of the step.
+* Events: an agent's mode increments when its centre crosses the active interface (the segment
+  between its positions at the start and the end of the control step intersects the interface
+  line and ends on the next area's side). Several crossings in one step are all counted.
+* Goal: an agent terminates when its **centre** enters the last area of its route, i.e. when it
+  crosses the last interface -- the paper's task "reach I_3 after crossing S_0, S_1, S_2".
+* Collisions: every contact of an agent's footprint with another agent, a wall or an obstacle at
+  any physics substep (depth >= 0, touching counts). ``collision_mode="terminate"`` ends the
+  agent's episode on its first collision; ``"record"`` only reports it.
+* Finished agents (goal or collision) leave ``env.agents`` and the physics (they no longer block
+  others). Truncation at ``max_cycles`` control steps.
+* Start poses: uniform in the first route area (rejection sampling: footprint inside the area
+  with ``start_clearance_m`` to its edges and to every boundary, and ``2 r + start_clearance_m``
+  between agents; at most ``start_max_tries`` draws per agent, then a RuntimeError), heading at
+  the midpoint of the first interface plus a uniform perturbation of +-start_heading_noise_rad,
+  v = 0.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from semnav_env.observations import ObservationConfig, ObservationLayout, build_observations
+from semnav_env.physics import PhysicsWorld, point_segment_distance
+from semnav_env.rewards import REWARD_TERMS, RewardWeights
+from semnav_env.robot import RobotParams, Timing
+from semnav_env.semantics import UNCHANGED
+from semnav_env.semantics.model import BoundaryKind, Point, Scenario, WorldModel
+from semnav_env.world_view import WorldView
+
+RENDER_MODES = ("human", "rgb_array")
+COLLISION_MODES = ("record", "terminate")
+
+
+@dataclass(frozen=True, kw_only=True)
+class EnvConfig:
+    """Options of the env, validated on creation.
+
+    Attributes:
+        render_mode: None, ``"human"`` or ``"rgb_array"``.
+        max_cycles: Truncation after this many control steps; None takes the scenario's.
+        collision_mode: ``"record"`` (report only) or ``"terminate"`` (end the agent's episode).
+        physics_substeps: Fixed pymunk substeps per 0.25 s control period.
+        observation: Observation settings.
+        reward_weights: Weights of the reward terms.
+        robot: Robot limits and footprint (Table I).
+        start_heading_noise_rad: Half-width of the uniform heading perturbation at reset.
+        start_clearance_m: Extra clearance of start poses to area edges, boundaries, agents.
+        start_max_tries: Rejection-sampling draws per agent before giving up.
+        render_size_px: Width of rendered frames in pixels (height follows the map's aspect).
+
+    Example:
+        >>> EnvConfig(max_cycles=100).collision_mode
+        'record'
+    """
+
+    render_mode: str | None = None
+    max_cycles: int | None = None
+    collision_mode: Literal["record", "terminate"] = "record"
+    physics_substeps: int = Timing().physics_substeps
+    observation: ObservationConfig = field(default_factory=ObservationConfig)
+    reward_weights: RewardWeights = field(default_factory=RewardWeights)
+    robot: RobotParams = field(default_factory=RobotParams)
+    start_heading_noise_rad: float = 0.1
+    start_clearance_m: float = 0.05
+    start_max_tries: int = 1000
+    render_size_px: int = 640
+
+    def __post_init__(self) -> None:
+        if self.render_mode is not None and self.render_mode not in RENDER_MODES:
+            raise ValueError(f"render_mode must be None or one of {RENDER_MODES}, "
+                             f"got {self.render_mode!r}")
+        if self.max_cycles is not None and not (
+            isinstance(self.max_cycles, int) and self.max_cycles >= 1
+        ):
+            raise ValueError(f"max_cycles must be None or an int >= 1, got {self.max_cycles!r}")
+        if self.collision_mode not in COLLISION_MODES:
+            raise ValueError(
+                f"collision_mode must be one of {COLLISION_MODES}, got {self.collision_mode!r}"
+            )
+        for name in ("physics_substeps", "start_max_tries", "render_size_px"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+        for name, typ in (("observation", ObservationConfig), ("reward_weights", RewardWeights),
+                          ("robot", RobotParams)):
+            if not isinstance(getattr(self, name), typ):
+                raise TypeError(f"{name} must be a {typ.__name__}, got {getattr(self, name)!r}")
+        for name in ("start_heading_noise_rad", "start_clearance_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+
+
+ENV_OPTIONS = tuple(f.name for f in fields(EnvConfig))
+
+
+def _cross(o: np.ndarray | Sequence[float], a: Sequence[float], b: Sequence[float]) -> float:
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+
+def point_in_polygon(p: Sequence[float], poly: Sequence[Point]) -> bool:
+    """Even-odd test of a point against a polygon ring (not closed)."""
+    x, y = p
+    inside = False
+    n = len(poly)
+    for i in range(n):
+        x0, y0 = poly[i]
+        x1, y1 = poly[(i + 1) % n]
+        if (y0 > y) != (y1 > y) and x < x0 + (y - y0) * (x1 - x0) / (y1 - y0):
+            inside = not inside
+    return inside
+
+
+def _polygon_segments(poly: Sequence[Point]) -> np.ndarray:
+    pts = list(poly)
+    return np.array([(*pts[i], *pts[(i + 1) % len(pts)]) for i in range(len(pts))], dtype=float)
+
+
+@dataclass(frozen=True)
+class _Leg:
+    """Cached geometry of one route step: the interface from route[j] into route[j + 1]."""
+
+    interface: str
+    area: str  # the area it leads into
+    p0: tuple[float, float]
+    p1: tuple[float, float]
+    side: float  # sign of cross(p1 - p0, q - p0) for q in the area it leads into
+    togo_after: float  # distance to go from this interface's midpoint to the goal [m]
+
+
+def _resolve_scenario(scenario: str | Path | Scenario) -> Scenario:
+    from semnav_env.semantics import load_scenario
+
+    if isinstance(scenario, Scenario):
+        return scenario
+    if not isinstance(scenario, (str, Path)):
+        raise TypeError(f"scenario must be a name, a path or a Scenario, got {scenario!r}")
+    return load_scenario(scenario)
+
+
+class SemnavParallelEnv(ParallelEnv):
+    """Multi-robot navigation over a semantic map (PettingZoo ``ParallelEnv``).
+
+    Build it through :func:`semnav_env.parallel_env`; see the module docstring for the rules
+    and ``semnav_env/env_contract.md`` for what controllers may rely on.
+
+    Args:
+        scenario: A built-in scenario name, a scenario file, or a loaded ``Scenario``.
+        config: The env options.
+        semantic_map: The map to use instead of loading ``scenario.map_path`` (the env
+            subscribes to it, so edits made to it reach the physics).
+
+    Example:
+        >>> import numpy as np, semnav_env
+        >>> env = semnav_env.parallel_env("scenario1", max_cycles=5)
+        >>> obs, infos = env.reset(seed=0)
+        >>> obs, rew, term, trunc, infos = env.step(
+        ...     {a: np.array([0.5, 0.0], np.float32) for a in env.agents})
+        >>> infos["robot_0"]["mode"], sorted(infos["robot_0"]["reward_terms"])[:2]
+        (0, ['collision', 'control_effort'])
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {
+        "name": "semnav_v0",
+        "render_modes": list(RENDER_MODES),
+        "render_fps": 4,
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self,
+        scenario: str | Path | Scenario,
+        config: EnvConfig | None = None,
+        semantic_map: Any | None = None,
+    ) -> None:
+        from semnav_env.semantics import load_map
+
+        self.config = config if config is not None else EnvConfig()
+        if not isinstance(self.config, EnvConfig):
+            raise TypeError(f"config must be an EnvConfig, got {self.config!r}")
+        self.scenario = _resolve_scenario(scenario)
+        self.semantic_map = semantic_map if semantic_map is not None else load_map(
+            self.scenario.map_path
+        )
+        self.robot = self.config.robot
+        self.timing = Timing(physics_substeps=self.config.physics_substeps)
+        self.render_mode = self.config.render_mode
+        self.max_cycles = (
+            self.config.max_cycles if self.config.max_cycles is not None
+            else self.scenario.max_cycles
+        )
+        self.possible_agents = list(self.scenario.agents)
+        self.agents: list[str] = []
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        self._routes = {r.agent: tuple(r.areas) for r in self.scenario.routes}
+        for agent, route in self._routes.items():
+            if len(route) < 2:
+                raise ValueError(f"{self.scenario.source}: agent {agent!r} has a route of "
+                                 f"{len(route)} area(s); it needs at least 2")
+        world = self.semantic_map.world
+        self.physics = PhysicsWorld(world, self.possible_agents, self.robot, self.timing)
+        self._legs = {a: self._route_legs(world, r) for a, r in self._routes.items()}
+        self._layout = ObservationLayout(self.config.observation)
+        xmin, ymin, xmax, ymax = world.bounds()
+        extent = max(abs(xmin), abs(ymin), abs(xmax), abs(ymax), xmax - xmin, ymax - ymin)
+        self._obs_space = self._layout.space(
+            extent + 10.0, self.robot.v_max_mps, max(len(r) for r in self._routes.values())
+        )
+        self._act_space = spaces.Box(
+            low=np.array(self.robot.action_low, dtype=np.float32),
+            high=np.array(self.robot.action_high, dtype=np.float32),
+            dtype=np.float32,
+        )
+        self._act_lo = np.array(self.robot.action_low, dtype=float)
+        self._act_hi = np.array(self.robot.action_high, dtype=float)
+        self._modes = np.zeros(len(self.possible_agents), dtype=int)
+        self._togo = np.zeros(len(self.possible_agents))
+        self._rng = np.random.default_rng()
+        self._has_reset = False
+        self.step_count = 0
+        self._graph_changed = False
+        self._speed_limits = self._area_speed_limits(world)
+        self._overlay = None
+        self._renderer = None
+        self.world_view = WorldView(self)
+        self.semantic_map.subscribe(self._on_graph_change)
+
+    # -- spaces ---------------------------------------------------------------------------------
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        """The same Box object for every agent, every call."""
+        self._check_known(agent)
+        return self._obs_space
+
+    def action_space(self, agent: str) -> spaces.Box:
+        """The same Box object (``[a, omega]`` within Table I's bounds) for every agent."""
+        self._check_known(agent)
+        return self._act_space
+
+    @property
+    def observation_layout(self) -> ObservationLayout:
+        """The named slices of the observation vector."""
+        return self._layout
+
+    # -- read access (for the world view) -------------------------------------------------------
+
+    def route(self, agent: str) -> tuple[str, ...]:
+        self._check_known(agent)
+        return self._routes[agent]
+
+    def mode(self, agent: str) -> int:
+        self._check_known(agent)
+        return int(self._modes[self._index[agent]])
+
+    def state(self, agent: str) -> np.ndarray:
+        self._check_known(agent)
+        return self.physics.states[self._index[agent]].copy()
+
+    # -- run-time graph edits -------------------------------------------------------------------
+
+    def set_area_label(
+        self,
+        area: str,
+        *,
+        speed_limit_mps: Any = UNCHANGED,
+        clearance_m: Any = UNCHANGED,
+        keep_out: Any = UNCHANGED,
+    ) -> WorldModel:
+        """Change an area's labels; ``None`` removes a numeric label, unset ones stay.
+
+        Forwards to ``SemanticMap.set_area_label`` (which validates the values); the
+        physics and the world view follow at once, and the next step's infos say
+        ``graph_changed``.
+
+        Example:
+            >>> import semnav_env
+            >>> env = semnav_env.parallel_env("scenario1")
+            >>> _ = env.reset(seed=0)
+            >>> env.set_area_label("H_0_0", speed_limit_mps=0.3).areas["H_0_0"].speed_limit_mps
+            0.3
+        """
+        return self.semantic_map.set_area_label(
+            area, speed_limit_mps=speed_limit_mps, clearance_m=clearance_m, keep_out=keep_out
+        )
+
+    def add_boundary(
+        self, name: str, kind: BoundaryKind, vertices: Sequence[Point], *,
+        areas: Sequence[str], closed: bool = True,
+    ) -> WorldModel:
+        """Add a wall, obstacle or virtual boundary (``SemanticMap.add_boundary``)."""
+        return self.semantic_map.add_boundary(name, kind, vertices, areas=areas, closed=closed)
+
+    def move_boundary(self, name: str, vertices: Sequence[Point]) -> WorldModel:
+        """Move a boundary to new vertices (``SemanticMap.move_boundary``)."""
+        return self.semantic_map.move_boundary(name, vertices)
+
+    def remove_boundary(self, name: str) -> WorldModel:
+        """Remove a boundary (``SemanticMap.remove_boundary``)."""
+        return self.semantic_map.remove_boundary(name)
+
+    def _on_graph_change(self, world: WorldModel) -> None:
+        self.physics.set_world(world)
+        self._speed_limits = self._area_speed_limits(world)
+        self._graph_changed = True
+
+    # -- cached geometry ------------------------------------------------------------------------
+
+    @staticmethod
+    def _area_speed_limits(world: WorldModel) -> dict[str, float]:
+        return {n: a.speed_limit_mps for n, a in world.areas.items()
+                if a.speed_limit_mps is not None}
+
+    @staticmethod
+    def _route_legs(world: WorldModel, route: tuple[str, ...]) -> list[_Leg]:
+        legs = []
+        for j in range(len(route) - 1):
+            iface = world.interface_between(route[j], route[j + 1])
+            if iface is None:
+                raise ValueError(f"{world.source}: route areas {route[j]!r} and "
+                                 f"{route[j + 1]!r} share no interface")
+            p0, p1 = iface.line
+            mx, my = (p0[0] + p1[0]) / 2, (p0[1] + p1[1]) / 2
+            nx, ny = -(p1[1] - p0[1]), p1[0] - p0[0]
+            norm = math.hypot(nx, ny) or 1.0
+            q = (mx + 0.05 * nx / norm, my + 0.05 * ny / norm)
+            inside = point_in_polygon(q, world.areas[route[j + 1]].polygon)
+            side = 1.0 if inside else -1.0
+            legs.append(_Leg(iface.name, route[j + 1], p0, p1, side, 0.0))
+        # Distance to go beyond each interface: midpoint to midpoint to the last one.
+        togo = 0.0
+        out = []
+        for j in range(len(legs) - 1, -1, -1):
+            leg = legs[j]
+            out.append(_Leg(leg.interface, leg.area, leg.p0, leg.p1, leg.side, togo))
+            if j > 0:
+                prev = legs[j - 1]
+                togo += math.dist(
+                    ((leg.p0[0] + leg.p1[0]) / 2, (leg.p0[1] + leg.p1[1]) / 2),
+                    ((prev.p0[0] + prev.p1[0]) / 2, (prev.p0[1] + prev.p1[1]) / 2),
+                )
+        return out[::-1]
+
+    # -- reset ----------------------------------------------------------------------------------
+
+    def reset(
+        self, seed: int | None = None, options: Mapping[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
+        """Start an episode; ``seed`` makes it reproducible bit for bit.
+
+        ``options`` is accepted for API compatibility and ignored.
+        """
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self.agents = list(self.possible_agents)
+        self._modes[:] = 0
+        self.step_count = 0
+        self._graph_changed = False
+        self.physics.reset(self._sample_starts())
+        rows = np.arange(len(self.agents))
+        for i in rows:
+            self._togo[i] = self._distance_to_go(int(i))
+        self._has_reset = True
+        obs = self._observe(rows)
+        infos = {
+            a: {
+                "mode": 0,
+                "area": self._routes[a][0],
+                "events": [],
+                "collisions": [],
+                "reward_terms": dict.fromkeys(REWARD_TERMS, 0.0),
+                "graph_changed": False,
+                "reached_goal": False,
+                "action_clipped": False,
+            }
+            for a in self.agents
+        }
+        if self.render_mode == "human":
+            self.render()
+        return obs, infos
+
+    def _sample_starts(self) -> np.ndarray:
+        """Start poses by rejection sampling (see the module docstring)."""
+        world = self.semantic_map.world
+        r = self.robot.footprint_radius_m
+        clear = self.config.start_clearance_m
+        bsegs = [
+            s for b in world.boundaries.values() for s in _segments_of(b.vertices, b.closed)
+        ]
+        bseg = np.array(bsegs, dtype=float).reshape(-1, 4)
+        states = np.zeros((len(self.possible_agents), 4))
+        placed: list[tuple[float, float]] = []
+        for i, agent in enumerate(self.possible_agents):
+            area = world.areas[self._routes[agent][0]]
+            poly = area.polygon
+            edges = _polygon_segments(poly)
+            xs, ys = zip(*poly, strict=True)
+            for _ in range(self.config.start_max_tries):
+                x = self._rng.uniform(min(xs), max(xs))
+                y = self._rng.uniform(min(ys), max(ys))
+                if not point_in_polygon((x, y), poly):
+                    continue
+                p = np.array([[x, y]])
+                if point_segment_distance(p, edges).min() < r + clear:
+                    continue
+                if bseg.size and point_segment_distance(p, bseg).min() < r + clear:
+                    continue
+                if any(math.dist((x, y), q) < 2 * r + clear for q in placed):
+                    continue
+                break
+            else:
+                raise RuntimeError(
+                    f"{self.scenario.source}: could not place agent {agent!r} in area "
+                    f"{area.name!r} clear of walls and other agents after "
+                    f"{self.config.start_max_tries} tries (area too small or too crowded?)"
+                )
+            leg = self._legs[agent][0]
+            mx, my = (leg.p0[0] + leg.p1[0]) / 2, (leg.p0[1] + leg.p1[1]) / 2
+            noise = self.config.start_heading_noise_rad
+            heading = math.atan2(my - y, mx - x) + self._rng.uniform(-noise, noise)
+            states[i] = (x, y, math.atan2(math.sin(heading), math.cos(heading)), 0.0)
+            placed.append((x, y))
+        return states
+
+    # -- step -----------------------------------------------------------------------------------
+
+    def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        """Advance one control period (0.25 s) for all live agents.
+
+        Raises:
+            RuntimeError: before ``reset``.
+            KeyError: an action for an unknown or finished agent, or none for a live agent.
+            ValueError: an action of the wrong shape, or NaN/inf.
+        """
+        act, clipped = self._stage_actions(actions)
+        live = [self._index[a] for a in self.agents]
+        rows = np.array(live, dtype=int)
+        prev_pos = self.physics.states[rows, 0:2].copy()
+        v_cap = self._v_caps(len(self.possible_agents))
+        contacts = self.physics.step(act, v_cap)
+        self.step_count += 1
+        events = self._stage_events(rows, prev_pos)
+        collisions: dict[int, list[dict]] = {i: [] for i in live}
+        for c in contacts:
+            collisions[c.agent].append({"with": c.other, "kind": c.kind, "depth_m": c.depth_m})
+        last = {i: len(self._routes[self.possible_agents[i]]) - 1 for i in live}
+        reached = {i: int(self._modes[i]) == last[i] for i in live}
+        obs = self._observe(rows)
+        rewards, terms = self._stage_rewards(rows, act, collisions, reached)
+        terminations, truncations = {}, {}
+        truncate = self.step_count >= self.max_cycles
+        for i in live:
+            a = self.possible_agents[i]
+            hit = self.config.collision_mode == "terminate" and bool(collisions[i])
+            terminations[a] = reached[i] or hit
+            truncations[a] = truncate and not terminations[a]
+        changed = self._graph_changed
+        self._graph_changed = False
+        infos = {}
+        for i in live:
+            a = self.possible_agents[i]
+            m = int(self._modes[i])
+            infos[a] = {
+                "mode": m,
+                "area": self._routes[a][m],
+                "events": events[i],
+                "collisions": collisions[i],
+                "reward_terms": terms[i],
+                "graph_changed": changed,
+                "reached_goal": reached[i],
+                "action_clipped": clipped[i],
+            }
+        for i in live:
+            a = self.possible_agents[i]
+            if terminations[a] or truncations[a]:
+                self.physics.remove_agent(i)
+        self.agents = [a for a in self.agents if not (terminations[a] or truncations[a])]
+        if self.render_mode == "human":
+            self.render()
+        return obs, rewards, terminations, truncations, infos
+
+    def _stage_actions(self, actions: Mapping[str, Any]) -> tuple[np.ndarray, dict[int, bool]]:
+        if not self._has_reset:
+            raise RuntimeError("step() called before reset(); call env.reset(seed=...) first")
+        if not isinstance(actions, Mapping):
+            raise TypeError(f"actions must be a mapping agent -> [a, omega], got {actions!r}")
+        live = set(self.agents)
+        for agent in actions:
+            if agent not in live:
+                if agent in self._index:
+                    raise KeyError(f"action for agent {agent!r}, which has already finished "
+                                   f"(live agents: {self.agents})")
+                raise KeyError(f"action for unknown agent {agent!r} "
+                               f"(agents: {self.possible_agents})")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise KeyError(f"no action for live agent(s) {missing}; every live agent needs one")
+        act = np.zeros((len(self.possible_agents), 2))
+        rows = []
+        for agent in self.agents:
+            raw = actions[agent]
+            try:
+                u = np.asarray(raw, dtype=float)
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"action of agent {agent!r} is not numeric: {raw!r}") from err
+            if u.shape != (2,):
+                raise ValueError(f"action of agent {agent!r} must have shape (2,) = [a, omega], "
+                                 f"got shape {u.shape}")
+            i = self._index[agent]
+            act[i] = u
+            rows.append(i)
+        bad = ~np.isfinite(act).all(axis=1)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"action of agent {self.possible_agents[i]!r} is not finite: "
+                             f"{act[i].tolist()}")
+        clipped_act = np.clip(act, self._act_lo, self._act_hi)
+        was = (clipped_act != act).any(axis=1).tolist()
+        return clipped_act, {i: was[i] for i in rows}
+
+    def _v_caps(self, n: int) -> np.ndarray:
+        cap = np.full(n, self.robot.v_max_mps)
+        for a in self.agents:
+            i = self._index[a]
+            lim = self._speed_limits.get(self._routes[a][int(self._modes[i])])
+            if lim is not None:
+                cap[i] = min(cap[i], lim)
+        return cap
+
+    def _stage_events(self, rows: np.ndarray, prev_pos: np.ndarray) -> dict[int, list[dict]]:
+        events: dict[int, list[dict]] = {}
+        st = self.physics.states
+        for k, i in enumerate(rows.tolist()):
+            a = self.possible_agents[i]
+            legs = self._legs[a]
+            p, q = prev_pos[k], st[i, 0:2]
+            ev = []
+            while self._modes[i] < len(legs):
+                leg = legs[self._modes[i]]
+                if not _crosses(p, q, leg):
+                    break
+                self._modes[i] += 1
+                ev.append({"type": "entered_area", "area": leg.area, "interface": leg.interface})
+            events[i] = ev
+        return events
+
+    def _distance_to_go(self, i: int) -> float:
+        a = self.possible_agents[i]
+        m = int(self._modes[i])
+        legs = self._legs[a]
+        if m >= len(legs):
+            return 0.0
+        leg = legs[m]
+        # Plain-Python point-segment distance: a handful of agents, numpy's overhead dominates.
+        x, y = self.physics.states[i, 0], self.physics.states[i, 1]
+        (ax, ay), (bx, by) = leg.p0, leg.p1
+        ex, ey = bx - ax, by - ay
+        u = min(1.0, max(0.0, ((x - ax) * ex + (y - ay) * ey) / (ex * ex + ey * ey or 1.0)))
+        d = math.hypot(x - ax - u * ex, y - ay - u * ey)
+        return float(d) + leg.togo_after
+
+    def _stage_rewards(
+        self,
+        rows: np.ndarray,
+        act: np.ndarray,
+        collisions: dict[int, list[dict]],
+        reached: dict[int, bool],
+    ) -> tuple[dict[str, float], dict[int, dict[str, float]]]:
+        w = self.config.reward_weights
+        a_b = max(abs(self.robot.a_min_mps2), abs(self.robot.a_max_mps2))
+        w_b = max(abs(self.robot.omega_min_radps), abs(self.robot.omega_max_radps))
+        rewards, terms = {}, {}
+        for i in rows.tolist():
+            togo = self._distance_to_go(i)
+            t = {
+                "progress": self._togo[i] - togo,
+                "goal": 1.0 if reached[i] else 0.0,
+                "collision": -1.0 if collisions[i] else 0.0,
+                "control_effort": -float((act[i, 0] / a_b) ** 2 + (act[i, 1] / w_b) ** 2),
+                "time": -1.0,
+            }
+            self._togo[i] = togo
+            terms[i] = t
+            rewards[self.possible_agents[i]] = w.combine(t)
+        return rewards, terms
+
+    def _observe(self, rows: np.ndarray) -> dict[str, np.ndarray]:
+        n = rows.size
+        progress = np.zeros((n, 3))
+        active = np.zeros((n, 4))
+        nxt = np.zeros((n, 5))
+        cap = self._v_caps(len(self.possible_agents))[rows] if n else np.zeros(0)
+        for k, i in enumerate(rows.tolist()):
+            a = self.possible_agents[i]
+            legs = self._legs[a]
+            m = min(int(self._modes[i]), len(legs) - 1)
+            progress[k] = (self._modes[i] / len(legs), len(legs) - self._modes[i], self._togo[i])
+            leg = legs[m]
+            active[k] = (*leg.p0, *leg.p1)
+            if m + 1 < len(legs):
+                nl = legs[m + 1]
+                nxt[k] = (*nl.p0, *nl.p1, 1.0)
+        out = build_observations(
+            self._layout, self.physics, rows, cap, progress, active, nxt, self._obs_space
+        )
+        return {self.possible_agents[i]: out[k] for k, i in enumerate(rows.tolist())}
+
+    # -- rendering ------------------------------------------------------------------------------
+
+    def set_overlay(self, overlay: Any | None) -> None:
+        """Show a controller's predictions and coordinating sets (``render.Overlay``) or None."""
+        from semnav_env.render import Overlay
+
+        if overlay is not None and not isinstance(overlay, Overlay):
+            raise TypeError(f"set_overlay needs a semnav_env.render.Overlay or None, "
+                            f"got {overlay!r}")
+        self._overlay = overlay
+
+    def render(self) -> np.ndarray | None:
+        """Draw the scene: an RGB array (``rgb_array``), a window (``human``), or None."""
+        if self.render_mode is None:
+            return None
+        if self._renderer is None:
+            from semnav_env.render import Renderer
+
+            self._renderer = Renderer(self.render_mode, self.config.render_size_px,
+                                      self.metadata["render_fps"])
+        return self._renderer.draw(self, self._overlay)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __reduce__(self) -> tuple[type, tuple[Scenario, EnvConfig]]:
+        """Pickling (SuperSuit copies envs with cloudpickle) gives a *fresh* env of the same
+        scenario and config: pymunk's C objects cannot be pickled, and run-time map edits and
+        episode state are not carried over."""
+        return (type(self), (self.scenario, self.config))
+
+    # -- helpers --------------------------------------------------------------------------------
+
+    def _check_known(self, agent: str) -> None:
+        if agent not in self._index:
+            raise KeyError(f"unknown agent {agent!r} (agents: {self.possible_agents})")
+
+
+def _segments_of(vertices: Sequence[Point], closed: bool) -> list[tuple[float, ...]]:
+    pts = list(vertices)
+    if closed and len(pts) > 2:
+        pts.append(pts[0])
+    return [(*pts[i], *pts[i + 1]) for i in range(len(pts) - 1)]
+
+
+def _crosses(p: np.ndarray, q: np.ndarray, leg: _Leg) -> bool:
+    """Does the motion p -> q cross the leg's interface line into the next area?"""
+    a, b = leg.p0, leg.p1
+    dq = _cross(a, b, q)
+    if dq * leg.side <= 0.0:  # q is not on the next area's side
+        return False
+    dp = _cross(a, b, p)
+    if dp * leg.side > 0.0:  # p was already on that side: no crossing in this step
+        return False
+    # p -> q crosses the infinite line; is the crossing point within the segment?
+    t = dp / (dp - dq)
+    x = p[0] + t * (q[0] - p[0])
+    y = p[1] + t * (q[1] - p[1])
+    ex, ey = b[0] - a[0], b[1] - a[1]
+    u = ((x - a[0]) * ex + (y - a[1]) * ey) / (ex * ex + ey * ey)
+    return -1e-9 <= u <= 1.0 + 1e-9

@@ -1,0 +1,206 @@
+"""Per-agent observation vectors, laid out as documented named slices.
+
+Every agent gets the same ``Box`` (one object, shared), of ``ObservationLayout.size`` float32
+values. In order (``k`` = ``n_neighbours``, ``r`` = ``n_rays``):
+
+=================  =====  ==========================================================================
+slice              size   content
+=================  =====  ==========================================================================
+own_state          6      x [m], y [m] (world frame), cos θ, sin θ, v [m/s], v_cap [m/s] (the
+                          speed cap in force: v_max or the current area's speed limit)
+route_progress     3      mode / (len(route) - 1), areas left to enter, distance to go [m] (to the
+                          active interface, then from interface midpoint to midpoint to the goal)
+active_interface   4      endpoints of the active interface (current area -> next route area) in
+                          the agent's frame (x forward, y left) [m]
+next_interface     5      the interface after it, same frame [m], then 1.0 if it exists (else all 0)
+ranges             r      range readings [m] to walls and obstacles, rays evenly spaced from
+                          straight ahead counter-clockwise, clipped at ``ray_range_m``
+neighbours         5 k    the k nearest other live agents within ``neighbour_range_m``, nearest
+                          first: relative position and relative velocity in the agent's frame
+                          [m, m/s], then 1.0 (padding rows are all 0)
+=================  =====  ==========================================================================
+
+Values are clipped into the space's bounds (they only bind for agents outside the map).
+
+Example:
+    >>> from semnav_env.observations import ObservationConfig, ObservationLayout
+    >>> lay = ObservationLayout(ObservationConfig(n_rays=8, n_neighbours=2))
+    >>> lay.size, lay.slices["ranges"]
+    (36, slice(18, 26, None))
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from gymnasium import spaces
+
+from semnav_env.physics import PhysicsWorld
+
+SLICE_NAMES = (
+    "own_state",
+    "route_progress",
+    "active_interface",
+    "next_interface",
+    "ranges",
+    "neighbours",
+)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ObservationConfig:
+    """Observation settings.
+
+    Attributes:
+        n_rays: Range readings per agent (evenly spaced over 360°, the first straight ahead).
+        ray_range_m: Maximum range of a reading, metres.
+        n_neighbours: How many nearest other agents are described.
+        neighbour_range_m: Agents farther than this are left out, metres.
+    """
+
+    n_rays: int = 16
+    ray_range_m: float = 4.0
+    n_neighbours: int = 3
+    neighbour_range_m: float = 6.0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.n_rays, int) and self.n_rays >= 0):
+            raise ValueError(f"ObservationConfig.n_rays must be an int >= 0, got {self.n_rays!r}")
+        if not (isinstance(self.n_neighbours, int) and self.n_neighbours >= 0):
+            raise ValueError(
+                f"ObservationConfig.n_neighbours must be an int >= 0, got {self.n_neighbours!r}"
+            )
+        for name in ("ray_range_m", "neighbour_range_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"ObservationConfig.{name} must be finite and > 0, got {v!r}")
+
+
+class ObservationLayout:
+    """Sizes and slices of the observation vector for one configuration.
+
+    Args:
+        config: The observation settings.
+    """
+
+    def __init__(self, config: ObservationConfig) -> None:
+        self.config = config
+        sizes = {
+            "own_state": 6,
+            "route_progress": 3,
+            "active_interface": 4,
+            "next_interface": 5,
+            "ranges": config.n_rays,
+            "neighbours": 5 * config.n_neighbours,
+        }
+        self.slices: dict[str, slice] = {}
+        start = 0
+        for name in SLICE_NAMES:
+            self.slices[name] = slice(start, start + sizes[name])
+            start += sizes[name]
+        self.size = start
+
+    def split(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        """The named parts of one observation (views, not copies)."""
+        return {name: obs[s] for name, s in self.slices.items()}
+
+    def space(self, extent_m: float, v_max: float, max_route_len: int) -> spaces.Box:
+        """The Box shared by all agents.
+
+        Args:
+            extent_m: Bound on any coordinate or distance in metres (map size plus margins).
+            v_max: Upper speed bound, m/s.
+            max_route_len: Longest route, in areas.
+        """
+        low = np.full(self.size, -extent_m, dtype=np.float32)
+        high = np.full(self.size, extent_m, dtype=np.float32)
+        s = self.slices
+        o = s["own_state"].start
+        low[o + 2 : o + 4], high[o + 2 : o + 4] = -1.0, 1.0
+        low[o + 4 : o + 6], high[o + 4 : o + 6] = 0.0, v_max
+        r = s["route_progress"].start
+        low[r : r + 3] = 0.0
+        high[r], high[r + 1] = 1.0, float(max_route_len)
+        n = s["next_interface"]
+        low[n.stop - 1], high[n.stop - 1] = 0.0, 1.0
+        low[s["ranges"]], high[s["ranges"]] = 0.0, self.config.ray_range_m
+        nb = s["neighbours"].start
+        for j in range(self.config.n_neighbours):
+            row = nb + 5 * j
+            low[row + 2 : row + 4], high[row + 2 : row + 4] = -2.0 * v_max, 2.0 * v_max
+            low[row + 4], high[row + 4] = 0.0, 1.0
+        return spaces.Box(low=low, high=high, dtype=np.float32)
+
+
+def _to_frame(pts: np.ndarray, origin: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
+    """Points ``(n, m, 2)`` into each agent's frame (origin ``(n, 2)``, heading ``(n,)``)."""
+    d = pts - origin[:, None, :]
+    c, s = cos[:, None], sin[:, None]
+    return np.stack((c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]), axis=-1)
+
+
+def build_observations(
+    layout: ObservationLayout,
+    physics: PhysicsWorld,
+    rows: np.ndarray,
+    v_cap: np.ndarray,
+    progress: np.ndarray,
+    active_if: np.ndarray,
+    next_if: np.ndarray,
+    box: spaces.Box,
+) -> np.ndarray:
+    """Observations of the agents ``rows`` (indices into the physics' agents), vectorised.
+
+    Args:
+        layout: The layout.
+        physics: The physics world (states, ray casting).
+        rows: ``(n,)`` indices of the agents to observe (live agents).
+        v_cap: ``(n,)`` speed caps.
+        progress: ``(n, 3)`` the route_progress slice.
+        active_if: ``(n, 4)`` active interface endpoints, world frame.
+        next_if: ``(n, 5)`` next interface endpoints, world frame, and the exists flag.
+        box: The observation space (for clipping).
+
+    Returns:
+        ``(n, layout.size)`` float32.
+    """
+    cfg = layout.config
+    n = rows.size
+    out = np.zeros((n, layout.size))
+    if n == 0:
+        return out.astype(np.float32)
+    st = physics.states[rows]
+    pos = st[:, 0:2]
+    th = st[:, 2]
+    c, s = np.cos(th), np.sin(th)
+    sl = layout.slices
+    out[:, sl["own_state"]] = np.column_stack((pos, c, s, st[:, 3], v_cap))
+    out[:, sl["route_progress"]] = progress
+    ends = np.concatenate((active_if.reshape(n, 2, 2), next_if[:, :4].reshape(n, 2, 2)), axis=1)
+    local = _to_frame(ends, pos, c, s).reshape(n, 8)
+    out[:, sl["active_interface"]] = local[:, :4]
+    nxt = next_if[:, 4:5]
+    out[:, sl["next_interface"]] = np.concatenate((local[:, 4:] * nxt, nxt), axis=1)
+    if cfg.n_rays:
+        angles = th[:, None] + np.arange(cfg.n_rays) * (2.0 * math.pi / cfg.n_rays)
+        out[:, sl["ranges"]] = physics.ranges(pos, angles, cfg.ray_range_m)
+    k = cfg.n_neighbours
+    if k and n > 1:
+        vel = st[:, 3:4] * np.column_stack((c, s))
+        dp = pos[None, :, :] - pos[:, None, :]  # (n, n, 2): j relative to i
+        dist = np.sqrt((dp * dp).sum(-1))
+        np.fill_diagonal(dist, np.inf)
+        order = np.argsort(dist, axis=1, kind="stable")[:, :k]
+        m = order.shape[1]
+        ii = np.arange(n)[:, None]
+        near = dist[ii, order] <= cfg.neighbour_range_m  # (n, m)
+        rel_p = _to_frame(pos[order], pos, c, s)  # (n, m, 2)
+        dv = vel[order] - vel[:, None, :]
+        rel_v = np.stack((c[:, None] * dv[..., 0] + s[:, None] * dv[..., 1],
+                          -s[:, None] * dv[..., 0] + c[:, None] * dv[..., 1]), axis=-1)
+        block = np.concatenate((rel_p, rel_v, np.ones((n, m, 1))), axis=-1) * near[..., None]
+        nb = sl["neighbours"].start
+        out[:, nb : nb + 5 * m] = block.reshape(n, 5 * m)
+    return np.clip(out, box.low, box.high).astype(np.float32)

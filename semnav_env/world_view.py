@@ -1,0 +1,105 @@
+"""The read-only world view that controllers use instead of reaching into the env.
+
+It is live (it reads the env's current state on each call) and never hands out pymunk objects or
+mutable internals: states are copies, routes tuples, the world model a frozen snapshot.
+
+Example:
+    >>> import semnav_env
+    >>> env = semnav_env.parallel_env("scenario1")
+    >>> _ = env.reset(seed=0)
+    >>> view = env.world_view
+    >>> view.mode("robot_0"), view.state("robot_0").shape
+    (0, (4,))
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from semnav_env.robot import RobotParams, Timing
+from semnav_env.semantics.model import RelevantElements, Scenario, WorldModel
+
+if TYPE_CHECKING:
+    from semnav_env.env import SemnavParallelEnv
+    from semnav_env.semantics import SemanticMap
+
+
+class WorldView:
+    """Read-only view of one env (see ``semnav_env/env_contract.md``).
+
+    Args:
+        env: The env it reads; controllers get the view from ``env.world_view``.
+    """
+
+    __slots__ = ("_env",)
+
+    def __init__(self, env: SemnavParallelEnv) -> None:
+        self._env = env
+
+    @property
+    def robot(self) -> RobotParams:
+        return self._env.robot
+
+    @property
+    def timing(self) -> Timing:
+        return self._env.timing
+
+    @property
+    def scenario(self) -> Scenario:
+        return self._env.scenario
+
+    @property
+    def world(self) -> WorldModel:
+        """Current snapshot of the semantic map (a new object after each run-time edit)."""
+        return self._env.semantic_map.world
+
+    @property
+    def semantic_map(self) -> SemanticMap:
+        """The live map, for queries; controllers must not edit it."""
+        return self._env.semantic_map
+
+    @property
+    def graph_version(self) -> int:
+        return self._env.semantic_map.version
+
+    @property
+    def step_count(self) -> int:
+        """Control steps since reset."""
+        return self._env.step_count
+
+    @property
+    def agents(self) -> tuple[str, ...]:
+        """Agents still active (same as ``env.agents``)."""
+        return tuple(self._env.agents)
+
+    @property
+    def possible_agents(self) -> tuple[str, ...]:
+        return tuple(self._env.possible_agents)
+
+    def route(self, agent: str) -> tuple[str, ...]:
+        """The agent's route (areas, in order)."""
+        return self._env.route(agent)
+
+    def mode(self, agent: str) -> int:
+        """Index into the route of the agent's current area."""
+        return self._env.mode(agent)
+
+    def area(self, agent: str) -> str:
+        """The agent's current area (``route[mode]``)."""
+        return self.route(agent)[self.mode(agent)]
+
+    def state(self, agent: str) -> np.ndarray:
+        """A copy of the agent's state ``(x [m], y [m], theta [rad], v [m/s])``."""
+        return self._env.state(agent)
+
+    def states(self) -> dict[str, np.ndarray]:
+        """Copies of the states of the active agents."""
+        return {a: self._env.state(a) for a in self._env.agents}
+
+    def relevant_elements(self, agent: str, horizon: int = 2) -> RelevantElements:
+        """Algorithm 1 for ``agent`` at its current mode over ``horizon`` areas (N_h)."""
+        return self._env.semantic_map.relevant_elements(
+            agent, self.route(agent), self.mode(agent), horizon
+        )

@@ -1,0 +1,175 @@
+"""Physics against closed-form unicycle motion, contacts, walls and run-time geometry edits."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from semnav_env.physics import (
+    PhysicsWorld,
+    ray_cast,
+    unicycle_rollout,
+    unicycle_step,
+)
+from semnav_env.robot import RobotParams, Timing
+from semnav_env.semantics.model import Boundary, BoundaryKind, WorldModel
+
+ROBOT = RobotParams()
+
+
+def _world(*boundaries: Boundary) -> WorldModel:
+    return WorldModel(
+        source="hand-built",
+        areas={},
+        interfaces={},
+        boundaries={b.name: b for b in boundaries},
+        objectives={},
+        events={},
+    )
+
+
+def _wall(name: str, x0: float, y0: float, x1: float, y1: float,
+          kind: BoundaryKind = BoundaryKind.WALL) -> Boundary:
+    return Boundary(name=name, kind=kind, vertices=((x0, y0), (x1, y0), (x1, y1), (x0, y1)),
+                    closed=True)
+
+
+def _fine_euler(state, action, T, v_cap=1.0, n=20000):
+    """Midpoint quadrature of the unicycle with v clipped (independent of the closed form)."""
+    x, y, th, v0 = state
+    a, om = action
+    ts = (np.arange(n) + 0.5) * (T / n)
+    vs = np.clip(np.clip(v0, 0.0, v_cap) + a * ts, 0.0, v_cap)
+    ths = th + om * ts
+    return np.array([x + np.sum(vs * np.cos(ths)) * T / n, y + np.sum(vs * np.sin(ths)) * T / n])
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    v0=st.floats(0.0, 1.0),
+    a=st.floats(-0.5, 0.5),
+    om=st.floats(-0.5, 0.5),
+    th=st.floats(-math.pi, math.pi),
+)
+def test_closed_form_matches_quadrature(v0, a, om, th):
+    p, theta, v = unicycle_rollout(
+        np.array([[1.0, -2.0, th, v0]]), np.array([[a, om]]), np.array([2.0]), 0.0,
+        np.array([1.0]),
+    )
+    ref = _fine_euler((1.0, -2.0, th, v0), (a, om), 2.0)
+    assert np.allclose(p[0, 0], ref, atol=1e-6)
+    assert theta[0, 0] == pytest.approx(th + 2.0 * om)
+    assert v[0, 0] == pytest.approx(min(1.0, max(0.0, v0 + 2.0 * a)))
+
+
+@pytest.mark.parametrize("substeps", [1, 4, 10])
+def test_physics_control_step_equals_closed_form_in_free_space(substeps):
+    timing = Timing(physics_substeps=substeps)
+    phys = PhysicsWorld(_world(), ["a", "b", "c"], ROBOT, timing)
+    start = np.array([[0.0, 0.0, 0.3, 0.2], [10.0, 0.0, -2.0, 0.95], [-10.0, 5.0, 1.0, 1.0]])
+    acts = np.array([[0.5, 0.3], [0.5, -0.5], [-0.5, 1e-7]])
+    phys.reset(start)
+    state = start.copy()
+    for _ in range(12):  # 3 s: saturations at v_max and v_min happen inside the run
+        phys.step(acts, np.ones(3))
+        state = np.array([unicycle_step(s, u, timing.control_period_s, ROBOT) for s, u in
+                          zip(state, acts, strict=True)])
+        assert np.allclose(phys.states[:, :2], state[:, :2], atol=1e-9)
+        wrapped = np.angle(np.exp(1j * (phys.states[:, 2] - state[:, 2])))
+        assert np.allclose(wrapped, 0.0, atol=1e-12)
+        assert np.allclose(phys.states[:, 3], state[:, 3], atol=1e-12)
+
+
+def test_euler_prediction_model_is_close_to_a_physics_step():
+    # The MPC predicts with x+ = x + v cos(theta) dt; over one control step it agrees to O(dt^2).
+    phys = PhysicsWorld(_world(), ["a"], ROBOT, Timing())
+    phys.reset(np.array([[0.0, 0.0, 0.4, 0.8]]))
+    phys.step(np.array([[0.2, 0.3]]), np.ones(1))
+    dt = 0.25
+    euler = np.array([0.8 * math.cos(0.4) * dt, 0.8 * math.sin(0.4) * dt])
+    assert np.allclose(phys.states[0, :2], euler, atol=0.02)
+
+
+def test_speed_cap_limits_v():
+    phys = PhysicsWorld(_world(), ["a"], ROBOT, Timing())
+    phys.reset(np.array([[0.0, 0.0, 0.0, 1.0]]))
+    phys.step(np.array([[0.5, 0.0]]), np.array([0.3]))
+    assert phys.states[0, 3] == pytest.approx(0.3)
+    assert phys.states[0, 0] == pytest.approx(0.3 * 0.25)
+
+
+def test_head_on_agents_collide_and_are_recorded():
+    phys = PhysicsWorld(_world(), ["a", "b"], ROBOT, Timing())
+    phys.reset(np.array([[0.0, 0.0, 0.0, 1.0], [2.0, 0.0, math.pi, 1.0]]))
+    seen = []
+    for _ in range(8):
+        seen += phys.step(np.array([[0.5, 0.0], [0.5, 0.0]]), np.ones(2))
+    pairs = {(c.agent, c.other, c.kind) for c in seen}
+    assert (0, "b", "agent") in pairs and (1, "a", "agent") in pairs
+    assert all(c.depth_m >= 0.0 for c in seen)
+    assert max(c.depth_m for c in seen) > 0.0
+    # They do not pass through each other.
+    assert phys.states[0, 0] < phys.states[1, 0]
+    assert phys.states[1, 0] - phys.states[0, 0] > 2 * ROBOT.footprint_radius_m - 0.06
+
+
+def test_collision_between_control_samples_is_counted():
+    # A fast grazing pass: touching only in the middle of a control step, apart at both ends.
+    phys = PhysicsWorld(_world(), ["a", "b"], ROBOT, Timing())
+    phys.reset(np.array([[-0.125, 0.0, 0.0, 1.0], [0.125, 0.59, math.pi, 1.0]]))
+    contacts = phys.step(np.zeros((2, 2)), np.ones(2))
+    assert abs(phys.states[0, 0] - phys.states[1, 0]) > 0.1  # passed each other
+    assert any(c.kind == "agent" for c in contacts)
+
+
+def test_agent_driven_into_wall_collides_and_stays_out():
+    phys = PhysicsWorld(_world(_wall("W", 3.0, -5.0, 3.2, 5.0)), ["a"], ROBOT, Timing())
+    phys.reset(np.array([[0.0, 0.0, 0.0, 1.0]]))
+    seen = []
+    for _ in range(25):
+        seen += phys.step(np.array([[0.5, 0.0]]), np.ones(1))
+    assert any(c.other == "W" and c.kind == "wall" for c in seen)
+    # The footprint never sinks more than one substep's travel into the wall.
+    assert phys.states[0, 0] + ROBOT.footprint_radius_m <= 3.0 + 0.03
+    assert max(c.depth_m for c in seen) <= 0.03
+
+
+def test_obstacle_edits_change_the_physics():
+    w0 = _world()
+    phys = PhysicsWorld(w0, ["a"], ROBOT, Timing())
+    phys.reset(np.array([[0.0, 0.0, 0.0, 1.0]]))
+    for _ in range(8):
+        assert phys.step(np.array([[0.0, 0.0]]), np.ones(1)) == []
+    w1 = _world(_wall("box", 3.0, -1.0, 4.0, 1.0, BoundaryKind.OBSTACLE))
+    phys.set_world(w1)
+    hits = [c for _ in range(8) for c in phys.step(np.array([[0.0, 0.0]]), np.ones(1))]
+    assert hits and hits[0].kind == "obstacle" and hits[0].other == "box"
+    phys.set_world(w0)
+    assert phys.static_segments.shape == (0, 4)
+    assert phys.ranges(np.array([[0.0, 0.0]]), np.zeros((1, 1)), 4.0)[0, 0] == 4.0
+
+
+def test_virtual_boundaries_are_not_physical():
+    vb = Boundary(name="V", kind=BoundaryKind.VIRTUAL, vertices=((1.0, -1.0), (1.0, 1.0)),
+                  closed=False)
+    phys = PhysicsWorld(_world(vb), ["a"], ROBOT, Timing())
+    phys.reset(np.array([[0.0, 0.0, 0.0, 1.0]]))
+    assert all(phys.step(np.zeros((1, 2)), np.ones(1)) == [] for _ in range(12))
+    assert phys.states[0, 0] > 2.0
+
+
+def test_numpy_rays_match_pymunk_segment_queries():
+    world = _world(_wall("A", 2.0, -3.0, 2.2, 3.0), _wall("B", -3.0, 1.0, 1.0, 1.2),
+                   _wall("C", -1.5, -2.5, -1.0, -1.0, BoundaryKind.OBSTACLE))
+    phys = PhysicsWorld(world, ["a"], ROBOT, Timing())
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        o = rng.uniform(-0.8, 0.8, size=2)
+        angles = np.sort(rng.uniform(-math.pi, math.pi, size=12))
+        fast = ray_cast(o[None], angles[None], phys.static_segments, 4.0)[0]
+        ref = phys.ranges_pymunk(o, angles, 4.0)
+        assert np.allclose(fast, ref, atol=1e-9)
