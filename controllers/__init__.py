@@ -1,0 +1,20 @@
+"""Controllers for semnav: the policy protocol, coordination strategies, the semantic MPC.
+
+Example:
+    >>> from controllers import SemanticMPC, make_strategy
+    >>> SemanticMPC(coordination="dynamic").formulation
+    'fast'
+"""
+
+from controllers.coordination import make_strategy, register_strategy
+from controllers.mpc import MPCConfig, SemanticMPC
+from controllers.policy import Policy, SB3Policy
+
+__all__ = [
+    "MPCConfig",
+    "Policy",
+    "SB3Policy",
+    "SemanticMPC",
+    "make_strategy",
+    "register_strategy",
+]

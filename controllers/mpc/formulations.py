@@ -1,0 +1,617 @@
+"""The MPC problems (paper, eq. (1)-(12)), built once per *shape* and cached.
+
+Two formulations, both for one coordinating set of ``A`` agents solved jointly (eq. (1)):
+
+``paper``
+    The paper's: for every agent, relevant boundary (convex piece) and prediction step a
+    hyperplane ``(a, b)`` is a decision variable with ``a·v - b >= 0`` for the piece's vertices,
+    ``a·p_k - b <= -r_v`` and ``||a|| <= 1`` (eq. (10)-(12)); agent-agent
+    ``||p_i - p_j||² >= (2 r_v)²``; both augmented with soft constraints at ``r_soft``.
+    IPOPT, ``max_iter`` 150 (Implementation).
+
+``fast`` (default)
+    The hyperplanes are not optimised: they are computed in numpy from the shifted previous
+    plan (:func:`controllers.mpc.geometry.separating_hyperplanes`) and enter as *parameters* of
+    linear constraints ``n·p >= support + r``; the agent-agent constraints are linearised the
+    same way (``n·(p_i - p_j) >= r_i + r_j``, conservative for a unit ``n``). Each constraint
+    is imposed on both ends of its prediction segment, so the chord between two samples stays
+    clear too. The hard radius is enforced by bounding the soft slack
+    (``0 <= s <= r_soft - r_v``) and a heavily penalised, normally zero, "hard" slack keeps the
+    problem always feasible: a positive hard slack is reported as status ``infeasible``.
+    Solved by CasADi's SQP over a sparse QP solver (or IPOPT) warm-started from the shift.
+
+Terminal cost (eq. (9)): ``Σ_o w_o [Q d_o² + q d_o]`` at the last predicted position, with
+``d_o = c_o - n_o·p_N`` *positive while the objective line is still ahead* (see
+:func:`controllers.mpc.geometry.objective_line`), so progress lowers the cost.
+
+Everything that changes between calls is a parameter or a bound: initial states, hyperplanes or
+boundary vertices, objective lines and weights, linearisation of the other agents, speed limits
+(bounds on ``v``), soft radii. Unused slots are inert (zero normal, or a zero mask).
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from controllers.mpc.model import rk4_step
+from controllers.mpc.params import MPCConfig
+from semnav_env.robot import RobotParams
+
+_INF = np.inf
+
+
+@dataclass(frozen=True)
+class ProblemShape:
+    """What a compiled problem depends on; everything else is a parameter.
+
+    Example:
+        >>> ProblemShape("fast", n_agents=2, n_slots=16, n_objectives=4)
+        ProblemShape(formulation='fast', n_agents=2, n_slots=16, n_objectives=4, n_vertices=0)
+    """
+
+    formulation: str
+    n_agents: int
+    n_slots: int  # boundary pieces per agent (padded)
+    n_objectives: int  # objective slots per agent (padded)
+    n_vertices: int = 0  # vertices per piece (paper formulation only)
+
+
+@dataclass
+class SetInputs:
+    """Numerical inputs of one solve of one coordinating set (``A`` agents, horizon ``N``).
+
+    Shapes: ``x0 (A,4)``, ``guess_x (A,N+1,4)``, ``guess_u (A,N,2)``, ``pieces (A,S,V,2)``
+    (NaN where unused), ``wall_normal (A,N,S,2)`` and ``wall_offset (A,N,S)`` (fast: per
+    prediction segment, offset already includes ``r_soft``), ``pair_normal (P,N,2)``,
+    ``objectives (A,n_obj,4)`` rows ``(n_x, n_y, c, w)``, ``v_max (A,N)``, ``r_soft (A,)``.
+    """
+
+    x0: np.ndarray
+    guess_x: np.ndarray
+    guess_u: np.ndarray
+    pieces: np.ndarray
+    objectives: np.ndarray
+    v_max: np.ndarray
+    r_soft: np.ndarray
+    wall_normal: np.ndarray | None = None
+    wall_offset: np.ndarray | None = None
+    pair_normal: np.ndarray | None = None
+    pair_active: bool = True  # fast: False makes the agent-agent constraints inert
+
+
+@dataclass
+class SetSolution:
+    """Result of one solve; ``x (A,N+1,4)`` includes the initial state."""
+
+    x: np.ndarray
+    u: np.ndarray
+    status: str  # "ok" | "inexact" | "infeasible" | "solver_failed"
+    solver_status: str
+    iterations: int
+    solve_time_s: float
+    hard_violation_m: float
+    constraint_violation: float = 0.0
+    lam_x: np.ndarray | None = None
+    lam_g: np.ndarray | None = None
+    w: np.ndarray | None = None
+
+
+@dataclass
+class _Layout:
+    """Offsets of the per-agent and per-pair blocks in the decision vector."""
+
+    n_w: int = 0
+    blocks: dict[tuple[str, int], tuple[int, int]] = field(default_factory=dict)
+
+    def add(self, name: str, owner: int, size: int) -> tuple[int, int]:
+        span = (self.n_w, self.n_w + size)
+        self.blocks[(name, owner)] = span
+        self.n_w += size
+        return span
+
+    def sl(self, name: str, owner: int) -> slice:
+        a, b = self.blocks[(name, owner)]
+        return slice(a, b)
+
+
+def _pairs(n: int) -> list[tuple[int, int]]:
+    return list(itertools.combinations(range(n), 2))
+
+
+class CompiledProblem:
+    """One compiled NLP for a :class:`ProblemShape`; call :meth:`solve` with :class:`SetInputs`.
+
+    Example:
+        >>> from semnav_env.robot import RobotParams
+        >>> prob = CompiledProblem(ProblemShape("fast", 1, 8, 4), MPCConfig(), RobotParams())
+        >>> prob.shape.n_agents
+        1
+    """
+
+    def __init__(self, shape: ProblemShape, config: MPCConfig, robot: RobotParams) -> None:
+        t0 = time.perf_counter()
+        self.shape, self.cfg, self.robot = shape, config, robot
+        self.pairs = _pairs(shape.n_agents)
+        self.layout = _Layout()
+        if shape.formulation == "fast":
+            nlp = self._build_fast()
+        elif shape.formulation == "paper":
+            nlp = self._build_paper()
+        else:
+            raise ValueError(f"unknown formulation {shape.formulation!r}: use 'fast' or 'paper'")
+        self.solver = self._make_solver(nlp)
+        self.build_time_s = time.perf_counter() - t0
+
+    # ------------------------------------------------------------------ common pieces
+    def _agent_blocks(self, i: int, extra: list[tuple[str, int]]) -> tuple[ca.SX, ca.SX]:
+        N = self.cfg.horizon_steps
+        u = ca.SX.sym(f"u{i}", 2, N)
+        x = ca.SX.sym(f"x{i}", 4, N)  # x_1 .. x_N (x_0 is a parameter, eq. (3))
+        self.layout.add("u", i, 2 * N)
+        self.layout.add("x", i, 4 * N)
+        syms = [ca.vec(u), ca.vec(x)]
+        self._extra_syms = getattr(self, "_extra_syms", {})
+        for name, size in extra:
+            s = ca.SX.sym(f"{name}{i}", size)
+            self.layout.add(name, i, size)
+            self._extra_syms[(name, i)] = s
+            syms.append(s)
+        self._w_parts.extend(syms)
+        return u, x
+
+    def _dynamics_and_input_cost(self, x0: ca.SX, u: ca.SX, x: ca.SX) -> tuple[ca.SX, ca.SX]:
+        cfg = self.cfg
+        xs = ca.horzcat(x0, x)
+        s_, a_ = ca.SX.sym("s", 4), ca.SX.sym("a", 2)
+        f = ca.Function("f", [s_, a_], [rk4_step(s_, a_, cfg.step_s, cfg.rk4_substeps)])
+        fmap = f.map(cfg.horizon_steps)
+        g = ca.vec(x - fmap(xs[:, :-1], u))  # eq. (2)
+        r = ca.DM(cfg.r_input)
+        cost = ca.sum2(ca.sum1((u**2) * ca.repmat(r, 1, cfg.horizon_steps)))  # eq. (8)
+        return g, cost
+
+    def _terminal_cost(self, x_n: ca.SX, ob: ca.SX) -> ca.SX:
+        # eq. (9): Σ_o w_o [Q d² + q d], d = c - n·p_N (> 0 while the line is ahead).
+        cost = 0
+        for o in range(self.shape.n_objectives):
+            nx, ny, c, w = ob[4 * o], ob[4 * o + 1], ob[4 * o + 2], ob[4 * o + 3]
+            d = c - (nx * x_n[0] + ny * x_n[1])
+            cost += w * (self.cfg.q_quadratic * d**2 + self.cfg.q_linear * d)
+        return cost
+
+    def _progress_cost(self, x: ca.SX, ob: ca.SX) -> ca.SX:
+        """``n_i`` of eq. (7)/(9): at the last prediction step only (``"terminal"``, the text's
+        reading) or at every step (``"all"``, eq. (7) read literally)."""
+        if self.cfg.progress_cost_stages == "all":
+            return sum(self._terminal_cost(x[:, k], ob) for k in range(x.shape[1]))
+        return self._terminal_cost(x[:, x.shape[1] - 1], ob)
+
+    def _make_solver(self, nlp: dict) -> ca.Function:
+        cfg = self.cfg
+        if self.shape.formulation == "paper" or cfg.fast_solver == "ipopt":
+            max_iter = (
+                cfg.ipopt_max_iter if self.shape.formulation == "paper" else cfg.fast_max_iter
+            )
+            opts = {
+                "expand": True,
+                "print_time": False,
+                "error_on_fail": False,
+                "ipopt": {
+                    "max_iter": max_iter,
+                    "print_level": 0,
+                    "sb": "yes",
+                    "tol": 1e-6,
+                    "acceptable_tol": 1e-4,
+                    "acceptable_iter": 5,
+                },
+            }
+            if self.shape.formulation == "fast":
+                opts["ipopt"].update(
+                    {
+                        "warm_start_init_point": "yes",
+                        "warm_start_bound_push": 1e-6,
+                        "warm_start_mult_bound_push": 1e-6,
+                        "mu_init": 1e-3,
+                    }
+                )
+            self.kind = "ipopt"
+            return ca.nlpsol("mpc", "ipopt", nlp, opts)
+        qp_opts: dict = {"error_on_fail": False}
+        if cfg.fast_qpsol == "osqp":
+            qp_opts["osqp"] = {
+                "verbose": False,
+                "eps_abs": 1e-5,
+                "eps_rel": 1e-5,
+                "max_iter": 4000,
+                "polish": True,
+            }
+            qp_opts["warm_start_primal"] = True
+            qp_opts["warm_start_dual"] = True
+        elif cfg.fast_qpsol == "piqp":
+            qp_opts["piqp"] = {"verbose": False}
+        elif cfg.fast_qpsol == "qrqp":
+            qp_opts["print_iter"] = False
+            qp_opts["print_header"] = False
+        opts = {
+            "expand": True,
+            "print_time": False,
+            "error_on_fail": False,
+            "qpsol": cfg.fast_qpsol,
+            "qpsol_options": qp_opts,
+            "max_iter": cfg.fast_max_iter,
+            "print_header": False,
+            "print_iteration": False,
+            "print_status": False,
+            "hessian_approximation": "exact",
+            "convexify_strategy": "regularize",
+            "convexify_margin": 1e-6,
+            # Primal 0.1 mm; dual relative to a cost gradient of ~10-30 per metre. Tighter dual
+            # tolerances only chase the flat direction of a terminal-only cost (timing).
+            "tol_pr": 1e-4,
+            "tol_du": 1e-2,
+            "min_step_size": 1e-6,
+        }
+        self.kind = "sqp"
+        return ca.nlpsol("mpc", "sqpmethod", nlp, opts)
+
+    # ------------------------------------------------------------------ fast
+    def _build_fast(self) -> dict:
+        sh, cfg = self.shape, self.cfg
+        A, S, n_obj, N = sh.n_agents, sh.n_slots, sh.n_objectives, cfg.horizon_steps
+        P = len(self.pairs)
+        self._w_parts: list[ca.SX] = []
+        p_x0 = ca.SX.sym("x0", 4, A)
+        # Hyperplanes per agent and prediction segment k = 0..N-1: (n_x, n_y, c) for S slots.
+        p_wx = [ca.SX.sym(f"wnx{i}", S, N) for i in range(A)]
+        p_wy = [ca.SX.sym(f"wny{i}", S, N) for i in range(A)]
+        p_wc = [ca.SX.sym(f"wc{i}", S, N) for i in range(A)]
+        p_px = [ca.SX.sym(f"pnx{j}", 1, N) for j in range(P)]
+        p_py = [ca.SX.sym(f"pny{j}", 1, N) for j in range(P)]
+        p_pc = ca.SX.sym("pc", max(P, 1))
+        p_ob = ca.SX.sym("ob", 4 * n_obj, A)
+        params = [ca.vec(p_x0)]
+        for i in range(A):
+            params += [ca.vec(p_wx[i]), ca.vec(p_wy[i]), ca.vec(p_wc[i])]
+        for j in range(P):
+            params += [ca.vec(p_px[j]), ca.vec(p_py[j])]
+        params += [p_pc, ca.vec(p_ob)]
+        self._param_sizes = [int(p.numel()) for p in params]
+
+        g_dyn, g_wall, g_pair = [], [], []
+        cost = 0
+        xs_all = []
+        for i in range(A):
+            u, x = self._agent_blocks(i, [("sw", N), ("hw", N)])
+            sw, hw = self._extra_syms[("sw", i)], self._extra_syms[("hw", i)]
+            gd, cu = self._dynamics_and_input_cost(p_x0[:, i], u, x)
+            g_dyn.append(gd)
+            cost += cu + self._progress_cost(x, p_ob[:, i])
+            cost += cfg.soft_weight_linear * ca.sum1(sw) + cfg.soft_weight_quadratic * ca.sumsqr(sw)
+            cost += cfg.hard_weight_linear * ca.sum1(hw) + cfg.hard_weight_quadratic * ca.sumsqr(hw)
+            xs_all.append(x)
+            slack = (sw + hw).T  # (1, N): slack of positions 1..N
+            px = ca.repmat(x[0, :], S, 1)
+            py = ca.repmat(x[1, :], S, 1)
+            sl = ca.repmat(slack, S, 1)
+            # Segment k ends at position k+1 (columns 0..N-1 of x).
+            g_wall.append(ca.vec(p_wx[i] * px + p_wy[i] * py - p_wc[i] + sl))
+            if cfg.segment_constraints:
+                # ... and starts at position k (k >= 1: x_0 is given).
+                g_wall.append(
+                    ca.vec(
+                        p_wx[i][:, 1:] * px[:, :-1]
+                        + p_wy[i][:, 1:] * py[:, :-1]
+                        - p_wc[i][:, 1:]
+                        + sl[:, :-1]
+                    )
+                )
+        for j, (a, b) in enumerate(self.pairs):
+            sp = ca.SX.sym(f"sp{j}", N)
+            hp = ca.SX.sym(f"hp{j}", N)
+            self.layout.add("sp", j, N)
+            self.layout.add("hp", j, N)
+            self._w_parts += [sp, hp]
+            cost += cfg.soft_weight_linear * ca.sum1(sp) + cfg.soft_weight_quadratic * ca.sumsqr(sp)
+            cost += cfg.hard_weight_linear * ca.sum1(hp) + cfg.hard_weight_quadratic * ca.sumsqr(hp)
+            dx = xs_all[a][0, :] - xs_all[b][0, :]
+            dy = xs_all[a][1, :] - xs_all[b][1, :]
+            sl = (sp + hp).T
+            g_pair.append(ca.vec(p_px[j] * dx + p_py[j] * dy - p_pc[j] + sl))
+            if cfg.segment_constraints:
+                g_pair.append(
+                    ca.vec(
+                        p_px[j][:, 1:] * dx[:, :-1]
+                        + p_py[j][:, 1:] * dy[:, :-1]
+                        - p_pc[j]
+                        + sl[:, :-1]
+                    )
+                )
+        g_parts = [*g_dyn, *g_wall, *g_pair]
+        self._n_dyn = int(sum(int(g.numel()) for g in g_dyn))
+        g = ca.vertcat(*g_parts)
+        self.lbg = np.concatenate([np.zeros(self._n_dyn), np.zeros(g.numel() - self._n_dyn)])
+        self.ubg = np.concatenate([np.zeros(self._n_dyn), np.full(g.numel() - self._n_dyn, _INF)])
+        w = ca.vertcat(*self._w_parts)
+        return {"x": w, "p": ca.vertcat(*params), "f": cost, "g": g}
+
+    # ------------------------------------------------------------------ paper
+    def _build_paper(self) -> dict:
+        sh, cfg, rb = self.shape, self.cfg, self.robot
+        A, S, n_obj, V, N = (
+            sh.n_agents,
+            sh.n_slots,
+            sh.n_objectives,
+            sh.n_vertices,
+            cfg.horizon_steps,
+        )
+        self._w_parts = []
+        p_x0 = ca.SX.sym("x0", 4, A)
+        p_vx = [ca.SX.sym(f"vx{i}", S, V) for i in range(A)]
+        p_vy = [ca.SX.sym(f"vy{i}", S, V) for i in range(A)]
+        p_mask = ca.SX.sym("mask", S, A)
+        p_rs = ca.SX.sym("rsoft", A)
+        p_ob = ca.SX.sym("ob", 4 * n_obj, A)
+        params = [ca.vec(p_x0)]
+        for i in range(A):
+            params += [ca.vec(p_vx[i]), ca.vec(p_vy[i])]
+        params += [ca.vec(p_mask), p_rs, ca.vec(p_ob)]
+        self._param_sizes = [int(p.numel()) for p in params]
+        r_v = rb.mpc_radius_m
+        g_dyn: list[ca.SX] = []
+        g_ineq: list[ca.SX] = []  # all written as g <= 0
+        g_norm: list[ca.SX] = []
+        cost = 0
+        xs_all = []
+        for i in range(A):
+            u, x = self._agent_blocks(i, [("ax", S * N), ("ay", S * N), ("b", S * N), ("sw", N)])
+            ax = ca.reshape(self._extra_syms[("ax", i)], S, N)
+            ay = ca.reshape(self._extra_syms[("ay", i)], S, N)
+            b = ca.reshape(self._extra_syms[("b", i)], S, N)
+            sw = self._extra_syms[("sw", i)]
+            gd, cu = self._dynamics_and_input_cost(p_x0[:, i], u, x)
+            g_dyn.append(gd)
+            cost += cu + self._progress_cost(x, p_ob[:, i])
+            cost += cfg.soft_weight_linear * ca.sum1(sw) + cfg.soft_weight_quadratic * ca.sumsqr(sw)
+            xs_all.append(x)
+            m = ca.repmat(p_mask[:, i], 1, N)
+            for v in range(V):
+                # eq. (10): the piece's vertices on the far side, -(a·v - b) <= 0
+                vx = ca.repmat(p_vx[i][:, v], 1, N)
+                vy = ca.repmat(p_vy[i][:, v], 1, N)
+                g_ineq.append(ca.vec(-(ax * vx + ay * vy - b) * m))
+            ap = ax * ca.repmat(x[0, :], S, 1) + ay * ca.repmat(x[1, :], S, 1) - b
+            g_ineq.append(ca.vec(ap + r_v * m))  # eq. (11), hard radius
+            g_ineq.append(ca.vec(ap + p_rs[i] * m - ca.repmat(sw.T, S, 1)))  # soft radius
+            g_norm.append(ca.vec(ax**2 + ay**2))  # eq. (12), ||a||² <= 1
+        for j, (a, b_) in enumerate(self.pairs):
+            sp = ca.SX.sym(f"sp{j}", N)
+            self.layout.add("sp", j, N)
+            self._w_parts.append(sp)
+            cost += cfg.soft_weight_linear * ca.sum1(sp) + cfg.soft_weight_quadratic * ca.sumsqr(sp)
+            d2 = (xs_all[a][0, :] - xs_all[b_][0, :]) ** 2 + (
+                xs_all[a][1, :] - xs_all[b_][1, :]
+            ) ** 2
+            g_ineq.append(ca.vec((2 * r_v) ** 2 - d2))
+            g_ineq.append(ca.vec((p_rs[a] + p_rs[b_]) ** 2 - d2 - sp.T))
+        gdyn = ca.vertcat(*g_dyn)
+        gin = ca.vertcat(*g_ineq)
+        gn = ca.vertcat(*g_norm)
+        self._n_dyn = int(gdyn.numel())
+        g = ca.vertcat(gdyn, gin, gn)
+        self.lbg = np.concatenate(
+            [np.zeros(self._n_dyn), np.full(gin.numel(), -_INF), np.full(gn.numel(), -_INF)]
+        )
+        self.ubg = np.concatenate(
+            [np.zeros(self._n_dyn), np.zeros(gin.numel()), np.ones(gn.numel())]
+        )
+        w = ca.vertcat(*self._w_parts)
+        return {"x": w, "p": ca.vertcat(*params), "f": cost, "g": g}
+
+    # ------------------------------------------------------------------ solve
+    def _params(self, inp: SetInputs) -> np.ndarray:
+        sh, _N = self.shape, self.cfg.horizon_steps
+        A, n_obj = sh.n_agents, sh.n_objectives
+        parts = [inp.x0.T.reshape(-1, order="F")]
+        if sh.formulation == "fast":
+            for i in range(A):
+                # (N,S,·) -> (S,N) column-major flattening
+                parts += [
+                    inp.wall_normal[i, :, :, 0].T.reshape(-1, order="F"),
+                    inp.wall_normal[i, :, :, 1].T.reshape(-1, order="F"),
+                    # inert slots: zero normal and offset -1 (0 >= -1 always holds)
+                    np.where(np.isfinite(inp.wall_offset[i]), inp.wall_offset[i], -1.0).T.reshape(
+                        -1, order="F"
+                    ),
+                ]
+            act = 1.0 if inp.pair_active else 0.0
+            for j in range(len(self.pairs)):
+                parts += [act * inp.pair_normal[j, :, 0], act * inp.pair_normal[j, :, 1]]
+            pc = np.array([inp.r_soft[a] + inp.r_soft[b] for a, b in self.pairs])
+            if not inp.pair_active:
+                pc = -np.ones_like(pc)
+            parts.append(pc if len(pc) else np.zeros(1))
+        else:
+            mask = ~np.isnan(inp.pieces[:, :, 0, 0])  # (A,S)
+            verts = np.nan_to_num(inp.pieces)
+            for i in range(A):
+                parts += [
+                    verts[i, :, :, 0].reshape(-1, order="F"),
+                    verts[i, :, :, 1].reshape(-1, order="F"),
+                ]
+            parts += [mask.T.astype(float).reshape(-1, order="F"), inp.r_soft]
+        parts.append(inp.objectives.reshape(A, 4 * n_obj).T.reshape(-1, order="F"))
+        p = np.concatenate(parts)
+        assert p.size == sum(self._param_sizes)
+        return p
+
+    def _bounds_and_guess(self, inp: SetInputs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        sh, N, rb = self.shape, self.cfg.horizon_steps, self.robot
+        lay = self.layout
+        lbx = np.full(lay.n_w, -_INF)
+        ubx = np.full(lay.n_w, _INF)
+        w0 = np.zeros(lay.n_w)
+        r_v = rb.mpc_radius_m
+        for i in range(sh.n_agents):
+            su = lay.sl("u", i)
+            lbx[su] = np.tile(rb.action_low, N)
+            ubx[su] = np.tile(rb.action_high, N)
+            w0[su] = np.clip(inp.guess_u[i], rb.action_low, rb.action_high).reshape(-1)
+            sx = lay.sl("x", i)
+            lo = np.full((N, 4), -_INF)
+            hi = np.full((N, 4), _INF)
+            lo[:, 3] = rb.v_min_mps
+            hi[:, 3] = inp.v_max[i]
+            lbx[sx], ubx[sx] = lo.reshape(-1), hi.reshape(-1)
+            gx = inp.guess_x[i, 1:].copy()
+            gx[:, 3] = np.clip(gx[:, 3], rb.v_min_mps, inp.v_max[i])
+            w0[sx] = gx.reshape(-1)
+            ssw = lay.sl("sw", i)
+            lbx[ssw] = 0.0
+            if sh.formulation == "fast":
+                ubx[ssw] = max(inp.r_soft[i] - r_v, 0.0)
+                lbx[lay.sl("hw", i)] = 0.0
+            else:
+                sa = lay.sl("ax", i)
+                # Warm start of a, b from the numpy hyperplanes: a = -n, b = -support.
+                if inp.wall_normal is not None:
+                    nrm = inp.wall_normal[i]  # (N,S,2)
+                    w0[sa] = -nrm[:, :, 0].T.reshape(-1, order="F")
+                    w0[lay.sl("ay", i)] = -nrm[:, :, 1].T.reshape(-1, order="F")
+                    off = np.where(np.isfinite(inp.wall_offset[i]), inp.wall_offset[i], 0.0)
+                    sup = off - inp.r_soft[i]
+                    w0[lay.sl("b", i)] = np.where(
+                        np.isfinite(inp.wall_offset[i]), -sup, 0.0
+                    ).T.reshape(-1, order="F")
+        for j, (a, b) in enumerate(self.pairs):
+            lbx[lay.sl("sp", j)] = 0.0
+            if sh.formulation == "fast":
+                ubx[lay.sl("sp", j)] = max(inp.r_soft[a] + inp.r_soft[b] - 2 * r_v, 0.0)
+                lbx[lay.sl("hp", j)] = 0.0
+        return lbx, ubx, w0
+
+    def solve(self, inp: SetInputs, warm: SetSolution | None = None) -> SetSolution:
+        """Solve once; never raises on solver trouble (the status says what happened)."""
+        sh, N = self.shape, self.cfg.horizon_steps
+        A = sh.n_agents
+        t0 = time.perf_counter()
+        p = self._params(inp)
+        lbx, ubx, w0 = self._bounds_and_guess(inp)
+        args = {"x0": w0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": self.lbg, "ubg": self.ubg}
+        if warm is not None and warm.lam_g is not None and warm.lam_g.size == self.lbg.size:
+            args["lam_g0"] = warm.lam_g
+            args["lam_x0"] = warm.lam_x
+        try:
+            res = self.solver(**args)
+            stats = self.solver.stats()
+            w = np.asarray(res["x"]).reshape(-1)
+            ok = bool(stats.get("success", False))
+            solver_status = str(stats.get("return_status", "unknown"))
+            iters = int(stats.get("iter_count", -1))
+            lam_x = np.asarray(res["lam_x"]).reshape(-1)
+            lam_g = np.asarray(res["lam_g"]).reshape(-1)
+            gval = np.asarray(res["g"]).reshape(-1)
+            viol = float(
+                np.max(np.concatenate([self.lbg - gval, gval - self.ubg, [0.0]]), initial=0.0)
+            )
+        except Exception as exc:  # a solver failure is a value, not a crash (DESIGN 5)
+            w, ok, solver_status, iters, lam_x, lam_g = (
+                w0,
+                False,
+                f"exception: {exc}",
+                -1,
+                None,
+                None,
+            )
+            viol = _INF
+        dt = time.perf_counter() - t0
+        xs = np.empty((A, N + 1, 4))
+        us = np.empty((A, N, 2))
+        hard = 0.0
+        lay = self.layout
+        for i in range(A):
+            xs[i, 0] = inp.x0[i]
+            xs[i, 1:] = w[lay.sl("x", i)].reshape(N, 4)
+            us[i] = w[lay.sl("u", i)].reshape(N, 2)
+            if sh.formulation == "fast":
+                hard = max(hard, float(np.max(w[lay.sl("hw", i)], initial=0.0)))
+        if sh.formulation == "fast":
+            for j in range(len(self.pairs)):
+                hard = max(hard, float(np.max(w[lay.sl("hp", j)], initial=0.0)))
+        finite = bool(np.all(np.isfinite(w))) and np.isfinite(viol)
+        # A converged solve is "ok"; a non-converged iterate that satisfies the constraints
+        # (dynamics defect, walls, agents) to 1e-3 is "inexact" and still applied; the rest
+        # goes to the caller's fallback.
+        if not finite:
+            status = "solver_failed"
+        elif hard > self.cfg.hard_violation_tol_m or "nfeasible" in solver_status:
+            status = "infeasible"
+        elif ok and viol <= 1e-3:
+            status = "ok"
+        elif viol <= 1e-3:
+            status = "inexact"
+        else:
+            status = "solver_failed"
+        return SetSolution(
+            x=xs,
+            u=us,
+            status=status,
+            solver_status=solver_status,
+            iterations=iters,
+            solve_time_s=dt,
+            hard_violation_m=hard,
+            constraint_violation=viol,
+            lam_x=lam_x,
+            lam_g=lam_g,
+            w=w,
+        )
+
+    def dynamics_defect(self, sol: SetSolution) -> float:
+        """Max |x_{k+1} - f(x_k, u_k)| of a solution (0 for a converged solve)."""
+        from controllers.mpc.model import rk4_numpy
+
+        err = 0.0
+        for k in range(self.cfg.horizon_steps):
+            nxt = rk4_numpy(sol.x[:, k], sol.u[:, k], self.cfg.step_s, self.cfg.rk4_substeps)
+            err = max(err, float(np.max(np.abs(nxt - sol.x[:, k + 1]))))
+        return err
+
+
+class ProblemCache:
+    """Compiled problems by shape, built once each (DESIGN 8: build once, parameters after).
+
+    The cache is an object owned by a policy (no global state); share one between policies
+    to share compiled solvers.
+
+    Example:
+        >>> from semnav_env.robot import RobotParams
+        >>> cache = ProblemCache(MPCConfig(), RobotParams())
+        >>> p = cache.get(ProblemShape("fast", 1, 8, 4))
+        >>> cache.get(ProblemShape("fast", 1, 8, 4)) is p
+        True
+    """
+
+    def __init__(self, config: MPCConfig, robot: RobotParams) -> None:
+        self.config, self.robot = config, robot
+        self._problems: dict[ProblemShape, CompiledProblem] = {}
+        self.builds = 0
+        self.build_time_s = 0.0
+
+    def get(self, shape: ProblemShape) -> CompiledProblem:
+        prob = self._problems.get(shape)
+        if prob is None:
+            prob = CompiledProblem(shape, self.config, self.robot)
+            self._problems[shape] = prob
+            self.builds += 1
+            self.build_time_s += prob.build_time_s
+        return prob
+
+    def __contains__(self, shape: ProblemShape) -> bool:
+        return shape in self._problems
+
+    def __len__(self) -> int:
+        return len(self._problems)

@@ -1,0 +1,280 @@
+"""Numpy geometry of the MPC's constraints: convex pieces, separating hyperplanes, objectives.
+
+Everything here is plain numpy so it can run every control step outside the solver:
+
+* every relevant boundary (wall, obstacle, virtual boundary) and every inactive interface is cut
+  into *convex pieces* (a convex polygon stays one piece; a non-convex polygon or a polyline
+  becomes its edges) -- the separating-hyperplane constraint of the paper, eq. (10)-(12), needs
+  convex sets;
+* :func:`separating_hyperplanes` computes, for each predicted segment of an agent's previous
+  (shifted) plan and each piece, the hyperplane with the largest separation. The fast formulation
+  fixes these hyperplanes (linear constraints with parameters) instead of optimising ``a, b``;
+* :func:`objective_lines` orients the objective lines so that the signed distance ``d`` is
+  positive while the line is still ahead (see :mod:`controllers.mpc.formulations`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from semnav_env.semantics.model import Boundary, Interface, Objective, WorldModel
+
+_EPS = 1e-9
+
+
+def _is_convex(ring: np.ndarray) -> bool:
+    n = len(ring)
+    if n <= 3:
+        return True
+    d1 = np.roll(ring, -1, axis=0) - ring
+    d2 = np.roll(d1, -1, axis=0)
+    cross = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+    cross = cross[np.abs(cross) > 1e-12]
+    return bool(np.all(cross > 0) or np.all(cross < 0))
+
+
+def element_pieces(element: Boundary | Interface) -> list[np.ndarray]:
+    """Cut a boundary or an (inactive) interface into convex pieces, each an ``(V, 2)`` array.
+
+    Example:
+        >>> from semnav_env.semantics.model import Boundary, BoundaryKind
+        >>> w = Boundary(name="w", kind=BoundaryKind.WALL, closed=True,
+        ...              vertices=((0, 0), (1, 0), (1, 1), (0, 1)))
+        >>> [p.shape for p in element_pieces(w)]
+        [(4, 2)]
+    """
+    if isinstance(element, Interface):
+        return [np.asarray(element.line, dtype=float)]
+    verts = np.asarray(element.vertices, dtype=float)
+    if element.closed:
+        if len(verts) > 1 and np.allclose(verts[0], verts[-1]):
+            verts = verts[:-1]
+        if _is_convex(verts):
+            return [verts]
+        return [np.stack([verts[i], verts[(i + 1) % len(verts)]]) for i in range(len(verts))]
+    return [verts[i : i + 2] for i in range(len(verts) - 1)]
+
+
+def pad_pieces(pieces: Sequence[np.ndarray], n_slots: int, n_vertices: int) -> np.ndarray:
+    """Stack pieces into ``(n_slots, n_vertices, 2)``; repeat the last vertex to pad a piece.
+
+    Unused slots are NaN: callers turn them into inert constraints.
+    """
+    out = np.full((n_slots, n_vertices, 2), np.nan)
+    for s, p in enumerate(pieces):
+        out[s, : len(p)] = p
+        out[s, len(p) :] = p[-1]
+    return out
+
+
+def _closest_on_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Closest point to ``p`` on segment ``[a, b]`` (broadcasting over leading axes)."""
+    ab = b - a
+    den = np.sum(ab * ab, axis=-1, keepdims=True)
+    t = np.clip(np.sum((p - a) * ab, axis=-1, keepdims=True) / np.maximum(den, _EPS), 0.0, 1.0)
+    return a + t * ab
+
+
+def separating_hyperplanes(
+    seg_start: np.ndarray, seg_end: np.ndarray, pieces: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Best separating hyperplane between each path segment and each convex piece.
+
+    Args:
+        seg_start: ``(K, 2)`` start points of the agent's predicted segments.
+        seg_end: ``(K, 2)`` end points.
+        pieces: ``(S, V, 2)`` convex pieces (NaN slots are ignored: normal 0, support -inf).
+
+    Returns:
+        ``(normal (K, S, 2), support (K, S), separation (K, S))``: the unit normal ``n`` points
+        from the piece towards the agent, ``support = max_v n·v`` over the piece's vertices, so
+        the constraint ``n·p >= support + r`` keeps a disc of radius ``r`` at ``p`` clear of the
+        whole piece (paper eq. (10)-(12) with ``a = -n``, ``b = -support``). ``separation`` is
+        ``min(n·start, n·end) - support`` (the Euclidean distance when they do not intersect).
+
+    Candidates are the closest-point direction (optimal when separated), the piece's edge
+    normals and the segment's normal, both signs (the least-penetrating axis when the guess
+    intersects the piece); the candidate with the largest separation wins.
+
+    Example:
+        >>> wall = np.array([[[0.0, -1.0], [1.0, -1.0], [1.0, -0.8], [0.0, -0.8]]])
+        >>> n, s, sep = separating_hyperplanes(np.zeros((1, 2)), np.array([[1.0, 0.0]]), wall)
+        >>> np.round(n[0, 0], 6).tolist(), round(float(sep[0, 0]), 6)
+        ([0.0, 1.0], 0.8)
+    """
+    a = seg_start[:, None, None, :]  # (K,1,1,2)
+    b = seg_end[:, None, None, :]
+    v0 = pieces[None, :, :, :]  # (1,S,V,2)
+    v1 = np.roll(pieces, -1, axis=1)[None]
+    # Closest points between the segment and every edge of the piece (4 point-segment tests).
+    cands_seg = []
+    cands_piece = []
+    for p, (e0, e1) in ((a, (v0, v1)), (b, (v0, v1))):
+        q = _closest_on_segment(p, e0, e1)
+        cands_seg.append(np.broadcast_to(p, q.shape))
+        cands_piece.append(q)
+    for vv in (v0, v1):
+        q = _closest_on_segment(vv, a, b)
+        cands_seg.append(q)
+        cands_piece.append(np.broadcast_to(vv, q.shape))
+    ps = np.stack(cands_seg, axis=3)  # (K,S,V,4,2)
+    pp = np.stack(cands_piece, axis=3)
+    diff = ps - pp
+    dist = np.linalg.norm(diff, axis=-1)
+    K, S = seg_start.shape[0], pieces.shape[0]
+    flat = dist.reshape(K, S, -1)
+    flat = np.where(np.isnan(flat), np.inf, flat)
+    idx = np.argmin(flat, axis=-1)
+    dmin = np.take_along_axis(flat, idx[..., None], axis=-1)[..., 0]
+    dvec = np.take_along_axis(diff.reshape(K, S, -1, 2), idx[..., None, None], axis=2)[:, :, 0]
+    n_closest = dvec / np.maximum(dmin, _EPS)[..., None]
+    n_closest = np.where((dmin > 1e-6)[..., None], n_closest, 0.0)
+
+    # Axis candidates: edge normals of the piece and the segment's normal, both signs.
+    edges = np.roll(pieces, -1, axis=1) - pieces  # (S,V,2)
+    en = np.stack([edges[..., 1], -edges[..., 0]], axis=-1)
+    en = en / np.maximum(np.linalg.norm(en, axis=-1, keepdims=True), _EPS)
+    en = np.broadcast_to(en[None], (K, *en.shape))  # (K,S,V,2)
+    sd = seg_end - seg_start
+    sn = np.stack([sd[:, 1], -sd[:, 0]], axis=-1)
+    sn = sn / np.maximum(np.linalg.norm(sn, axis=-1, keepdims=True), _EPS)
+    sn = np.broadcast_to(sn[:, None, None, :], (K, S, 1, 2))
+    cand = np.concatenate([n_closest[:, :, None, :], en, -en, sn, -sn], axis=2)  # (K,S,C,2)
+    valid = np.linalg.norm(cand, axis=-1) > 0.5
+    proj_piece = np.einsum("ksci,svi->kscv", cand, np.nan_to_num(pieces))
+    support = proj_piece.max(axis=-1)  # (K,S,C)
+    pa = np.einsum("ksci,ki->ksc", cand, seg_start)
+    pb = np.einsum("ksci,ki->ksc", cand, seg_end)
+    score = np.minimum(pa, pb) - support
+    score = np.where(valid, score, -np.inf)
+    best = np.argmax(score, axis=-1)
+    normal = np.take_along_axis(cand, best[..., None, None], axis=2)[:, :, 0]
+    sup = np.take_along_axis(support, best[..., None], axis=2)[..., 0]
+    sep = np.take_along_axis(score, best[..., None], axis=2)[..., 0]
+    unused = np.isnan(pieces[:, 0, 0])[None, :]
+    normal = np.where(unused[..., None], 0.0, normal)
+    sup = np.where(unused, -np.inf, sup)
+    sep = np.where(unused, np.inf, sep)
+    return normal, sup, sep
+
+
+def pair_hyperplanes(
+    rel_start: np.ndarray,
+    rel_end: np.ndarray,
+    tie_break: np.ndarray | None = None,
+    chain_below: float = 0.0,
+) -> np.ndarray:
+    """Unit normals separating a relative path segment ``p_i - p_j`` from the origin.
+
+    Linearises the agent-agent constraint ``||p_i - p_j|| >= 2 r`` (paper, after eq. (12)) as
+    ``n·(p_i - p_j) >= 2 r``, conservative for a unit ``n``.
+
+    Args:
+        rel_start: ``(K, 2)`` relative positions at the segment starts.
+        rel_end: ``(K, 2)`` at the segment ends.
+        tie_break: ``(2,)`` direction used when everything is degenerate.
+        chain_below: where the guessed segment passes closer than this to the origin (the
+            guesses overlap), keep the previous segment's normal so the side does not flip.
+
+    Returns:
+        ``(K, 2)`` unit normals.
+    """
+    q = _closest_on_segment(np.zeros_like(rel_start), rel_start, rel_end)
+    nq = np.linalg.norm(q, axis=-1)
+    n = q / np.maximum(nq, _EPS)[:, None]
+    if tie_break is None:
+        tie_break = np.array([1.0, 0.0])
+    s0 = rel_start[0]
+    first = s0 / np.linalg.norm(s0) if np.linalg.norm(s0) > 1e-6 else tie_break
+    bad = nq < max(chain_below, 1e-6)
+    if bad[0]:
+        n[0] = first
+    for k in range(1, len(n)):
+        if bad[k]:
+            n[k] = n[k - 1]
+    return n
+
+
+def points_in_polygon(points: np.ndarray, ring: np.ndarray) -> np.ndarray:
+    """Even-odd point-in-polygon test: ``points (M, 2)``, ``ring (V, 2)`` -> ``(M,)`` bool."""
+    x, y = points[:, 0:1], points[:, 1:2]
+    x0, y0 = ring[:, 0][None], ring[:, 1][None]
+    x1, y1 = np.roll(ring[:, 0], -1)[None], np.roll(ring[:, 1], -1)[None]
+    crosses = (y0 > y) != (y1 > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xint = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
+    return np.sum(crosses & (x < xint), axis=1) % 2 == 1
+
+
+def objective_line(
+    objective: Objective, from_area: str, world: WorldModel
+) -> tuple[np.ndarray, float]:
+    """Oriented objective line ``(n, c)``: ``d(p) = c - n·p`` is the signed distance of ``p``.
+
+    Sign convention (paper eq. (9) leaves it open): ``n`` is the unit normal pointing from
+    ``from_area`` into the next area of the route, so ``d > 0`` while the line is still ahead
+    and ``d`` decreases as the agent progresses. With ``Q, q > 0`` the cost ``Q d² + q d``
+    then decreases with progress down to its minimum at ``d = -q / (2Q)`` (5 m past the line
+    with Table I's values), i.e. the terminal state is always pulled across the line.
+    """
+    p0, p1 = (np.asarray(p, dtype=float) for p in objective.line)
+    t = p1 - p0
+    n = np.array([t[1], -t[0]]) / max(float(np.linalg.norm(t)), _EPS)
+    interface = world.interfaces[objective.interface]
+    to_area = interface.other_area(from_area)
+    ahead = np.mean(np.asarray(world.areas[to_area].polygon) @ n) - np.mean(
+        np.asarray(world.areas[from_area].polygon) @ n
+    )
+    if ahead < 0:
+        n = -n
+    return n, float(n @ p0)
+
+
+def consistent_hyperplanes(
+    positions: np.ndarray, pieces: np.ndarray, segments: bool = True, r_hard: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Hyperplanes along a guessed path ``positions (N+1, 2)``, one per prediction segment.
+
+    Like :func:`separating_hyperplanes`, but where the guess penetrates a piece the normal of
+    the previous segment is kept (starting from the current position, which is outside), and
+    likewise where the normal flips to the far side from one segment to the next, so a
+    guess that cut through a thin wall or slipped round the end of an interface segment does
+    not flip the side the agent must stay on between two consecutive steps (which would make
+    the linearised problem infeasible).
+
+    Returns:
+        ``(normal (N, S, 2), support (N, S))``.
+    """
+    start = positions[:-1] if segments else positions[1:]
+    normal, support, sep = separating_hyperplanes(start, positions[1:], pieces)
+    # Repair: after a reconfiguration the old plan may cross pieces it did not know about
+    # (the semantic horizon moved on). From the first segment that comes closer than r_hard
+    # to a piece, hold the guess at that segment's start (still clear), so every hyperplane
+    # after it is taken from a point in the free space.
+    close = np.min(sep, axis=1) < r_hard
+    if close.any():
+        k = int(np.argmax(close))
+        if k > 0 or not segments:
+            positions = positions.copy()
+            hold = positions[k] if segments else positions[max(k, 0)]
+            positions[k + 1 :] = hold
+            start = positions[:-1] if segments else positions[1:]
+            normal, support, sep = separating_hyperplanes(start, positions[1:], pieces)
+    bad = sep < 0.0
+    if bad[0].any():
+        n0, s0, _ = separating_hyperplanes(positions[:1], positions[:1], pieces)
+        normal[0] = np.where(bad[0][:, None], n0[0], normal[0])
+        support[0] = np.where(bad[0], s0[0], support[0])
+    verts = np.nan_to_num(pieces)
+    for k in range(1, len(normal)):
+        # Penetrating, or on the far side of the piece (normal flipped): the guess crossed.
+        flip = bad[k] | (np.sum(normal[k] * normal[k - 1], axis=-1) < 0.0)
+        if flip.any():
+            normal[k] = np.where(flip[:, None], normal[k - 1], normal[k])
+            sup = np.einsum("si,svi->sv", normal[k], verts).max(axis=-1)
+            support[k] = np.where(flip, sup, support[k])
+    unused = np.isnan(pieces[:, 0, 0])[None, :]
+    support = np.where(unused, -np.inf, support)
+    return normal, support

@@ -1,0 +1,79 @@
+"""Configuration of the semantic MPC (paper, Table I).
+
+Robot limits and radii are *not* repeated here: they are read from
+:class:`semnav_env.robot.RobotParams`, the single source of robot parameters. This dataclass
+holds what belongs to the controller only: horizon, step, weights, solver settings.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+FORMULATIONS = ("fast", "paper")
+
+
+@dataclass(frozen=True, kw_only=True)
+class MPCConfig:
+    """Semantic MPC parameters, Table I of the paper unless marked otherwise.
+
+    Example:
+        >>> cfg = MPCConfig()
+        >>> (cfg.horizon_steps, cfg.step_s, cfg.r_input)
+        (25, 0.5, (0.05, 0.5))
+        >>> MPCConfig(horizon_steps=10).horizon_steps
+        10
+    """
+
+    horizon_steps: int = 25  # N_t
+    step_s: float = 0.5  # ΔT, prediction time step [s]
+    r_input: tuple[float, float] = (0.05, 0.5)  # R = diag(r_a, r_omega), eq. (8)
+    q_quadratic: float = 1.0  # Q of the terminal progress cost, eq. (9)
+    q_linear: float = 10.0  # q of the terminal progress cost, eq. (9)
+    semantic_horizon: int = 2  # N_h (Algorithm 1)
+    coordination_horizon: int = 1  # N_hA (Algorithm 2)
+    ipopt_max_iter: int = 150  # the paper's IPOPT setting (Implementation)
+
+    # Eq. (7) sums n_i inside the sum over k, the text calls it a final cost: "terminal"
+    # (default, the text) or "all" (eq. (7) literally).
+    progress_cost_stages: str = "terminal"
+
+    # --- not in the paper: our choices, documented -------------------------------------------
+    rk4_substeps: int = 2  # RK4 substeps per ΔT of the prediction model (error < 1e-4 m)
+    soft_weight_linear: float = 100.0  # penalty on the soft-constraint slack [1/m]
+    soft_weight_quadratic: float = 1000.0  # [1/m^2]
+    hard_weight_linear: float = 1.0e4  # fast formulation: exact L1 penalty on hard violation
+    hard_weight_quadratic: float = 1.0e4
+    hard_violation_tol_m: float = 1.0e-3  # above this the solve is reported "infeasible"
+    # Fast formulation: each position is constrained by the hyperplanes of the two prediction
+    # segments it ends/starts, so the whole chord between samples is kept clear (see README of
+    # controllers/mpc: the paper's collisions "between sample points").
+    segment_constraints: bool = True
+    first_solve_rounds: int = 3  # fast: re-linearise the hyperplanes on a cold start
+    repair_rounds: int = 2  # fast: extra re-linearisations when the hard slack was needed
+    fast_solver: str = "sqp"  # "sqp" (CasADi sqpmethod over a sparse QP) or "ipopt"
+    fast_qpsol: str = "piqp"  # QP solver of the SQP loop (measured: piqp best)
+    fast_max_iter: int = 20  # SQP / IPOPT iterations of the fast formulation
+    slot_multiple: int = 8  # boundary slots are padded to a multiple of this
+    objective_multiple: int = 4  # objective slots are padded to a multiple of this
+    fallback_max_age_steps: int = 8  # reuse a previous plan for at most this many control steps
+
+    def __post_init__(self) -> None:
+        checks = {
+            "horizon_steps >= 2": self.horizon_steps >= 2,
+            "step_s > 0": self.step_s > 0.0,
+            "r_input > 0": len(self.r_input) == 2 and min(self.r_input) > 0.0,
+            "q_quadratic >= 0": self.q_quadratic >= 0.0,
+            "semantic_horizon >= 0": self.semantic_horizon >= 0,
+            "coordination_horizon >= 0": self.coordination_horizon >= 0,
+            "ipopt_max_iter >= 1": self.ipopt_max_iter >= 1,
+            "rk4_substeps >= 1": self.rk4_substeps >= 1,
+            "first_solve_rounds >= 1": self.first_solve_rounds >= 1,
+            "progress_cost_stages in (terminal, all)": self.progress_cost_stages
+            in ("terminal", "all"),
+            "fast_solver in (sqp, ipopt)": self.fast_solver in ("sqp", "ipopt"),
+            "slot_multiple >= 1": self.slot_multiple >= 1,
+            "objective_multiple >= 1": self.objective_multiple >= 1,
+        }
+        failed = [name for name, ok in checks.items() if not ok]
+        if failed:
+            raise ValueError(f"MPCConfig: violated {', '.join(failed)} in {self!r}")

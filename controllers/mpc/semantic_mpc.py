@@ -1,0 +1,471 @@
+"""The semantic MPC policy: configured from the graph, one MPC problem per coordinating set.
+
+Reconfiguration (paper, Navigation Strategy) happens at the first step, whenever an agent enters
+its next area (mode change), whenever the graph version changes and whenever the active agents
+or (for per-step strategies) the partition change: Algorithm 1 per agent
+(``view.relevant_elements(agent, horizon=N_h)``), the coordination strategy for the sets, and
+the set-up of one problem per set, whose compiled solver comes from a cache keyed by shape.
+
+Every control step (4 Hz) each set's problem is solved from the current states, warm-started
+from the previous plan shifted by one control period (0.25 s = half a prediction step), and the
+first input is applied for 0.25 s.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from controllers.coordination import Partition, Strategy, make_strategy
+from controllers.mpc.formulations import (
+    ProblemCache,
+    ProblemShape,
+    SetInputs,
+    SetSolution,
+)
+from controllers.mpc.geometry import (
+    consistent_hyperplanes,
+    element_pieces,
+    objective_line,
+    pad_pieces,
+    pair_hyperplanes,
+    points_in_polygon,
+)
+from controllers.mpc.model import rk4_numpy
+from controllers.mpc.params import FORMULATIONS, MPCConfig
+from semnav_env.robot import RobotParams
+from semnav_env.semantics.model import RelevantElements, WorldModel
+
+
+@dataclass
+class AgentSetup:
+    """What Algorithm 1 gives one agent, turned into arrays for the MPC."""
+
+    agent: str
+    mode: int
+    relevant: RelevantElements
+    pieces: list[np.ndarray]  # convex pieces of W_i = B_i ∪ V_i
+    piece_sources: list[str]  # element name of each piece
+    obj_normal: np.ndarray  # (n_obj, 2)
+    obj_offset: np.ndarray  # (n_obj,)
+    obj_area: list[np.ndarray]  # polygon of the area each objective leaves (weights rule)
+    horizon_polys: list[np.ndarray]
+    horizon_speed: list[float]
+    r_soft: float
+
+
+@dataclass
+class Plan:
+    x: np.ndarray  # (N+1, 4)
+    u: np.ndarray  # (N, 2)
+    step: int  # control step of the solve
+    status: str
+
+
+def _set_key(agents: Sequence[str]) -> str:
+    return "+".join(sorted(agents))
+
+
+def _pad(n: int, multiple: int) -> int:
+    return max(multiple, math.ceil(n / multiple) * multiple)
+
+
+class SemanticMPC:
+    """Semantic MPC (de Vos et al.) as a :class:`controllers.policy.Policy`.
+
+    Args:
+        coordination: strategy name (``never``, ``always``, ``dynamic``, ``distance``,
+            ``learned``) or a strategy object.
+        formulation: ``"fast"`` (fixed hyperplanes from the shifted plan, default) or
+            ``"paper"`` (hyperplane variables, IPOPT max_iter 150).
+        config: MPC parameters (Table I).
+        cache: a :class:`ProblemCache` to share compiled solvers between policies.
+
+    Example:
+        >>> from controllers.mpc.sandbox import corridor_case
+        >>> view = corridor_case()
+        >>> mpc = SemanticMPC(coordination="never")
+        >>> mpc.reset(view)
+        >>> actions, tel = mpc.predict({}, view)
+        >>> sorted(actions), tel["status"]
+        (['robot_0'], {'robot_0': 'ok'})
+    """
+
+    def __init__(
+        self,
+        coordination: str | Strategy = "dynamic",
+        formulation: str = "fast",
+        config: MPCConfig | None = None,
+        *,
+        cache: ProblemCache | None = None,
+    ) -> None:
+        if formulation not in FORMULATIONS:
+            raise ValueError(f"unknown formulation {formulation!r}; use one of {FORMULATIONS}")
+        self.config = config or MPCConfig()
+        self.formulation = formulation
+        kw = {"horizon": self.config.coordination_horizon} if coordination == "dynamic" else {}
+        self.strategy: Strategy = make_strategy(coordination, **kw)
+        self._cache = cache
+        self._robot: RobotParams | None = None
+        self.reset_state()
+
+    # ------------------------------------------------------------------ protocol
+    def reset_state(self) -> None:
+        self._setups: dict[str, AgentSetup] = {}
+        self._setup_cache: dict[tuple[str, int, int], AgentSetup] = {}
+        self._sets: Partition = ()
+        self._key: Any = None
+        self._plans: dict[str, Plan] = {}
+        self._warm: dict[tuple[str, ProblemShape], SetSolution] = {}
+        self._step = 0
+
+    def reset(self, view: Any) -> None:
+        """Forget plans and configuration; read the robot parameters of the env."""
+        self.reset_state()
+        robot = getattr(view, "robot", None) or RobotParams()
+        if self._cache is None or self._cache.robot != robot or self._cache.config != self.config:
+            self._cache = ProblemCache(self.config, robot)
+        self._robot = robot
+        timing = getattr(view, "timing", None)
+        self.control_period_s = timing.control_period_s if timing is not None else 0.25
+
+    @property
+    def cache(self) -> ProblemCache:
+        assert self._cache is not None, "call reset(view) first"
+        return self._cache
+
+    def predict(
+        self, observations: Mapping[str, np.ndarray], view: Any
+    ) -> tuple[dict[str, np.ndarray], dict]:
+        """One control step: (re)configure if needed, solve each set, return first inputs."""
+        if self._robot is None:
+            self.reset(view)
+        agents = tuple(sorted(view.agents))
+        config_time = self._maybe_reconfigure(view, agents)
+        states = view.states()
+        actions: dict[str, np.ndarray] = {}
+        tel: dict[str, Any] = {
+            "sets": self._sets,
+            "solve_time_s": {},
+            "iterations": {},
+            "status": {},
+            "config_time_s": config_time,
+            "predicted": {},
+            "fallback": {},
+            "formulation": self.formulation,
+            "compile_time_s": self._last_compile if config_time is not None else None,
+        }
+        for members in self._sets:
+            names = sorted(members)
+            key = _set_key(names)
+            t0 = time.perf_counter()
+            sol, status, iters = self._solve_set(names, states, view)
+            dt = time.perf_counter() - t0
+            tel["solve_time_s"][key] = dt
+            tel["iterations"][key] = iters
+            tel["status"][key] = status
+            for k, a in enumerate(names):
+                act, pred, fell = self._action(a, k, sol, status, states[a])
+                actions[a] = act
+                tel["predicted"][a] = pred
+                tel["fallback"][a] = fell
+        times = list(tel["solve_time_s"].values())
+        tel["solve_time_max_s"] = max(times, default=0.0)
+        tel["solve_time_sum_s"] = float(sum(times))
+        self._step += 1
+        return actions, tel
+
+    # ------------------------------------------------------------------ configuration
+    def _maybe_reconfigure(self, view: Any, agents: tuple[str, ...]) -> float | None:
+        key = (int(view.graph_version), tuple((a, int(view.mode(a))) for a in agents))
+        per_step = getattr(self.strategy, "per_step", False)
+        if key == self._key and not per_step:
+            return None
+        t0 = time.perf_counter()
+        builds0, btime0 = self.cache.builds, self.cache.build_time_s
+        changed = key != self._key
+        if changed:
+            world: WorldModel = view.world
+            self._setups = {a: self._agent_setup(a, view, world) for a in agents}
+        sets = self.strategy(view)
+        if not changed and sets == self._sets:
+            return None
+        self._sets = sets
+        # Set-up of one problem per set: shapes and compiled solvers (cached by shape).
+        for members in sets:
+            self.cache.get(self._shape(sorted(members)))
+        for a in list(self._plans):
+            if a not in agents:
+                del self._plans[a]
+        self._key = key
+        self._last_compile = self.cache.build_time_s - btime0
+        self._last_builds = self.cache.builds - builds0
+        return time.perf_counter() - t0
+
+    def _agent_setup(self, agent: str, view: Any, world: WorldModel) -> AgentSetup:
+        mode = int(view.mode(agent))
+        ck = (agent, mode, int(view.graph_version))
+        hit = self._setup_cache.get(ck)
+        if hit is not None:
+            return hit
+        rel: RelevantElements = view.relevant_elements(agent, horizon=self.config.semantic_horizon)
+        pieces: list[np.ndarray] = []
+        sources: list[str] = []
+        for el in rel.constraints:  # W_i = B_i ∪ V_i (Algorithm 1)
+            for p in element_pieces(el):
+                pieces.append(p)
+                sources.append(el.name)
+        # Objectives in route order; objective t leaves horizon area t (Algorithm 1: O_{i,j}).
+        active = [i.name for i in rel.active_interfaces]
+        normals, offsets, areas = [], [], []
+        for obj in rel.objectives:
+            t = active.index(obj.interface) if obj.interface in active else 0
+            from_area = rel.horizon_areas[min(t, len(rel.horizon_areas) - 1)]
+            n, c = objective_line(obj, from_area, world)
+            normals.append(n)
+            offsets.append(c)
+            areas.append(np.asarray(world.areas[from_area].polygon, dtype=float))
+        robot = self._robot or RobotParams()
+        cur = world.areas[rel.horizon_areas[0]]
+        r_soft = cur.clearance_m if cur.clearance_m is not None else robot.soft_radius_m
+        setup = AgentSetup(
+            agent=agent,
+            mode=mode,
+            relevant=rel,
+            pieces=pieces,
+            piece_sources=sources,
+            obj_normal=np.array(normals, dtype=float).reshape(-1, 2),
+            obj_offset=np.array(offsets, dtype=float),
+            obj_area=areas,
+            horizon_polys=[np.asarray(world.areas[a].polygon, float) for a in rel.horizon_areas],
+            horizon_speed=[
+                world.areas[a].speed_limit_mps
+                if world.areas[a].speed_limit_mps is not None
+                else robot.v_max_mps
+                for a in rel.horizon_areas
+            ],
+            r_soft=max(float(r_soft), robot.mpc_radius_m),
+        )
+        self._setup_cache[ck] = setup
+        return setup
+
+    def _shape(self, names: Sequence[str]) -> ProblemShape:
+        cfg = self.config
+        n_pieces = max((len(self._setups[a].pieces) for a in names), default=0)
+        n_obj = max((len(self._setups[a].obj_offset) for a in names), default=0)
+        n_vert = 0
+        if self.formulation == "paper":
+            nv = max((len(p) for a in names for p in self._setups[a].pieces), default=2)
+            n_vert = _pad(nv, 4)
+        return ProblemShape(
+            self.formulation,
+            len(names),
+            _pad(n_pieces, cfg.slot_multiple),
+            _pad(n_obj, cfg.objective_multiple),
+            n_vert,
+        )
+
+    # ------------------------------------------------------------------ solving
+    def _guess(self, agent: str, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+        """Warm start: the previous plan shifted by the elapsed time (half a step at 4 Hz).
+
+        States and inputs are interpolated at ``t_k = k + shift`` (in prediction steps); the
+        last half step is extrapolated with the last input. The shifted *plan* (not a rollout
+        of its inputs, which drifts over 12.5 s) is what the hyperplanes are computed from: it
+        satisfied the previous constraints, so it lies in the free space. A cold start rolls
+        out zero inputs from the current state.
+        """
+        cfg, robot = self.config, self._robot
+        N = cfg.horizon_steps
+        plan = self._plans.get(agent)
+        xs = np.empty((N + 1, 4))
+        xs[0] = x0
+        if plan is None:
+            u = np.zeros((N, 2))
+            for k in range(N):
+                xs[k + 1] = rk4_numpy(xs[k : k + 1], u[k : k + 1], cfg.step_s, cfg.rk4_substeps)[0]
+            return xs, u, True
+        shift = (self._step - plan.step) * self.control_period_s / cfg.step_s
+        ext_x = np.vstack(
+            [plan.x, rk4_numpy(plan.x[-1:], plan.u[-1:], cfg.step_s, cfg.rk4_substeps)]
+        )
+        ext_u = np.vstack([plan.u, plan.u[-1:]])
+        t = np.arange(N + 1) + shift
+        i0 = np.clip(np.floor(t).astype(int), 0, N)
+        frac = np.clip(t - i0, 0.0, 1.0)[:, None]
+        xs = (1 - frac) * ext_x[i0] + frac * ext_x[np.minimum(i0 + 1, N + 1)]
+        xs[:, 3] = np.clip(xs[:, 3], robot.v_min_mps, robot.v_max_mps)
+        u = ((1 - frac) * ext_u[np.minimum(i0, N)] + frac * ext_u[np.minimum(i0 + 1, N)])[:N]
+        # Blend the measured state in at k = 0 and fade the correction out over the horizon.
+        delta = x0 - xs[0]
+        delta[2] = (delta[2] + np.pi) % (2 * np.pi) - np.pi
+        fade = np.exp(-np.arange(N + 1) / 4.0)[:, None]
+        xs = xs + fade * delta
+        return xs, u, False
+
+    def _inputs(
+        self,
+        names: Sequence[str],
+        shape: ProblemShape,
+        states: Mapping[str, np.ndarray],
+        guesses: list[tuple[np.ndarray, np.ndarray]],
+        weight_paths: list[np.ndarray],
+    ) -> SetInputs:
+        cfg, robot = self.config, self._robot
+        N, A, S, n_obj = cfg.horizon_steps, shape.n_agents, shape.n_slots, shape.n_objectives
+        V = max(
+            shape.n_vertices,
+            max((len(p) for a in names for p in self._setups[a].pieces), default=2),
+        )
+        x0 = np.array([states[a] for a in names], dtype=float)
+        gx = np.stack([g[0] for g in guesses])
+        gu = np.stack([g[1] for g in guesses])
+        pieces = np.stack([pad_pieces(self._setups[a].pieces, S, V) for a in names])
+        r_soft = np.array([self._setups[a].r_soft for a in names])
+        wn = np.zeros((A, N, S, 2))
+        wo = np.full((A, N, S), -np.inf)
+        for i in range(A):
+            # Fast: one hyperplane per prediction segment (both ends constrained); paper: the
+            # warm start of a, b at the sampled positions 1..N.
+            seg = cfg.segment_constraints and shape.formulation == "fast"
+            n, sup = consistent_hyperplanes(
+                gx[i, :, :2], pieces[i], segments=seg, r_hard=robot.mpc_radius_m
+            )
+            wn[i], wo[i] = n, sup + r_soft[i]
+        pairs = [(i, j) for i in range(A) for j in range(i + 1, A)]
+        pn = np.zeros((len(pairs), N, 2))
+        for p, (i, j) in enumerate(pairs):
+            rel = gx[i, :, :2] - gx[j, :, :2]
+            start = rel[:-1] if cfg.segment_constraints else rel[1:]
+            pn[p] = pair_hyperplanes(start, rel[1:], chain_below=1e-3)
+        # Terminal cost weights (paper, after eq. (9)): the objectives of areas the previous
+        # prediction reached are weighted equally (1), the others 0; the current area's
+        # objective always counts.
+        ob = np.zeros((A, n_obj, 4))
+        vmax = np.empty((A, N))
+        for i, a in enumerate(names):
+            su = self._setups[a]
+            for t in range(len(su.obj_offset)):
+                reached = t == 0 or bool(np.any(points_in_polygon(weight_paths[i], su.obj_area[t])))
+                ob[i, t] = (*su.obj_normal[t], su.obj_offset[t], 1.0 if reached else 0.0)
+            # Speed limit of the area each guessed position lies in (semantic label).
+            lim = np.full(N, su.horizon_speed[0] if su.horizon_speed else robot.v_max_mps)
+            for poly, spd in zip(su.horizon_polys[::-1], su.horizon_speed[::-1], strict=True):
+                inside = points_in_polygon(gx[i, 1:, :2], poly)
+                lim[inside] = spd
+            reach = x0[i, 3] + robot.a_min_mps2 * cfg.step_s * np.arange(1, N + 1)
+            vmax[i] = np.minimum(np.maximum(lim, reach), robot.v_max_mps)
+            vmax[i] = np.maximum(vmax[i], robot.v_min_mps)
+        return SetInputs(
+            x0=x0,
+            guess_x=gx,
+            guess_u=gu,
+            pieces=pieces,
+            objectives=ob,
+            v_max=vmax,
+            r_soft=r_soft,
+            wall_normal=wn,
+            wall_offset=wo,
+            pair_normal=pn,
+        )
+
+    def _solve_set(
+        self, names: list[str], states: Mapping[str, np.ndarray], view: Any
+    ) -> tuple[SetSolution | None, str, int]:
+        shape = self._shape(names)
+        prob = self.cache.get(shape)
+        guesses, cold = [], False
+        paths = []
+        for a in names:
+            gx, gu, c = self._guess(a, np.asarray(states[a], dtype=float))
+            guesses.append((gx, gu))
+            cold |= c
+            plan = self._plans.get(a)
+            paths.append(plan.x[:, :2] if plan is not None else gx[:, :2])
+        wkey = (_set_key(names), shape)
+        warm = self._warm.get(wkey)
+        cfg = self.config
+        fast = self.formulation == "fast"
+        rounds = cfg.first_solve_rounds if cold and fast else 1
+        # Fast formulation = one step of sequential convex programming per control step. If the
+        # hyperplanes taken from the shifted plan leave no feasible plan (the hard slack is
+        # used, e.g. an agent has to wait behind a corner its old plan had already turned),
+        # re-linearise around the relaxed solution and solve again, up to repair_rounds times.
+        max_rounds = rounds + (cfg.repair_rounds if fast else 0)
+        sol, iters, r = None, 0, 0
+        while r < max_rounds:
+            inp = self._inputs(names, shape, states, guesses, paths)
+            # Cold start of a joint problem: first plan every agent as if alone, so the pair
+            # linearisation then starts from paths that already show who reaches a conflict
+            # first (a stationary guess gives "everybody waits" hyperplanes: a deadlock).
+            inp.pair_active = not (cold and r == 0 and len(names) > 1 and rounds > 1)
+            try:
+                sol = prob.solve(inp, warm)
+            except Exception as exc:  # never crash the episode (DESIGN 5)
+                return None, f"solver_failed: {exc}", iters
+            iters += max(sol.iterations, 0)
+            r += 1
+            if sol.status == "solver_failed":
+                break
+            guesses = [(sol.x[i], sol.u[i]) for i in range(len(names))]
+            if sol.status in ("ok", "inexact"):
+                paths = [sol.x[i, :, :2] for i in range(len(names))]
+                warm = sol
+                if r >= rounds:
+                    break
+        if sol is not None and sol.status in ("ok", "inexact"):
+            self._warm[wkey] = sol
+        else:
+            self._warm.pop(wkey, None)
+        return sol, (sol.status if sol is not None else "solver_failed"), iters
+
+    def _action(
+        self, agent: str, k: int, sol: SetSolution | None, status: str, state: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, bool]:
+        robot = self._robot
+        # A relaxed ("infeasible") solution whose hard-radius violation stays inside the margin
+        # r_v - footprint is still collision-free and moves the agent out of the violation
+        # (typically a start inside the margin): apply it; anything worse falls back.
+        margin = robot.mpc_radius_m - robot.footprint_radius_m
+        usable = status in ("ok", "inexact") or (
+            sol is not None
+            and status == "infeasible"
+            and sol.hard_violation_m < margin
+            and sol.constraint_violation <= 1e-3
+        )
+        if sol is not None and usable:
+            plan = Plan(x=sol.x[k].copy(), u=sol.u[k].copy(), step=self._step, status=status)
+            self._plans[agent] = plan
+            u = plan.u[0]
+            fell = False
+        else:
+            u, plan = self._fallback(agent, state)
+            fell = True
+        act = np.clip(u, robot.action_low, robot.action_high).astype(np.float32)
+        pred = plan.x[:, :2].copy() if plan is not None else np.repeat(state[None, :2], 2, 0)
+        return act, pred, fell
+
+    def _fallback(self, agent: str, state: np.ndarray) -> tuple[np.ndarray, Plan | None]:
+        """Safe action when a solve fails: the shifted previous plan if recent, else brake."""
+        robot, cfg = self._robot, self.config
+        plan = self._plans.get(agent)
+        if plan is not None and self._step - plan.step <= cfg.fallback_max_age_steps:
+            shift = (self._step - plan.step) * self.control_period_s / cfg.step_s
+            idx = min(int(shift), cfg.horizon_steps - 1)
+            return plan.u[idx].copy(), plan
+        brake = robot.a_min_mps2 if state[3] > 1e-3 else 0.0
+        return np.array([brake, 0.0]), plan
+
+    # ------------------------------------------------------------------ introspection
+    @property
+    def sets(self) -> Partition:
+        return self._sets
+
+    def setup(self, agent: str) -> AgentSetup:
+        """The arrays the MPC built for ``agent`` at its last configuration (for tests)."""
+        return self._setups[agent]

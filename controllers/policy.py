@@ -1,0 +1,74 @@
+"""The one policy protocol for everything that acts: MPC, RL (stable-baselines3), heuristics.
+
+Example:
+    >>> import numpy as np
+    >>> class Brake:
+    ...     def reset(self, view): pass
+    ...     def predict(self, observations, view):
+    ...         return {a: np.zeros(2, np.float32) for a in observations}, {}
+    >>> isinstance(Brake(), Policy)
+    True
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """What the env's evaluation loop calls (``semnav_env/env_contract.md``)."""
+
+    def reset(self, view: Any) -> None:
+        """Called after ``env.reset``, with the env's read-only world view."""
+
+    def predict(
+        self, observations: Mapping[str, np.ndarray], view: Any
+    ) -> tuple[dict[str, np.ndarray], dict]:
+        """Actions ``{agent: [a, ω] float32}`` for the active agents, and a telemetry dict."""
+
+
+class SB3Policy:
+    """Adapter: a stable-baselines3 model (one shared network for all agents) as a Policy.
+
+    Calls ``model.predict(obs, deterministic=True)`` once on the stacked observations of the
+    active agents and clips the actions to the robot's bounds.
+
+    Example:
+        >>> class Const:  # anything with SB3's predict signature
+        ...     def predict(self, obs, deterministic=True):
+        ...         return np.ones((len(obs), 2)), None
+        >>> pol = SB3Policy(Const())
+        >>> actions, _ = pol.predict({"a": np.zeros(3)}, view=None)
+        >>> actions["a"].tolist()
+        [0.5, 0.5]
+    """
+
+    def __init__(self, model: Any, *, deterministic: bool = True) -> None:
+        self.model = model
+        self.deterministic = deterministic
+        self._low = np.array([-0.5, -0.5], dtype=np.float32)
+        self._high = np.array([0.5, 0.5], dtype=np.float32)
+
+    def reset(self, view: Any) -> None:
+        robot = getattr(view, "robot", None)
+        if robot is not None:
+            self._low = np.asarray(robot.action_low, dtype=np.float32)
+            self._high = np.asarray(robot.action_high, dtype=np.float32)
+
+    def predict(
+        self, observations: Mapping[str, np.ndarray], view: Any
+    ) -> tuple[dict[str, np.ndarray], dict]:
+        agents = [a for a in observations if view is None or a in getattr(view, "agents", (a,))]
+        if not agents:
+            return {}, {}
+        batch = np.stack([np.asarray(observations[a]) for a in agents])
+        act, _ = self.model.predict(batch, deterministic=self.deterministic)
+        act = np.asarray(act, dtype=np.float32).reshape(len(agents), -1)
+        return {
+            a: np.clip(act[k], self._low, self._high).astype(np.float32)
+            for k, a in enumerate(agents)
+        }, {}

@@ -1,0 +1,276 @@
+"""Semantic MPC: prediction model, geometry, configuration, closed loop, fallback."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+
+from controllers.mpc.formulations import CompiledProblem, ProblemShape
+from controllers.mpc.geometry import (
+    consistent_hyperplanes,
+    element_pieces,
+    objective_line,
+    separating_hyperplanes,
+)
+from controllers.mpc.model import rk4_numpy, unicycle_exact
+from controllers.mpc.params import MPCConfig
+from controllers.mpc.sandbox import (
+    corner_case,
+    corridor_case,
+    grid_world,
+    intersection_case,
+    run_closed_loop,
+)
+from controllers.mpc.semantic_mpc import SemanticMPC
+from controllers.policy import Policy
+from semnav_env.robot import RobotParams
+
+
+# --------------------------------------------------------------------------- prediction model
+@pytest.mark.parametrize("seed", range(5))
+def test_prediction_model_matches_exact_unicycle(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    cfg = MPCConfig()
+    x = np.array(
+        [rng.uniform(-5, 5), rng.uniform(-5, 5), rng.uniform(-3, 3), rng.uniform(0.2, 0.8)]
+    )
+    for _ in range(10):
+        u = rng.uniform([-0.5, -0.5], [0.5, 0.5])
+        # keep v inside [0, 1] over the step (the model has no clipping; bounds do that)
+        if not 0.0 <= x[3] + u[0] * cfg.step_s <= 1.0:
+            u[0] = 0.0
+        exact = unicycle_exact(x, u, cfg.step_s)
+        pred = rk4_numpy(x[None], u[None], cfg.step_s, cfg.rk4_substeps)[0]
+        assert np.max(np.abs(exact - pred)) < 1e-4
+        x = exact
+
+
+def test_exact_unicycle_is_consistent_over_half_steps() -> None:
+    x = np.array([0.0, 0.0, 0.3, 0.4])
+    u = np.array([0.5, -0.4])
+    one = unicycle_exact(x, u, 0.5)
+    two = unicycle_exact(unicycle_exact(x, u, 0.25), u, 0.25)
+    np.testing.assert_allclose(one, two, atol=1e-12)
+    # speed saturates at v_max
+    assert unicycle_exact(np.array([0, 0, 0, 0.95]), np.array([0.5, 0.0]), 0.5)[3] == 1.0
+
+
+def test_prediction_model_matches_env_physics_step() -> None:
+    semnav_env = pytest.importorskip("semnav_env")
+    if not hasattr(semnav_env, "parallel_env"):
+        pytest.skip("env not available")
+    env = semnav_env.parallel_env("scenario1")
+    env.reset(seed=3)
+    view = env.world_view
+    a = view.agents[0]
+    x = view.state(a)
+    x[3] = 0.0
+    u = np.array([0.4, 0.3], dtype=np.float32)
+    for _ in range(4):
+        x_prev = view.state(a)
+        env.step({b: (u if b == a else np.zeros(2, np.float32)) for b in view.agents})
+        pred = unicycle_exact(x_prev, u, view.timing.control_period_s)
+        got = view.state(a)
+        assert np.linalg.norm(got[:2] - pred[:2]) < 2e-3
+        assert abs(got[3] - pred[3]) < 1e-3
+
+
+# --------------------------------------------------------------------------- geometry
+def test_separating_hyperplane_puts_path_and_vertices_on_opposite_sides() -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        c = rng.uniform(-1, 1, 2)
+        piece = c + rng.uniform(0.1, 0.5) * np.array([[-1, -1], [1, -1], [1, 1], [-1, 1.0]])
+        start = c + rng.uniform(1.0, 3.0) * np.array([np.cos(t := rng.uniform(0, 6.3)), np.sin(t)])
+        end = start + rng.uniform(-0.5, 0.5, 2)
+        if shapely.LineString([start, end]).distance(shapely.Polygon(piece)) < 0.05:
+            continue
+        n, sup, sep = separating_hyperplanes(start[None], end[None], piece[None])
+        n, sup = n[0, 0], sup[0, 0]
+        assert np.isclose(np.linalg.norm(n), 1.0)
+        assert np.all(piece @ n <= sup + 1e-9)  # vertices on one side
+        assert min(start @ n, end @ n) - sup >= 0.05 - 1e-9  # the path on the other
+        dist = shapely.LineString([start, end]).distance(shapely.Polygon(piece))
+        assert sep[0, 0] == pytest.approx(dist, abs=1e-6)  # the best hyperplane
+
+
+def test_consistent_hyperplanes_do_not_flip_when_guess_crosses() -> None:
+    wall = np.array([[[5.0, -5.0], [5.2, -5.0], [5.2, 5.0], [5.0, 5.0]]])
+    path = np.stack([np.linspace(0, 10, 11), np.zeros(11)], axis=1)  # straight through
+    n, _sup = consistent_hyperplanes(path, wall, r_hard=0.4)
+    assert np.all(n[:, 0, 0] < -0.99)  # always "stay on the left of the wall"
+
+
+def test_objective_sign_convention_progress_lowers_cost() -> None:
+    world = grid_world()
+    itf = world.interface_between("H_0_0", "X_1_0")
+    obj = world.objectives[itf.objectives[0]]
+    n, c = objective_line(obj, "H_0_0", world)
+    d = [c - n @ np.array([x, 1.0]) for x in (3.0, 6.0, 8.9)]
+    assert d[0] > d[1] > d[2] > 0  # positive ahead, decreasing with progress
+    cost = [1.0 * di**2 + 10.0 * di for di in d]
+    assert cost[0] > cost[1] > cost[2]
+
+
+def test_nonconvex_boundary_is_cut_into_edges() -> None:
+    from semnav_env.semantics.model import Boundary, BoundaryKind
+
+    ell = Boundary(
+        name="L",
+        kind=BoundaryKind.OBSTACLE,
+        closed=True,
+        vertices=((0, 0), (2, 0), (2, 1), (1, 1), (1, 2), (0, 2)),
+    )
+    assert len(element_pieces(ell)) == 6
+    line = Boundary(
+        name="v", kind=BoundaryKind.VIRTUAL, closed=False, vertices=((0, 0), (1, 0), (1, 1))
+    )
+    assert [p.shape for p in element_pieces(line)] == [(2, 2), (2, 2)]
+
+
+# --------------------------------------------------------------------------- configuration
+def test_constrained_elements_are_algorithm1s() -> None:
+    view = corner_case()
+    mpc = SemanticMPC(coordination="never")
+    mpc.reset(view)
+    mpc.predict({}, view)
+    rel = view.relevant_elements("robot_0", horizon=2)
+    su = mpc.setup("robot_0")
+    expected = {b.name for b in rel.boundaries} | {i.name for i in rel.inactive_interfaces}
+    assert set(su.piece_sources) == expected
+    # the active interfaces are objectives, not constraints
+    assert not {i.name for i in rel.active_interfaces} & set(su.piece_sources)
+    assert len(su.obj_offset) == len(rel.objectives)
+
+
+def test_problem_shapes_are_cached_and_reconfiguration_reuses_them() -> None:
+    view = corridor_case()
+    mpc = SemanticMPC(coordination="never")
+    res = run_closed_loop(mpc, view, max_steps=80)
+    confs = [t["config_time_s"] for t in res["telemetry"] if t["config_time_s"] is not None]
+    assert len(confs) >= 3  # start + every mode change
+    assert len(mpc.cache) <= 2
+    assert mpc.cache.builds == len(mpc.cache)
+
+
+def test_policy_protocol_and_telemetry() -> None:
+    view = intersection_case()
+    mpc = SemanticMPC(coordination="dynamic")
+    assert isinstance(mpc, Policy)
+    mpc.reset(view)
+    actions, tel = mpc.predict({}, view)
+    assert set(actions) == set(view.agents)
+    for a in actions.values():
+        assert a.dtype == np.float32 and a.shape == (2,)
+        assert np.all(a >= -0.5) and np.all(a <= 0.5)
+    assert set().union(*tel["sets"]) == set(view.agents)
+    assert tel["config_time_s"] is not None
+    for a in view.agents:
+        assert tel["predicted"][a].shape == (MPCConfig().horizon_steps + 1, 2)
+    _, tel2 = mpc.predict({}, view)
+    assert tel2["config_time_s"] is None
+
+
+# --------------------------------------------------------------------------- fallback
+def test_forced_infeasible_start_takes_fallback_without_crash() -> None:
+    view = corridor_case()
+    # start 0.05 m from the south wall of X_0_0, heading into it at full speed
+    view._states["robot_0"] = np.array([1.0, 0.05, -np.pi / 2, 1.0])
+    mpc = SemanticMPC(coordination="never")
+    mpc.reset(view)
+    actions, tel = mpc.predict({}, view)
+    assert tel["status"]["robot_0"] in ("infeasible", "solver_failed")
+    assert tel["fallback"]["robot_0"]
+    assert actions["robot_0"][0] == pytest.approx(-0.5)  # braking
+    for _ in range(3):
+        view.step(actions)
+        actions, tel = mpc.predict({}, view)
+
+
+def test_solver_exception_is_a_status() -> None:
+    view = corridor_case()
+    mpc = SemanticMPC(coordination="never")
+    mpc.reset(view)
+    mpc.predict({}, view)
+
+    def boom(*args, **kwargs):
+        raise RuntimeError("boom")
+
+    for prob in mpc.cache._problems.values():
+        prob.solve = boom
+    actions, tel = mpc.predict({}, view)
+    assert tel["status"]["robot_0"].startswith("solver_failed")
+    assert tel["fallback"]["robot_0"]
+    assert np.all(np.isfinite(actions["robot_0"]))
+
+
+# --------------------------------------------------------------------------- closed loop
+def _assert_clean(res: dict) -> None:
+    assert not res["collisions"], res["collisions"][:3]
+    assert res["min_wall_clearance_m"] > 0.0
+
+
+def test_corridor_reaches_goal() -> None:
+    res = run_closed_loop(SemanticMPC(coordination="never"), corridor_case(), max_steps=120)
+    assert "robot_0" in res["done"]
+    _assert_clean(res)
+
+
+def test_corner_does_not_stall() -> None:
+    """The inner corner at (9, 2) is where a terminal-cost-only MPC with just the active
+    interface stalls; the semantic horizon's next objectives carry the agent round."""
+    res = run_closed_loop(SemanticMPC(coordination="never"), corner_case(), max_steps=160)
+    assert "robot_0" in res["done"], res["steps"]
+    _assert_clean(res)
+
+
+def test_prediction_respects_hard_radius_on_chords() -> None:
+    view = corner_case()
+    mpc = SemanticMPC(coordination="never")
+    mpc.reset(view)
+    world = view.world
+    r_v = RobotParams().mpc_radius_m
+    for _ in range(40):
+        actions, tel = mpc.predict({}, view)
+        su = mpc.setup("robot_0")
+        names = set(su.piece_sources)
+        geoms = [
+            shapely.Polygon(world.boundaries[n].vertices) for n in names if n in world.boundaries
+        ]
+        path = shapely.LineString(tel["predicted"]["robot_0"])
+        if tel["status"]["robot_0"] == "ok":
+            assert min(path.distance(g) for g in geoms) >= r_v - 0.02
+        view.step(actions)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("coordination", ["always", "dynamic"])
+def test_intersection_four_agents_no_collision(coordination: str) -> None:
+    res = run_closed_loop(
+        SemanticMPC(coordination=coordination), intersection_case(), max_steps=200
+    )
+    _assert_clean(res)
+    assert res["min_agent_separation_m"] > 0.0
+
+
+@pytest.mark.slow
+def test_paper_formulation_corridor() -> None:
+    res = run_closed_loop(
+        SemanticMPC(coordination="never", formulation="paper"), corridor_case(), max_steps=100
+    )
+    assert "robot_0" in res["done"]
+    _assert_clean(res)
+
+
+def test_paper_problem_solves_once() -> None:
+    cfg = MPCConfig()
+    view = corridor_case()
+    mpc = SemanticMPC(coordination="never", formulation="paper", config=cfg)
+    mpc.reset(view)
+    actions, tel = mpc.predict({}, view)
+    assert tel["status"]["robot_0"] in ("ok", "inexact")
+    assert actions["robot_0"][0] > 0  # accelerates towards the objective
+    prob = next(iter(mpc.cache._problems.values()))
+    assert isinstance(prob, CompiledProblem) and prob.shape.formulation == "paper"
+    assert prob.shape == ProblemShape("paper", 1, prob.shape.n_slots, 4, 4)
