@@ -39,6 +39,7 @@ def _run(args: argparse.Namespace) -> int:
     from semnav_bench.metrics import summarise_episode
     from semnav_bench.rollout import run_episode
     from semnav_env.plot import save_map_png
+    from semnav_env.render import Overlay, save_video
 
     render_mode = "rgb_array" if args.video else None
     env = semnav_env.parallel_env(args.scenario, render_mode=render_mode)
@@ -47,10 +48,11 @@ def _run(args: argparse.Namespace) -> int:
     with tqdm(total=env.unwrapped.max_cycles, desc=f"{args.scenario} {args.coordination}",
               unit="step", file=sys.stderr) as bar:
 
-        def on_step(_step: int) -> None:
+        def on_step(_step: int, telemetry: dict) -> None:
             bar.update(1)
             if args.video:
-                env.set_overlay(policy.overlay())
+                env.set_overlay(Overlay(predicted=telemetry.get("predicted", {}),
+                                        sets=tuple(telemetry.get("sets", ()))))
                 frames.append(env.render())
 
         record = run_episode(env, policy, seed=args.seed, scenario=args.scenario,
@@ -70,9 +72,7 @@ def _run(args: argparse.Namespace) -> int:
     print(f"wrote {png}")
     (out_dir / f"{stem}.json").write_text(json.dumps(record.to_dict()), encoding="utf-8")
     if args.video:
-        from semnav_env.render import write_video
-
-        video = write_video(frames, out_dir / f"{stem}.mp4", fps=env.metadata["render_fps"])
+        video = save_video(frames, out_dir / f"{stem}.mp4", fps=env.metadata["render_fps"])
         print(f"wrote {video}")
     return 0
 
@@ -90,7 +90,7 @@ def _bench(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     with tqdm(total=len(jobs), desc="sweep", unit="run", file=sys.stderr) as bar:
         records = run_sweep(jobs, results, backend=args.backend, workers=args.workers,
-                            ray_address=args.ray_address, on_record=lambda _r: bar.update(1))
+                            ray_address=args.ray_address, on_record=lambda _record: bar.update(1))
         bar.update(len(jobs) - bar.n)
     print(f"{len(records)} runs in {results / 'records.jsonl'} "
           f"(this invocation: {time.perf_counter() - start:.0f} s)")

@@ -16,6 +16,11 @@ import shapely
 
 from semnav_env.semantics.model import WorldModel
 
+# Statuses a policy's telemetry reports per set that count as a solver failure (paper, Table II:
+# "the solver concluding that the problem is infeasible"); "ok" and "inexact" (stopped at the
+# iteration cap with a usable plan) do not.
+FAILURE_STATUSES = frozenset({"infeasible", "solver_failed"})
+
 
 @dataclass(kw_only=True)
 class EpisodeRecord:
@@ -89,7 +94,7 @@ def run_episode(
     seed: int,
     scenario: str,
     configuration: str,
-    on_step: Callable[[int], None] | None = None,
+    on_step: Callable[[int, Mapping[str, Any]], None] | None = None,
 ) -> EpisodeRecord:
     """Run one seeded episode of ``policy`` in ``env`` and record it.
 
@@ -98,7 +103,8 @@ def run_episode(
         policy: anything with ``reset(view)`` and ``predict(observations, view)``.
         seed: passed to ``env.reset``; the same seed gives the same record.
         scenario, configuration: labels stored in the record.
-        on_step: called with the step index after every step (progress bars).
+        on_step: called with the step index and the policy's telemetry after every step
+            (progress bars, rendering).
 
     Example:
         >>> import semnav_env
@@ -134,7 +140,7 @@ def run_episode(
             walls = _WallDistance(view.world)
         _record_positions(record, view, walls)
         if on_step is not None:
-            on_step(step)
+            on_step(step, telemetry)
     record.steps = step
     record.wall_time_s = time.perf_counter() - start
     return record
@@ -153,7 +159,7 @@ def _record_telemetry(record: EpisodeRecord, step: int, telemetry: Mapping[str, 
         record.set_count.append(len(sets))
         record.set_mean_size.append(float(np.mean([len(s) for s in sets])))
     for key, status in (telemetry.get("status") or {}).items():
-        if status not in ("ok", "Solve_Succeeded", "Solved_To_Acceptable_Level"):
+        if status in FAILURE_STATUSES:
             record.solver_failures.append({"step": step, "set": str(key), "status": str(status)})
 
 

@@ -82,7 +82,8 @@ class EnvConfig:
     reward_weights: RewardWeights = field(default_factory=RewardWeights)
     robot: RobotParams = field(default_factory=RobotParams)
     start_heading_noise_rad: float = 0.1
-    start_clearance_m: float = 0.05
+    # r_soft - footprint: a start pose already satisfies the MPC's soft clearance (Table I).
+    start_clearance_m: float = RobotParams().soft_radius_m - RobotParams().footprint_radius_m
     start_max_tries: int = 1000
     render_size_px: int = 640
 
