@@ -9,8 +9,9 @@ Example:
     >>> r = m.relevant_elements("robot_0", ["S0", "S1", "S2"], mode=0, horizon=2)
     >>> [i.name for i in r.active_interfaces]
     ['I1', 'I2']
-    >>> coordinating_sets({"a": ["S0", "S1"], "b": ["S1", "S2"]}, {"a": 0, "b": 0})
-    (frozenset({'a', 'b'}),)
+    >>> sets = coordinating_sets({"a": ["S0", "S1"], "b": ["S1", "S2"]}, {"a": 0, "b": 0})
+    >>> [sorted(s) for s in sets]
+    [['a', 'b']]
 """
 
 from semnav_env.semantics.errors import MapError, Problem, ScenarioError

@@ -287,9 +287,10 @@ def coordinating_sets(
         ValueError: a missing mode, a mode outside the route, an empty route, horizon < 0.
 
     Example:
-        >>> coordinating_sets({"a": ["X", "Y"], "b": ["Y", "Z"], "c": ["Q"]},
-        ...                   {"a": 0, "b": 0, "c": 0}, horizon=1)
-        (frozenset({'a', 'b'}), frozenset({'c'}))
+        >>> sets = coordinating_sets({"a": ["X", "Y"], "b": ["Y", "Z"], "c": ["Q"]},
+        ...                          {"a": 0, "b": 0, "c": 0}, horizon=1)
+        >>> [sorted(s) for s in sets]
+        [['a', 'b'], ['c']]
     """
     agents = sorted(routes)
     parent = {a: a for a in agents}
