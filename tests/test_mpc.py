@@ -274,3 +274,61 @@ def test_paper_problem_solves_once() -> None:
     prob = next(iter(mpc.cache._problems.values()))
     assert isinstance(prob, CompiledProblem) and prob.shape.formulation == "paper"
     assert prob.shape == ProblemShape("paper", 1, prob.shape.n_slots, 4, 4)
+
+
+# --------------------------------------------------------------------------- junctions
+def test_junction_arbiter_grants_one_side_and_releases() -> None:
+    from controllers.mpc.traffic import JunctionArbiter
+
+    view = intersection_case()
+    arb = JunctionArbiter(min_interfaces=3, a_brake=0.5, margin=0.3)
+    sets = (frozenset(view.agents),)
+    r_soft = {a: 0.45 for a in view.agents}
+    lines = arb.stop_lines(view.world, view, view.states(), sets, r_soft)
+    assert set(lines) == {"robot_1", "robot_2", "robot_3"}  # nearest first, the rest wait
+    assert arb.queues["X_1_1"] == ["robot_0"]
+    # blind agents (never: singleton sets) do not yield to each other
+    singles = tuple(frozenset({a}) for a in view.agents)
+    assert (
+        JunctionArbiter(3, 0.5, 0.3).stop_lines(view.world, view, view.states(), singles, r_soft)
+        == {}
+    )
+
+
+def test_precompile_covers_the_shapes_of_an_episode() -> None:
+    view = intersection_case()
+    mpc = SemanticMPC(coordination="always")
+    mpc.reset(view)
+    built = mpc.cache.builds
+    assert built >= 4  # set sizes 1..4
+    for _ in range(5):
+        actions, _tel = mpc.predict({}, view)
+        view.step(actions)
+    assert mpc.cache.builds == built  # nothing compiled mid-episode
+
+
+def test_four_way_intersection_does_not_deadlock() -> None:
+    """Four agents enter the 4-way junction from four sides together (scenario 4's symmetric
+    deadlock): the junction grant lets them through one side at a time."""
+    res = run_closed_loop(SemanticMPC(coordination="always"), intersection_case(), max_steps=150)
+    assert set(res["done"]) == {"robot_0", "robot_1", "robot_2", "robot_3"}, res["steps"]
+    _assert_clean(res)
+    assert res["min_agent_separation_m"] > 0.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1])
+def test_env_scenario4_always_completes_without_collision(seed: int) -> None:
+    semnav_env = pytest.importorskip("semnav_env")
+    from semnav_bench.rollout import run_episode
+
+    env = semnav_env.parallel_env("scenario4")
+    rec = run_episode(
+        env,
+        SemanticMPC(coordination="always"),
+        seed=seed,
+        scenario="scenario4",
+        configuration="always",
+    )
+    assert rec.completed, rec.completion_step
+    assert not rec.collisions, rec.collisions[:3]

@@ -184,12 +184,26 @@ class CompiledProblem:
             cost += w * (self.cfg.q_quadratic * d**2 + self.cfg.q_linear * d)
         return cost
 
+    def _stage_progress(self, x_k: ca.SX, ob: ca.SX) -> ca.SX:
+        """The linear part of eq. (9) at an intermediate position: ``Σ_o w_o q d_o``."""
+        cost = 0
+        for o in range(self.shape.n_objectives):
+            nx, ny, c, w = ob[4 * o], ob[4 * o + 1], ob[4 * o + 2], ob[4 * o + 3]
+            cost += w * self.cfg.q_linear * (c - (nx * x_k[0] + ny * x_k[1]))
+        return cost
+
     def _progress_cost(self, x: ca.SX, ob: ca.SX) -> ca.SX:
         """``n_i`` of eq. (7)/(9): at the last prediction step only (``"terminal"``, the text's
         reading) or at every step (``"all"``, eq. (7) read literally)."""
+        n = x.shape[1]
         if self.cfg.progress_cost_stages == "all":
-            return sum(self._terminal_cost(x[:, k], ob) for k in range(x.shape[1]))
-        return self._terminal_cost(x[:, x.shape[1] - 1], ob)
+            return sum(self._terminal_cost(x[:, k], ob) for k in range(n))
+        cost = self._terminal_cost(x[:, n - 1], ob)
+        w = self.cfg.progress_stage_weight
+        if w > 0.0:
+            # Our addition (MPCConfig.progress_stage_weight): earlier progress is cheaper.
+            cost += (w / n) * sum(self._stage_progress(x[:, k], ob) for k in range(n - 1))
+        return cost
 
     def _make_solver(self, nlp: dict) -> ca.Function:
         cfg = self.cfg
@@ -210,6 +224,22 @@ class CompiledProblem:
                     "acceptable_iter": 5,
                 },
             }
+            if self.shape.formulation == "paper":
+                # Warm-started from the fast formulation's geometry (a = -n, b = -support) and
+                # the previous primal-dual solution; adaptive barrier for the many (A*S*N*V)
+                # hyperplane inequalities, which start strictly feasible.
+                opts["ipopt"].update(
+                    {
+                        "mu_strategy": "adaptive",
+                        "warm_start_init_point": "yes",
+                        "warm_start_bound_push": 1e-5,
+                        "warm_start_mult_bound_push": 1e-5,
+                        "bound_push": 1e-5,
+                        "nlp_scaling_method": "gradient-based",
+                        "acceptable_tol": 1e-3,
+                        "acceptable_constr_viol_tol": 1e-3,
+                    }
+                )
             if self.shape.formulation == "fast":
                 opts["ipopt"].update(
                     {

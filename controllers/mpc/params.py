@@ -36,6 +36,14 @@ class MPCConfig:
     # Eq. (7) sums n_i inside the sum over k, the text calls it a final cost: "terminal"
     # (default, the text) or "all" (eq. (7) literally).
     progress_cost_stages: str = "terminal"
+    # Not in the paper: in addition to the terminal cost, every predicted position k = 1..N-1
+    # pays ``progress_stage_weight / N * n_i(x_k)`` (the same eq. (9) cost, the same weights
+    # w_o). It makes *arriving earlier* cheaper: with the terminal cost alone the timing is
+    # free once the target is reachable within the horizon and the input cost makes the plan
+    # crawl (the colleague's scenario 4: 162 steps against the paper's ~100). Normalised by N
+    # so the terminal cost stays the dominant term and the scaling against the soft-constraint
+    # penalties is unchanged. 0 gives the paper's cost exactly.
+    progress_stage_weight: float = 1.0
 
     # --- not in the paper: our choices, documented -------------------------------------------
     rk4_substeps: int = 2  # RK4 substeps per ΔT of the prediction model (error < 1e-4 m)
@@ -49,13 +57,22 @@ class MPCConfig:
     # controllers/mpc: the paper's collisions "between sample points").
     segment_constraints: bool = True
     first_solve_rounds: int = 3  # fast: re-linearise the hyperplanes on a cold start
-    repair_rounds: int = 2  # fast: extra re-linearisations when the hard slack was needed
+    repair_rounds: int = 1  # fast: extra re-linearisations when the hard slack was needed
     fast_solver: str = "sqp"  # "sqp" (CasADi sqpmethod over a sparse QP) or "ipopt"
     fast_qpsol: str = "piqp"  # QP solver of the SQP loop (measured: piqp best)
-    fast_max_iter: int = 20  # SQP / IPOPT iterations of the fast formulation
+    fast_max_iter: int = 20  # SQP / IPOPT iterations per round of the fast formulation
+    # (6 was tried: with the stage progress cost too many solves then end above 1e-3 violation)
     slot_multiple: int = 8  # boundary slots are padded to a multiple of this
     objective_multiple: int = 4  # objective slots are padded to a multiple of this
     fallback_max_age_steps: int = 8  # reuse a previous plan for at most this many control steps
+    # Junction right of way (not in the paper, see controllers/mpc/traffic.py): inside a
+    # coordinating set, an agent about to enter a junction (an area with >= 3 interfaces) that
+    # another agent of its set holds from a different side treats its entry interface as a
+    # virtual boundary until the junction is free. Grants are first come, first served.
+    junction_yield: bool = True
+    junction_min_interfaces: int = 3
+    junction_commit_margin_m: float = 0.3  # closer than braking distance + r_soft + this: go
+    precompile: bool = True  # compile the shapes the scenario can need at reset
 
     def __post_init__(self) -> None:
         checks = {
@@ -63,6 +80,7 @@ class MPCConfig:
             "step_s > 0": self.step_s > 0.0,
             "r_input > 0": len(self.r_input) == 2 and min(self.r_input) > 0.0,
             "q_quadratic >= 0": self.q_quadratic >= 0.0,
+            "progress_stage_weight >= 0": self.progress_stage_weight >= 0.0,
             "semantic_horizon >= 0": self.semantic_horizon >= 0,
             "coordination_horizon >= 0": self.coordination_horizon >= 0,
             "ipopt_max_iter >= 1": self.ipopt_max_iter >= 1,

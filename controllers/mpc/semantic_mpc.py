@@ -9,10 +9,16 @@ the set-up of one problem per set, whose compiled solver comes from a cache keye
 Every control step (4 Hz) each set's problem is solved from the current states, warm-started
 from the previous plan shifted by one control period (0.25 s = half a prediction step), and the
 first input is applied for 0.25 s.
+
+Two additions to the paper, both switchable in :class:`MPCConfig`: junction right of way
+(:mod:`controllers.mpc.traffic`: inside a coordinating set, an agent waiting for a junction held
+from another side gets its entry interface as a virtual boundary -- one reserved slot in every
+shape) and precompilation of every shape the episode can need at :meth:`SemanticMPC.reset`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -38,6 +44,7 @@ from controllers.mpc.geometry import (
 )
 from controllers.mpc.model import rk4_numpy
 from controllers.mpc.params import FORMULATIONS, MPCConfig
+from controllers.mpc.traffic import JunctionArbiter
 from semnav_env.robot import RobotParams
 from semnav_env.semantics.model import RelevantElements, WorldModel
 
@@ -123,6 +130,10 @@ class SemanticMPC:
         self._plans: dict[str, Plan] = {}
         self._warm: dict[tuple[str, ProblemShape], SetSolution] = {}
         self._step = 0
+        self._stop_lines: dict[str, np.ndarray] = {}
+        self._last_compile = 0.0
+        if hasattr(self, "_arbiter"):
+            self._arbiter.reset()
 
     def reset(self, view: Any) -> None:
         """Forget plans and configuration; read the robot parameters of the env."""
@@ -133,6 +144,68 @@ class SemanticMPC:
         self._robot = robot
         timing = getattr(view, "timing", None)
         self.control_period_s = timing.control_period_s if timing is not None else 0.25
+        self._arbiter = JunctionArbiter(
+            self.config.junction_min_interfaces,
+            robot.a_min_mps2,
+            self.config.junction_commit_margin_m,
+        )
+        self.precompile_time_s = 0.0
+        if self.config.precompile:
+            t0 = time.perf_counter()
+            # precompiling is an optimisation: never fail the reset on it
+            with contextlib.suppress(Exception):
+                self.precompile(view)
+            self.precompile_time_s = time.perf_counter() - t0
+
+    def precompile(self, view: Any) -> list[ProblemShape]:
+        """Compile, at reset, every problem shape the episode can need (no compile mid-run).
+
+        A set's shape is (size, max padded slot count of its members, ...). Algorithm 1 is run
+        for every agent at every mode of its route (the query results are cached by the map);
+        the shapes are all set sizes the strategy can produce (1 for ``never``, 1..A otherwise)
+        times the padded slot counts that occur. Returns the shapes compiled.
+        """
+        world: WorldModel = view.world
+        agents = tuple(sorted(view.agents))
+        per_agent: list[tuple[int, int, int]] = []
+        for a in agents:
+            route = tuple(view.route(a))
+            for m in range(int(view.mode(a)), len(route)):
+                rel = self._relevant_at(view, world, a, route, m)
+                if rel is None:
+                    continue
+                pieces = [p for el in rel.constraints for p in element_pieces(el)]
+                nv = max((len(p) for p in pieces), default=2)
+                per_agent.append((len(pieces), len(rel.objectives), nv))
+        if not per_agent:
+            return []
+        sizes = [1] if getattr(self.strategy, "name", "") == "never" else range(1, len(agents) + 1)
+        cfg = self.config
+        reserve = 1 if cfg.junction_yield else 0
+        slots = sorted({_pad(n + reserve, cfg.slot_multiple) for n, _, _ in per_agent})
+        n_obj = _pad(max(o for _, o, _ in per_agent), cfg.objective_multiple)
+        n_vert = _pad(max(v for _, _, v in per_agent), 4) if self.formulation == "paper" else 0
+        shapes = [ProblemShape(self.formulation, k, s, n_obj, n_vert) for k in sizes for s in slots]
+        for sh in shapes:
+            self.cache.get(sh)
+        return shapes
+
+    def _relevant_at(
+        self, view: Any, world: WorldModel, agent: str, route: tuple[str, ...], mode: int
+    ) -> RelevantElements | None:
+        """Algorithm 1 at any mode (the view only answers for the current one)."""
+        h = self.config.semantic_horizon
+        smap = getattr(view, "semantic_map", None)
+        if smap is not None and hasattr(smap, "relevant_elements"):
+            return smap.relevant_elements(agent, route, mode, h)
+        if mode == int(view.mode(agent)):
+            return view.relevant_elements(agent, horizon=h)
+        from controllers.mpc.sandbox import relevant_elements
+
+        try:
+            return relevant_elements(world, agent, route, mode, h)
+        except Exception:
+            return None
 
     @property
     def cache(self) -> ProblemCache:
@@ -148,6 +221,10 @@ class SemanticMPC:
         agents = tuple(sorted(view.agents))
         config_time = self._maybe_reconfigure(view, agents)
         states = view.states()
+        if self.config.junction_yield:
+            self._stop_lines = self._arbiter.stop_lines(
+                view.world, view, states, self._sets, {a: self._setups[a].r_soft for a in agents}
+            )
         actions: dict[str, np.ndarray] = {}
         tel: dict[str, Any] = {
             "sets": self._sets,
@@ -159,6 +236,7 @@ class SemanticMPC:
             "fallback": {},
             "formulation": self.formulation,
             "compile_time_s": self._last_compile if config_time is not None else None,
+            "yielding": sorted(self._stop_lines),
         }
         for members in self._sets:
             names = sorted(members)
@@ -256,7 +334,8 @@ class SemanticMPC:
 
     def _shape(self, names: Sequence[str]) -> ProblemShape:
         cfg = self.config
-        n_pieces = max((len(self._setups[a].pieces) for a in names), default=0)
+        reserve = 1 if cfg.junction_yield else 0  # the stop line (controllers.mpc.traffic)
+        n_pieces = max((len(self._setups[a].pieces) for a in names), default=0) + reserve
         n_obj = max((len(self._setups[a].obj_offset) for a in names), default=0)
         n_vert = 0
         if self.formulation == "paper":
@@ -325,7 +404,7 @@ class SemanticMPC:
         x0 = np.array([states[a] for a in names], dtype=float)
         gx = np.stack([g[0] for g in guesses])
         gu = np.stack([g[1] for g in guesses])
-        pieces = np.stack([pad_pieces(self._setups[a].pieces, S, V) for a in names])
+        pieces = np.stack([pad_pieces(self._pieces_of(a), S, V) for a in names])
         r_soft = np.array([self._setups[a].r_soft for a in names])
         wn = np.zeros((A, N, S, 2))
         wo = np.full((A, N, S), -np.inf)
@@ -373,6 +452,11 @@ class SemanticMPC:
             wall_offset=wo,
             pair_normal=pn,
         )
+
+    def _pieces_of(self, agent: str) -> list[np.ndarray]:
+        stop = self._stop_lines.get(agent)
+        base = self._setups[agent].pieces
+        return base if stop is None else [*base, stop]
 
     def _solve_set(
         self, names: list[str], states: Mapping[str, np.ndarray], view: Any

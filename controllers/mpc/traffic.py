@@ -1,0 +1,129 @@
+"""Right of way at junctions: a first-come-first-served grant per junction area.
+
+Not in the paper; our fix for the symmetric deadlock of scenario 4 (four agents entering a
+4-way intersection from four sides at once: the linearised agent-agent constraints of a joint
+problem then form a cycle -- everybody waits for somebody -- and with ``v >= 0`` nobody can back
+off once inside). The rule is the usual one of multi-robot traffic management (a junction is a
+mutually exclusive resource, granted in arrival order), stated on the semantic map only:
+
+* a *junction* is an area with at least ``MPCConfig.junction_min_interfaces`` (3) interfaces;
+* agent ``a`` *approaches* junction ``X`` when ``X`` is the next area of its route; its *entry*
+  is the interface between its current area and ``X``, its distance is the distance to that
+  interface's line;
+* an approaching agent is *committed* when it cannot stop before the line any more (distance
+  ``< v^2 / (2 |a_min|) + r_soft + margin``) or is inside ``X``;
+* every junction keeps a queue of agents holding the grant. Each step, agents that left ``X``
+  drop out; agents inside or committed join; then the waiting agents, nearest first (ties by
+  name), join if no holder of their coordinating set entered, or enters, from another side
+  (agents from the same side follow each other and do not conflict);
+* an approaching agent without the grant gets its entry line as an extra virtual boundary (a
+  stop line) in its MPC problem, until it holds the grant.
+
+Because the grant order is a queue (a total order, never revised while an agent holds it)
+there is no cycle of agents waiting for each other at a junction. Only agents in the same
+coordinating set yield to each other: ``never`` stays blind (the paper's configuration N).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from semnav_env.semantics.model import WorldModel
+
+
+def _seg_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    ab = b - a
+    t = float(np.clip(np.dot(p - a, ab) / max(float(np.dot(ab, ab)), 1e-12), 0.0, 1.0))
+    return float(np.linalg.norm(p - (a + t * ab)))
+
+
+class JunctionArbiter:
+    """Grants junction areas to agents; :meth:`stop_lines` gives the virtual boundaries.
+
+    Example:
+        >>> from controllers.mpc.sandbox import intersection_case
+        >>> view = intersection_case()
+        >>> arb = JunctionArbiter(min_interfaces=3, a_brake=0.5, margin=0.3)
+        >>> sets = (frozenset(view.agents),)
+        >>> r_soft = {a: 0.45 for a in view.agents}
+        >>> lines = arb.stop_lines(view.world, view, view.states(), sets, r_soft)
+        >>> sorted(lines)  # the nearest agent (robot_0) goes, the others wait
+        ['robot_1', 'robot_2', 'robot_3']
+    """
+
+    def __init__(self, min_interfaces: int, a_brake: float, margin: float) -> None:
+        self.min_interfaces = min_interfaces
+        self.a_brake = abs(a_brake)
+        self.margin = margin
+        self.queues: dict[str, list[str]] = {}
+        self.entry: dict[tuple[str, str], str] = {}  # (agent, junction) -> entry interface
+
+    def reset(self) -> None:
+        self.queues.clear()
+        self.entry.clear()
+
+    def stop_lines(
+        self,
+        world: WorldModel,
+        view,
+        states: Mapping[str, np.ndarray],
+        sets,
+        r_soft: Mapping[str, float],
+    ) -> dict[str, np.ndarray]:
+        """``agent -> (2, 2)`` stop line for every approaching agent without the grant."""
+        set_of = {a: s for s in sets for a in s}
+        # Where is everybody with respect to the junctions?
+        inside: dict[str, list[str]] = {}
+        approach: dict[str, list[tuple[float, str, bool]]] = {}
+        for a in states:
+            route, m = view.route(a), int(view.mode(a))
+            cur = route[m]
+            if self._is_junction(world, cur):
+                inside.setdefault(cur, []).append(a)
+                if m > 0 and (a, cur) not in self.entry:
+                    itf = world.interface_between(route[m - 1], cur)
+                    if itf is not None:
+                        self.entry[(a, cur)] = itf.name
+            if m + 1 < len(route) and self._is_junction(world, route[m + 1]):
+                x = route[m + 1]
+                itf = world.interface_between(cur, x)
+                if itf is None:
+                    continue
+                self.entry[(a, x)] = itf.name
+                p0, p1 = (np.asarray(p, dtype=float) for p in itf.line)
+                s = np.asarray(states[a], dtype=float)
+                d = _seg_distance(s[:2], p0, p1)
+                v = max(float(s[3]), 0.0)
+                committed = d < v * v / (2 * self.a_brake) + r_soft[a] + self.margin
+                approach.setdefault(x, []).append((d, a, committed))
+        lines: dict[str, np.ndarray] = {}
+        for x in set(self.queues) | set(inside) | set(approach):
+            here = set(inside.get(x, [])) | {a for _, a, _ in approach.get(x, [])}
+            q = [a for a in self.queues.get(x, []) if a in here]
+            for a in sorted(inside.get(x, [])):
+                if a not in q:
+                    q.append(a)
+            waiting = sorted(approach.get(x, []))
+            for _d, a, committed in waiting:
+                if committed and a not in q:
+                    q.append(a)
+            for _d, a, _c in waiting:
+                if a in q:
+                    continue
+                side = self.entry.get((a, x))
+                conflict = any(b in set_of.get(a, ()) and self.entry.get((b, x)) != side for b in q)
+                if conflict:
+                    itf = world.interfaces[side]
+                    lines[a] = np.asarray(itf.line, dtype=float)
+                else:
+                    q.append(a)
+            if q:
+                self.queues[x] = q
+            else:
+                self.queues.pop(x, None)
+        return lines
+
+    def _is_junction(self, world: WorldModel, area: str) -> bool:
+        return len(world.areas[area].interfaces) >= self.min_interfaces
