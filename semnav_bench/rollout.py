@@ -127,7 +127,9 @@ def run_episode(
 
     step = 0
     while env.agents:
-        actions, telemetry = policy.predict(observations, view)
+        # Agents that finished last step still have an observation; only live agents act.
+        live = {a: observations[a] for a in env.agents}
+        actions, telemetry = policy.predict(live, view)
         observations, _rewards, _terminations, _truncations, infos = env.step(actions)
         step += 1
         _record_telemetry(record, step, telemetry)

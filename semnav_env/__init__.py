@@ -15,7 +15,7 @@ Example:
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from pettingzoo.utils import conversions, wrappers
 
@@ -24,6 +24,7 @@ from semnav_env.observations import ObservationConfig, ObservationLayout
 from semnav_env.rewards import RewardWeights
 from semnav_env.robot import RobotParams, Timing
 from semnav_env.semantics.model import Scenario
+from semnav_env.single_agent import Brake, SingleAgentEnv
 from semnav_env.world_view import WorldView
 
 _DEFAULT = EnvConfig()
@@ -86,24 +87,11 @@ def parallel_env(
     return SemnavParallelEnv(scenario, config)
 
 
-def raw_env(
-    scenario: str | Path | Scenario = "scenario1",
-    *,
-    render_mode: str | None = None,
-    max_cycles: int | None = None,
-    collision_mode: Literal["record", "terminate"] = "record",
-    physics_substeps: int = _DEFAULT.physics_substeps,
-    observation: ObservationConfig | None = None,
-    reward_weights: RewardWeights | None = None,
-    robot: RobotParams | None = None,
-    start_heading_noise_rad: float = _DEFAULT.start_heading_noise_rad,
-    start_clearance_m: float = _DEFAULT.start_clearance_m,
-    start_max_tries: int = _DEFAULT.start_max_tries,
-    render_size_px: int = _DEFAULT.render_size_px,
-):
+def raw_env(scenario: str | Path | Scenario = "scenario1", **options: Any):
     """The AEC env through PettingZoo's ``parallel_to_aec_wrapper`` (no order enforcing).
 
-    Same options as :func:`parallel_env`.
+    ``options`` are :func:`parallel_env`'s keyword options, which check them (a misspelled option
+    is a ``TypeError`` there, never silently dropped).
 
     Example:
         >>> import semnav_env
@@ -111,41 +99,13 @@ def raw_env(
         >>> aec.reset(seed=0); aec.agent_selection
         'robot_0'
     """
-    par = parallel_env(
-        scenario,
-        render_mode=render_mode,
-        max_cycles=max_cycles,
-        collision_mode=collision_mode,
-        physics_substeps=physics_substeps,
-        observation=observation,
-        reward_weights=reward_weights,
-        robot=robot,
-        start_heading_noise_rad=start_heading_noise_rad,
-        start_clearance_m=start_clearance_m,
-        start_max_tries=start_max_tries,
-        render_size_px=render_size_px,
-    )
-    return conversions.parallel_to_aec_wrapper(par)
+    return conversions.parallel_to_aec_wrapper(parallel_env(scenario, **options))
 
 
-def env(
-    scenario: str | Path | Scenario = "scenario1",
-    *,
-    render_mode: str | None = None,
-    max_cycles: int | None = None,
-    collision_mode: Literal["record", "terminate"] = "record",
-    physics_substeps: int = _DEFAULT.physics_substeps,
-    observation: ObservationConfig | None = None,
-    reward_weights: RewardWeights | None = None,
-    robot: RobotParams | None = None,
-    start_heading_noise_rad: float = _DEFAULT.start_heading_noise_rad,
-    start_clearance_m: float = _DEFAULT.start_clearance_m,
-    start_max_tries: int = _DEFAULT.start_max_tries,
-    render_size_px: int = _DEFAULT.render_size_px,
-):
+def env(scenario: str | Path | Scenario = "scenario1", **options: Any):
     """The AEC env with PettingZoo's order-enforcing wrapper.
 
-    Same options as :func:`parallel_env`. Out-of-bound finite actions are clipped, as in the
+    ``options`` as for :func:`parallel_env`. Out-of-bound finite actions are clipped, as in the
     parallel env (so no ``AssertOutOfBoundsWrapper``).
 
     Example:
@@ -154,21 +114,32 @@ def env(
         >>> aec.reset(seed=0); aec.num_agents
         2
     """
-    aec = raw_env(
-        scenario,
-        render_mode=render_mode,
-        max_cycles=max_cycles,
-        collision_mode=collision_mode,
-        physics_substeps=physics_substeps,
-        observation=observation,
-        reward_weights=reward_weights,
-        robot=robot,
-        start_heading_noise_rad=start_heading_noise_rad,
-        start_clearance_m=start_clearance_m,
-        start_max_tries=start_max_tries,
-        render_size_px=render_size_px,
-    )
-    return wrappers.OrderEnforcingWrapper(aec)
+    return wrappers.OrderEnforcingWrapper(raw_env(scenario, **options))
+
+
+def single_agent_env(
+    scenario: str | Path | Scenario = "scenario1",
+    *,
+    agent: str | None = None,
+    others: Any = None,
+    **options: Any,
+) -> SingleAgentEnv:
+    """A Gymnasium env in which ``agent`` learns and the other agents follow ``others``.
+
+    Args:
+        scenario: As for :func:`parallel_env`.
+        agent: The learning agent (None: the first of ``possible_agents``).
+        others: The other agents' policy (``controllers.policy.Policy``), a callable
+            ``observations -> actions``, or None for :class:`~semnav_env.single_agent.Brake`.
+        **options: :func:`parallel_env`'s keyword options, checked there.
+
+    Example:
+        >>> import semnav_env
+        >>> env = semnav_env.single_agent_env("scenario3", agent="robot_2", max_cycles=50)
+        >>> env.agent, env.observation_space.shape
+        ('robot_2', (49,))
+    """
+    return SingleAgentEnv(parallel_env(scenario, **options), agent=agent, others=others)
 
 
 def _register() -> None:
@@ -188,15 +159,18 @@ _register()
 
 __all__ = [
     "ENV_OPTIONS",
+    "Brake",
     "EnvConfig",
     "ObservationConfig",
     "ObservationLayout",
     "RewardWeights",
     "RobotParams",
     "SemnavParallelEnv",
+    "SingleAgentEnv",
     "Timing",
     "WorldView",
     "env",
     "parallel_env",
     "raw_env",
+    "single_agent_env",
 ]

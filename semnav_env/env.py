@@ -139,15 +139,37 @@ def _polygon_segments(poly: Sequence[Point]) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class _Leg:
-    """Cached geometry of one route step: the interface from route[j] into route[j + 1]."""
+class RouteLeg:
+    """Geometry of one route step: the interface from ``route[j]`` into ``route[j + 1]``.
+
+    Read-only (frozen); the world view hands them out (``WorldView.legs``).
+
+    Attributes:
+        interface: Name of the interface.
+        area: The area it leads into (``route[j + 1]``).
+        p0: First endpoint of the interface line, metres.
+        p1: Second endpoint, metres.
+        side: Sign of ``cross(p1 - p0, q - p0)`` for points ``q`` in ``area``.
+        togo_after: Distance to go from this interface's midpoint to the goal, metres
+            (midpoint to midpoint over the later interfaces).
+
+    Example:
+        >>> import semnav_env
+        >>> env = semnav_env.parallel_env("scenario1")
+        >>> leg = env.world_view.legs("robot_0")[0]
+        >>> leg.area == env.world_view.route("robot_0")[1]
+        True
+    """
 
     interface: str
-    area: str  # the area it leads into
+    area: str
     p0: tuple[float, float]
     p1: tuple[float, float]
-    side: float  # sign of cross(p1 - p0, q - p0) for q in the area it leads into
-    togo_after: float  # distance to go from this interface's midpoint to the goal [m]
+    side: float
+    togo_after: float
+
+
+_Leg = RouteLeg  # former private name
 
 
 def _resolve_scenario(scenario: str | Path | Scenario) -> Scenario:
@@ -242,6 +264,17 @@ class SemnavParallelEnv(ParallelEnv):
         self.step_count = 0
         self._graph_changed = False
         self._speed_limits = self._area_speed_limits(world)
+        # Per agent and mode, everything the step needs that only changes with the mode (or a
+        # graph edit): cached as arrays so a step gathers them with one fancy index.
+        self._legs_of = [self._legs[a] for a in self.possible_agents]
+        self._n_legs = [len(legs) for legs in self._legs_of]
+        self._geom = self._leg_table()
+        self._caps = self._cap_table()
+        self._weights = tuple(getattr(self.config.reward_weights, t) for t in REWARD_TERMS)
+        self._effort_scale = (
+            max(abs(self.robot.a_min_mps2), abs(self.robot.a_max_mps2)),
+            max(abs(self.robot.omega_min_radps), abs(self.robot.omega_max_radps)),
+        )
         self._overlay = None
         self._renderer = None
         self.world_view = WorldView(self)
@@ -269,6 +302,10 @@ class SemnavParallelEnv(ParallelEnv):
     def route(self, agent: str) -> tuple[str, ...]:
         self._check_known(agent)
         return self._routes[agent]
+
+    def legs(self, agent: str) -> tuple[RouteLeg, ...]:
+        self._check_known(agent)
+        return self._legs[agent]
 
     def mode(self, agent: str) -> int:
         self._check_known(agent)
@@ -323,9 +360,34 @@ class SemnavParallelEnv(ParallelEnv):
     def _on_graph_change(self, world: WorldModel) -> None:
         self.physics.set_world(world)
         self._speed_limits = self._area_speed_limits(world)
+        self._caps = self._cap_table()
         self._graph_changed = True
 
     # -- cached geometry ------------------------------------------------------------------------
+
+    def _leg_table(self) -> np.ndarray:
+        """``(agents, max legs + 1, 12)``: per mode the route_progress slice (distance to go
+        left 0), the active interface's endpoints, the next one's and its exists flag."""
+        table = np.zeros((len(self.possible_agents), max(self._n_legs) + 1, 12))
+        for i, legs in enumerate(self._legs_of):
+            n = len(legs)
+            for m in range(n + 1):
+                leg = legs[min(m, n - 1)]
+                table[i, m, 0:7] = (m / n, n - m, 0.0, *leg.p0, *leg.p1)
+                if m + 1 < n:
+                    nl = legs[m + 1]
+                    table[i, m, 7:12] = (*nl.p0, *nl.p1, 1.0)
+        return table
+
+    def _cap_table(self) -> np.ndarray:
+        """``(agents, max legs + 1)``: the speed cap in force in each mode's area [m/s]."""
+        caps = np.full((len(self.possible_agents), max(self._n_legs) + 1), self.robot.v_max_mps)
+        for i, a in enumerate(self.possible_agents):
+            for m, area in enumerate(self._routes[a]):
+                lim = self._speed_limits.get(area)
+                if lim is not None:
+                    caps[i, m] = min(caps[i, m], lim)
+        return caps
 
     @staticmethod
     def _area_speed_limits(world: WorldModel) -> dict[str, float]:
@@ -333,7 +395,7 @@ class SemnavParallelEnv(ParallelEnv):
                 if a.speed_limit_mps is not None}
 
     @staticmethod
-    def _route_legs(world: WorldModel, route: tuple[str, ...]) -> list[_Leg]:
+    def _route_legs(world: WorldModel, route: tuple[str, ...]) -> tuple[RouteLeg, ...]:
         legs = []
         for j in range(len(route) - 1):
             iface = world.interface_between(route[j], route[j + 1])
@@ -347,20 +409,20 @@ class SemnavParallelEnv(ParallelEnv):
             q = (mx + 0.05 * nx / norm, my + 0.05 * ny / norm)
             inside = point_in_polygon(q, world.areas[route[j + 1]].polygon)
             side = 1.0 if inside else -1.0
-            legs.append(_Leg(iface.name, route[j + 1], p0, p1, side, 0.0))
+            legs.append(RouteLeg(iface.name, route[j + 1], p0, p1, side, 0.0))
         # Distance to go beyond each interface: midpoint to midpoint to the last one.
         togo = 0.0
         out = []
         for j in range(len(legs) - 1, -1, -1):
             leg = legs[j]
-            out.append(_Leg(leg.interface, leg.area, leg.p0, leg.p1, leg.side, togo))
+            out.append(RouteLeg(leg.interface, leg.area, leg.p0, leg.p1, leg.side, togo))
             if j > 0:
                 prev = legs[j - 1]
                 togo += math.dist(
                     ((leg.p0[0] + leg.p1[0]) / 2, (leg.p0[1] + leg.p1[1]) / 2),
                     ((prev.p0[0] + prev.p1[0]) / 2, (prev.p0[1] + prev.p1[1]) / 2),
                 )
-        return out[::-1]
+        return tuple(out[::-1])
 
     # -- reset ----------------------------------------------------------------------------------
 
@@ -379,8 +441,8 @@ class SemnavParallelEnv(ParallelEnv):
         self._graph_changed = False
         self.physics.reset(self._sample_starts())
         rows = np.arange(len(self.agents))
-        for i in rows:
-            self._togo[i] = self._distance_to_go(int(i))
+        for i, (x, y, _, _) in enumerate(self.physics.states.tolist()):
+            self._togo[i] = self._distance_to_go(i, x, y)
         self._has_reset = True
         obs = self._observe(rows)
         infos = {
@@ -454,33 +516,34 @@ class SemnavParallelEnv(ParallelEnv):
             ValueError: an action of the wrong shape, or NaN/inf.
         """
         act, clipped = self._stage_actions(actions)
+        names = self.possible_agents
         live = [self._index[a] for a in self.agents]
         rows = np.array(live, dtype=int)
-        prev_pos = self.physics.states[rows, 0:2].copy()
-        v_cap = self._v_caps(len(self.possible_agents))
-        contacts = self.physics.step(act, v_cap)
+        phys = self.physics
+        prev_pos = phys.states[rows, 0:2].tolist()
+        contacts = phys.step(act, self._v_caps())
         self.step_count += 1
-        events = self._stage_events(rows, prev_pos)
+        events = self._stage_events(live, prev_pos)
         collisions: dict[int, list[dict]] = {i: [] for i in live}
         for c in contacts:
             collisions[c.agent].append({"with": c.other, "kind": c.kind, "depth_m": c.depth_m})
-        last = {i: len(self._routes[self.possible_agents[i]]) - 1 for i in live}
-        reached = {i: int(self._modes[i]) == last[i] for i in live}
+        modes = self._modes.tolist()
+        reached = {i: modes[i] == self._n_legs[i] for i in live}
         obs = self._observe(rows)
-        rewards, terms = self._stage_rewards(rows, act, collisions, reached)
-        terminations, truncations = {}, {}
+        rewards, terms = self._stage_rewards(live, act, collisions, reached)
+        terminations, truncations, infos = {}, {}, {}
         truncate = self.step_count >= self.max_cycles
-        for i in live:
-            a = self.possible_agents[i]
-            hit = self.config.collision_mode == "terminate" and bool(collisions[i])
-            terminations[a] = reached[i] or hit
-            truncations[a] = truncate and not terminations[a]
+        end_on_hit = self.config.collision_mode == "terminate"
         changed = self._graph_changed
         self._graph_changed = False
-        infos = {}
+        done = []
         for i in live:
-            a = self.possible_agents[i]
-            m = int(self._modes[i])
+            a = names[i]
+            term = reached[i] or (end_on_hit and bool(collisions[i]))
+            trunc = truncate and not term
+            terminations[a] = term
+            truncations[a] = trunc
+            m = modes[i]
             infos[a] = {
                 "mode": m,
                 "area": self._routes[a][m],
@@ -491,11 +554,12 @@ class SemnavParallelEnv(ParallelEnv):
                 "reached_goal": reached[i],
                 "action_clipped": clipped[i],
             }
-        for i in live:
-            a = self.possible_agents[i]
-            if terminations[a] or truncations[a]:
-                self.physics.remove_agent(i)
-        self.agents = [a for a in self.agents if not (terminations[a] or truncations[a])]
+            if term or trunc:
+                done.append(a)
+        for a in done:
+            phys.remove_agent(self._index[a])
+        if done:
+            self.agents = [a for a in self.agents if a not in done]
         if self.render_mode == "human":
             self.render()
         return obs, rewards, terminations, truncations, infos
@@ -505,6 +569,49 @@ class SemnavParallelEnv(ParallelEnv):
             raise RuntimeError("step() called before reset(); call env.reset(seed=...) first")
         if not isinstance(actions, Mapping):
             raise TypeError(f"actions must be a mapping agent -> [a, omega], got {actions!r}")
+        agents = self.agents
+        rows = [self._index[a] for a in agents]
+        lo_a, lo_w = self._act_lo.tolist()
+        hi_a, hi_w = self._act_hi.tolist()
+        # Fast path: exactly the live agents, each action a numeric ndarray of shape (2,)
+        # (what policies return), in plain Python; anything else goes through numpy and the
+        # per-agent checks, which name the culprit.
+        if len(actions) == len(agents) and all(
+            type(u := actions.get(a)) is np.ndarray and u.shape == (2,) and u.dtype.kind in "fiub"
+            for a in agents
+        ):
+            full = [[0.0, 0.0] for _ in self.possible_agents]
+            clipped = {}
+            for agent, i in zip(agents, rows, strict=True):
+                a, w = (float(x) for x in actions[agent].tolist())
+                if not (math.isfinite(a) and math.isfinite(w)):
+                    raise ValueError(f"action of agent {agent!r} is not finite: {[a, w]}")
+                ca, cw = min(max(a, lo_a), hi_a), min(max(w, lo_w), hi_w)
+                full[i] = [ca, cw]
+                clipped[i] = ca != a or cw != w
+            return np.array(full), clipped
+        u = None
+        if len(actions) == len(agents) and all(a in actions for a in agents):
+            try:
+                u = np.array([actions[a] for a in agents], dtype=float)
+            except (TypeError, ValueError):
+                u = None
+            if u is not None and u.shape != (len(agents), 2):
+                u = None
+        if u is None:
+            u = self._check_actions(actions)
+        bad = ~np.isfinite(u).all(axis=1)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"action of agent {agents[k]!r} is not finite: {u[k].tolist()}")
+        clipped_u = np.minimum(np.maximum(u, self._act_lo), self._act_hi)
+        was = (clipped_u != u).any(axis=1).tolist()
+        act = np.zeros((len(self.possible_agents), 2))
+        act[rows] = clipped_u
+        return act, dict(zip(rows, was, strict=True))
+
+    def _check_actions(self, actions: Mapping[str, Any]) -> np.ndarray:
+        """The actions of the live agents as ``(n, 2)``, or the error that names what is wrong."""
         live = set(self.agents)
         for agent in actions:
             if agent not in live:
@@ -516,9 +623,8 @@ class SemnavParallelEnv(ParallelEnv):
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise KeyError(f"no action for live agent(s) {missing}; every live agent needs one")
-        act = np.zeros((len(self.possible_agents), 2))
-        rows = []
-        for agent in self.agents:
+        out = np.zeros((len(self.agents), 2))
+        for k, agent in enumerate(self.agents):
             raw = actions[agent]
             try:
                 u = np.asarray(raw, dtype=float)
@@ -527,53 +633,40 @@ class SemnavParallelEnv(ParallelEnv):
             if u.shape != (2,):
                 raise ValueError(f"action of agent {agent!r} must have shape (2,) = [a, omega], "
                                  f"got shape {u.shape}")
-            i = self._index[agent]
-            act[i] = u
-            rows.append(i)
-        bad = ~np.isfinite(act).all(axis=1)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise ValueError(f"action of agent {self.possible_agents[i]!r} is not finite: "
-                             f"{act[i].tolist()}")
-        clipped_act = np.clip(act, self._act_lo, self._act_hi)
-        was = (clipped_act != act).any(axis=1).tolist()
-        return clipped_act, {i: was[i] for i in rows}
+            out[k] = u
+        return out
 
-    def _v_caps(self, n: int) -> np.ndarray:
-        cap = np.full(n, self.robot.v_max_mps)
-        for a in self.agents:
-            i = self._index[a]
-            lim = self._speed_limits.get(self._routes[a][int(self._modes[i])])
-            if lim is not None:
-                cap[i] = min(cap[i], lim)
-        return cap
+    def _v_caps(self) -> np.ndarray:
+        """Each agent's speed cap in its current mode (``v_max`` or the area's speed limit)."""
+        return self._caps[np.arange(len(self.possible_agents)), self._modes]
 
-    def _stage_events(self, rows: np.ndarray, prev_pos: np.ndarray) -> dict[int, list[dict]]:
+    def _stage_events(self, live: list[int], prev_pos: list[list[float]]
+                      ) -> dict[int, list[dict]]:
         events: dict[int, list[dict]] = {}
-        st = self.physics.states
-        for k, i in enumerate(rows.tolist()):
-            a = self.possible_agents[i]
-            legs = self._legs[a]
-            p, q = prev_pos[k], st[i, 0:2]
+        pos = self.physics.states[:, 0:2].tolist()
+        modes = self._modes
+        for k, i in enumerate(live):
+            legs = self._legs_of[i]
+            p, q = prev_pos[k], pos[i]
             ev = []
-            while self._modes[i] < len(legs):
-                leg = legs[self._modes[i]]
+            m = int(modes[i])
+            while m < len(legs):
+                leg = legs[m]
                 if not _crosses(p, q, leg):
                     break
-                self._modes[i] += 1
+                m += 1
                 ev.append({"type": "entered_area", "area": leg.area, "interface": leg.interface})
+            modes[i] = m
             events[i] = ev
         return events
 
-    def _distance_to_go(self, i: int) -> float:
-        a = self.possible_agents[i]
+    def _distance_to_go(self, i: int, x: float, y: float) -> float:
         m = int(self._modes[i])
-        legs = self._legs[a]
+        legs = self._legs_of[i]
         if m >= len(legs):
             return 0.0
         leg = legs[m]
         # Plain-Python point-segment distance: a handful of agents, numpy's overhead dominates.
-        x, y = self.physics.states[i, 0], self.physics.states[i, 1]
         (ax, ay), (bx, by) = leg.p0, leg.p1
         ex, ey = bx - ax, by - ay
         u = min(1.0, max(0.0, ((x - ax) * ex + (y - ay) * ey) / (ex * ex + ey * ey or 1.0)))
@@ -582,49 +675,44 @@ class SemnavParallelEnv(ParallelEnv):
 
     def _stage_rewards(
         self,
-        rows: np.ndarray,
+        live: list[int],
         act: np.ndarray,
         collisions: dict[int, list[dict]],
         reached: dict[int, bool],
     ) -> tuple[dict[str, float], dict[int, dict[str, float]]]:
-        w = self.config.reward_weights
-        a_b = max(abs(self.robot.a_min_mps2), abs(self.robot.a_max_mps2))
-        w_b = max(abs(self.robot.omega_min_radps), abs(self.robot.omega_max_radps))
+        a_b, w_b = self._effort_scale
+        weights = self._weights
+        states = self.physics.states.tolist()
+        acts = act.tolist()
+        togo_before = self._togo.tolist()
         rewards, terms = {}, {}
-        for i in rows.tolist():
-            togo = self._distance_to_go(i)
+        for i in live:
+            togo = self._distance_to_go(i, states[i][0], states[i][1])
+            a, om = acts[i]
             t = {
-                "progress": self._togo[i] - togo,
+                "progress": togo_before[i] - togo,
                 "goal": 1.0 if reached[i] else 0.0,
                 "collision": -1.0 if collisions[i] else 0.0,
-                "control_effort": -float((act[i, 0] / a_b) ** 2 + (act[i, 1] / w_b) ** 2),
+                "control_effort": -((a / a_b) ** 2 + (om / w_b) ** 2),
                 "time": -1.0,
             }
             self._togo[i] = togo
             terms[i] = t
-            rewards[self.possible_agents[i]] = w.combine(t)
+            # RewardWeights.combine without its key check (the keys are REWARD_TERMS here).
+            rewards[self.possible_agents[i]] = float(
+                sum(w * v for w, v in zip(weights, t.values(), strict=True))
+            )
         return rewards, terms
 
     def _observe(self, rows: np.ndarray) -> dict[str, np.ndarray]:
-        n = rows.size
-        progress = np.zeros((n, 3))
-        active = np.zeros((n, 4))
-        nxt = np.zeros((n, 5))
-        cap = self._v_caps(len(self.possible_agents))[rows] if n else np.zeros(0)
-        for k, i in enumerate(rows.tolist()):
-            a = self.possible_agents[i]
-            legs = self._legs[a]
-            m = min(int(self._modes[i]), len(legs) - 1)
-            progress[k] = (self._modes[i] / len(legs), len(legs) - self._modes[i], self._togo[i])
-            leg = legs[m]
-            active[k] = (*leg.p0, *leg.p1)
-            if m + 1 < len(legs):
-                nl = legs[m + 1]
-                nxt[k] = (*nl.p0, *nl.p1, 1.0)
+        geom = self._geom[rows, self._modes[rows]]  # a copy: fill in the distance to go
+        geom[:, 2] = self._togo[rows]
         out = build_observations(
-            self._layout, self.physics, rows, cap, progress, active, nxt, self._obs_space
+            self._layout, self.physics, rows, self._v_caps()[rows], geom[:, 0:3], geom[:, 3:7],
+            geom[:, 7:12], self._obs_space,
         )
-        return {self.possible_agents[i]: out[k] for k, i in enumerate(rows.tolist())}
+        names = self.possible_agents
+        return {names[i]: out[k] for k, i in enumerate(rows.tolist())}
 
     # -- rendering ------------------------------------------------------------------------------
 
@@ -673,7 +761,7 @@ def _segments_of(vertices: Sequence[Point], closed: bool) -> list[tuple[float, .
     return [(*pts[i], *pts[i + 1]) for i in range(len(pts) - 1)]
 
 
-def _crosses(p: np.ndarray, q: np.ndarray, leg: _Leg) -> bool:
+def _crosses(p: Sequence[float], q: Sequence[float], leg: RouteLeg) -> bool:
     """Does the motion p -> q cross the leg's interface line into the next area?"""
     a, b = leg.p0, leg.p1
     dq = _cross(a, b, q)

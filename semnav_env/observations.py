@@ -101,6 +101,9 @@ class ObservationLayout:
             self.slices[name] = slice(start, start + sizes[name])
             start += sizes[name]
         self.size = start
+        assert self.slices["ranges"].start == 18  # build_observations writes the head as one
+        # World-frame ray angles are heading + these offsets (evenly spaced, first ahead).
+        self.ray_offsets = np.arange(config.n_rays) * (2.0 * math.pi / config.n_rays)
 
     def split(self, obs: np.ndarray) -> dict[str, np.ndarray]:
         """The named parts of one observation (views, not copies)."""
@@ -134,13 +137,6 @@ class ObservationLayout:
         return spaces.Box(low=low, high=high, dtype=np.float32)
 
 
-def _to_frame(pts: np.ndarray, origin: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
-    """Points ``(n, m, 2)`` into each agent's frame (origin ``(n, 2)``, heading ``(n,)``)."""
-    d = pts - origin[:, None, :]
-    c, s = cos[:, None], sin[:, None]
-    return np.stack((c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]), axis=-1)
-
-
 def build_observations(
     layout: ObservationLayout,
     physics: PhysicsWorld,
@@ -151,7 +147,11 @@ def build_observations(
     next_if: np.ndarray,
     box: spaces.Box,
 ) -> np.ndarray:
-    """Observations of the agents ``rows`` (indices into the physics' agents), vectorised.
+    """Observations of the agents ``rows`` (indices into the physics' agents).
+
+    Array work (frames, ranges) is vectorised over the agents; the neighbour table, a few
+    dozen scalars for a handful of agents, is plain Python, which beats numpy's per-call
+    overhead there (same IEEE operations, so the same values).
 
     Args:
         layout: The layout.
@@ -165,6 +165,17 @@ def build_observations(
 
     Returns:
         ``(n, layout.size)`` float32.
+
+    Example:
+        >>> import numpy as np, semnav_env
+        >>> env = semnav_env.parallel_env("scenario1")
+        >>> _ = env.reset(seed=0)
+        >>> rows = np.arange(2)
+        >>> obs = build_observations(env.observation_layout, env.physics, rows, np.ones(2),
+        ...     np.zeros((2, 3)), np.zeros((2, 4)), np.zeros((2, 5)),
+        ...     env.observation_space("robot_0"))
+        >>> obs.shape, obs.dtype.name
+        ((2, 49), 'float32')
     """
     cfg = layout.config
     n = rows.size
@@ -172,35 +183,63 @@ def build_observations(
     if n == 0:
         return out.astype(np.float32)
     st = physics.states[rows]
-    pos = st[:, 0:2]
     th = st[:, 2]
     c, s = np.cos(th), np.sin(th)
-    sl = layout.slices
-    out[:, sl["own_state"]] = np.column_stack((pos, c, s, st[:, 3], v_cap))
-    out[:, sl["route_progress"]] = progress
-    ends = np.concatenate((active_if.reshape(n, 2, 2), next_if[:, :4].reshape(n, 2, 2)), axis=1)
-    local = _to_frame(ends, pos, c, s).reshape(n, 8)
-    out[:, sl["active_interface"]] = local[:, :4]
-    nxt = next_if[:, 4:5]
-    out[:, sl["next_interface"]] = np.concatenate((local[:, 4:] * nxt, nxt), axis=1)
+    pos = st[:, 0:2]
+    pos_l, v_l, c_l, s_l = pos.tolist(), st[:, 3].tolist(), c.tolist(), s.tolist()
+    # own_state .. next_interface are contiguous: one row of 18 scalars per agent.
+    head = []
+    for (x, y), ci, si, v, cap, prog, ai, ni in zip(
+        pos_l, c_l, s_l, v_l, v_cap.tolist(), progress.tolist(), active_if.tolist(),
+        next_if.tolist(), strict=True,
+    ):
+        row = [x, y, ci, si, v, cap, *prog]
+        for px, py in ((ai[0], ai[1]), (ai[2], ai[3])):
+            dx, dy = px - x, py - y
+            row += (ci * dx + si * dy, -si * dx + ci * dy)  # into the frame: x ahead, y left
+        flag = ni[4]
+        for px, py in ((ni[0], ni[1]), (ni[2], ni[3])):
+            dx, dy = px - x, py - y
+            row += ((ci * dx + si * dy) * flag, (-si * dx + ci * dy) * flag)
+        row.append(flag)
+        head.append(row)
+    out[:, : layout.slices["ranges"].start] = head
     if cfg.n_rays:
-        angles = th[:, None] + np.arange(cfg.n_rays) * (2.0 * math.pi / cfg.n_rays)
-        out[:, sl["ranges"]] = physics.ranges(pos, angles, cfg.ray_range_m)
+        angles = th[:, None] + layout.ray_offsets
+        out[:, layout.slices["ranges"]] = physics.ranges(pos, angles, cfg.ray_range_m)
     k = cfg.n_neighbours
     if k and n > 1:
-        vel = st[:, 3:4] * np.column_stack((c, s))
-        dp = pos[None, :, :] - pos[:, None, :]  # (n, n, 2): j relative to i
-        dist = np.sqrt((dp * dp).sum(-1))
-        np.fill_diagonal(dist, np.inf)
-        order = np.argsort(dist, axis=1, kind="stable")[:, :k]
-        m = order.shape[1]
-        ii = np.arange(n)[:, None]
-        near = dist[ii, order] <= cfg.neighbour_range_m  # (n, m)
-        rel_p = _to_frame(pos[order], pos, c, s)  # (n, m, 2)
-        dv = vel[order] - vel[:, None, :]
-        rel_v = np.stack((c[:, None] * dv[..., 0] + s[:, None] * dv[..., 1],
-                          -s[:, None] * dv[..., 0] + c[:, None] * dv[..., 1]), axis=-1)
-        block = np.concatenate((rel_p, rel_v, np.ones((n, m, 1))), axis=-1) * near[..., None]
-        nb = sl["neighbours"].start
-        out[:, nb : nb + 5 * m] = block.reshape(n, 5 * m)
-    return np.clip(out, box.low, box.high).astype(np.float32)
+        nb = layout.slices["neighbours"].start
+        m = min(k, n - 1)
+        out[:, nb : nb + 5 * m] = _neighbours(pos_l, v_l, c_l, s_l, m, cfg.neighbour_range_m)
+    np.minimum(np.maximum(out, box.low, out=out), box.high, out=out)
+    return out.astype(np.float32)
+
+
+def _neighbours(
+    pos: list[list[float]], v: list[float], c: list[float], s: list[float], m: int,
+    max_range: float,
+) -> list[list[float]]:
+    """The neighbours slice (first ``5 m`` values) of each agent: the ``m`` nearest others,
+    relative position and velocity in the agent's frame and 1.0, zeroed beyond ``max_range``."""
+    n = len(pos)
+    vel = [(v[j] * c[j], v[j] * s[j]) for j in range(n)]
+    rows = []
+    for i in range(n):
+        xi, yi = pos[i]
+        ci, si = c[i], s[i]
+        vxi, vyi = vel[i]
+        dist = []
+        for j in range(n):
+            if j != i:
+                dx, dy = pos[j][0] - xi, pos[j][1] - yi
+                dist.append((math.sqrt(dx * dx + dy * dy), j, dx, dy))
+        dist.sort(key=lambda e: e[0])  # stable: ties keep agent order
+        row: list[float] = []
+        for d, j, dx, dy in dist[:m]:
+            dvx, dvy = vel[j][0] - vxi, vel[j][1] - vyi
+            vals = (ci * dx + si * dy, -si * dx + ci * dy,
+                    ci * dvx + si * dvy, -si * dvx + ci * dvy, 1.0)
+            row.extend(vals if d <= max_range else [x * 0.0 for x in vals])
+        rows.append(row)
+    return rows

@@ -10,12 +10,19 @@ Method (DESIGN.md section 4):
   in closed form (:func:`unicycle_rollout`) over the control period with the action held
   constant; each substep the body's velocity is set to the closed-form displacement of that
   substep divided by the substep, so in free space the pymunk trajectory *is* the closed-form one.
-* Contacts: a ``pre_solve`` handler records, every substep, each touching pair and its deepest
-  contact point (pymunk's ``distance``, negative = penetration). Collisions between control steps
-  are therefore counted. After a substep with contacts, the part of the motion the contact solver
-  removed (``(v_solved - v_commanded) * dt``) is taken back from the position: pymunk integrates
-  positions before it solves contacts, and without this correction a robot driving into a wall
-  would sink in by one substep's travel every substep.
+* Contacts: after every substep in which some pair touches (``begin``/``separate`` handlers keep
+  the count, so free space costs nothing), one batch call appends all arbiters to a buffer; at the
+  end of the control step each touching pair's deepest contact point over the substeps (pymunk's
+  ``distance``, negative = penetration) becomes a :class:`Contact`. Collisions between control
+  steps are therefore counted. After a substep with contacts, the part of the motion the contact
+  solver removed (``(v_solved - v_commanded) * dt``) is taken back from the position: pymunk
+  integrates positions before it solves contacts, and without this correction a robot driving
+  into a wall would sink in by one substep's travel every substep.
+* Speed: the substep loop calls chipmunk through cffi directly (``pymunk._chipmunk``; pymunk's
+  property setters and ``Space.step`` wrapper cost about 3x the C call). Ray casting tests each
+  agent only against its grid cell's candidate segments (:class:`_StaticGrid`), which gives the
+  same numbers as casting against every segment. Agents get fresh bodies at each reset, so no
+  chipmunk state (bias velocity, cached contacts) leaks from one episode into the next.
 * The unicycle speed ``v`` is the robot's wheel-speed state: contacts stop the body but do not
   change ``v`` (a robot pushing a wall keeps commanding its speed), and the heading follows the
   commanded ``omega`` regardless of contacts.
@@ -40,6 +47,10 @@ import numpy as np
 import pymunk
 import pymunk.batch
 
+# The hot loop calls chipmunk through cffi directly: pymunk's property setters and Space.step
+# wrapper cost 3x the C call, and the loop makes ~50 such calls per control step.
+from pymunk._chipmunk import ffi, lib
+
 from semnav_env.robot import RobotParams, Timing
 from semnav_env.semantics.model import Boundary, BoundaryKind, WorldModel
 
@@ -51,18 +62,17 @@ _KIND_OF_CT = {CT_WALL: "wall", CT_OBSTACLE: "obstacle"}
 
 _SMALL_OMEGA_T = 1e-3  # below this |omega t| [rad] the closed form switches to its Taylor series
 _AF = pymunk.batch.ArbiterFields
-_ARB_FIELDS = (
-    _AF.BODY_A_ID | _AF.BODY_B_ID | _AF.CONTACT_COUNT | _AF.POINT_A_1 | _AF.POINT_B_1
-    | _AF.DISTANCE_1 | _AF.DISTANCE_2
-)
+_ARB_FIELDS = _AF.BODY_A_ID | _AF.BODY_B_ID | _AF.CONTACT_COUNT | _AF.DISTANCE_1 | _AF.DISTANCE_2
 _ARB_LAYOUT = pymunk.batch.get_arbiter_layout(_ARB_FIELDS)
 # Offsets into one arbiter's records, queried (pymunk's packing order is not part of its API).
 _ARB_INT_STRIDE = _ARB_LAYOUT.int_stride
 _ARB_FLOAT_STRIDE = _ARB_LAYOUT.float_stride
+_ARB_A = _ARB_LAYOUT[_AF.BODY_A_ID][0]
+_ARB_B = _ARB_LAYOUT[_AF.BODY_B_ID][0]
+_ARB_N = _ARB_LAYOUT[_AF.CONTACT_COUNT][0]
 _ARB_D1 = _ARB_LAYOUT[_AF.DISTANCE_1][0]
 _ARB_D2 = _ARB_LAYOUT[_AF.DISTANCE_2][0]
-_ARB_PA = _ARB_LAYOUT[_AF.POINT_A_1][0]
-_ARB_PB = _ARB_LAYOUT[_AF.POINT_B_1][0]
+_RAY_CELL_M = 0.5  # cell of the ray-casting candidate lists [m]
 _PARK = (1.0e6, 1.0e6)  # where finished agents' bodies go (they are also removed from the space)
 
 
@@ -245,8 +255,8 @@ def ray_cast(
 
     Gives the same distances as pymunk's ``segment_query_first`` on zero-radius segments
     (tests check it) without ``n * k`` Python-level queries. Each agent only tests the segments
-    whose bounding box lies within ``max_range`` of it (padded to the largest such count), which
-    cuts the work several times on a warehouse-sized map.
+    whose bounding box lies within ``max_range`` of it (padded to the largest such count).
+    :meth:`PhysicsWorld.ranges` gets the same numbers faster from a precomputed grid.
 
     Args:
         origins: ``(n, 2)`` ray origins.
@@ -256,6 +266,12 @@ def ray_cast(
 
     Returns:
         ``(n, k)`` distances in ``[0, max_range]``.
+
+    Example:
+        >>> import numpy as np
+        >>> ray_cast(np.zeros((1, 2)), np.array([[0.0, math.pi]]),
+        ...          np.array([[2.0, -1.0, 2.0, 1.0]]), 4.0).tolist()
+        [[2.0, 4.0]]
     """
     n, k = angles.shape
     if segments.shape[0] == 0 or n == 0:
@@ -268,21 +284,36 @@ def ray_cast(
     if m_near == 0:
         return np.full((n, k), max_range)
     order = np.argsort(~near, axis=1, kind="stable")[:, :m_near]  # near segments first
-    valid = np.take_along_axis(near, order, axis=1)[:, None, :]  # (n, 1, M)
-    seg = segments[order]  # (n, M, 4)
+    seg = _edge_form(np.vstack((segments, np.full((1, 4), np.nan))))
+    # Rows past an agent's own count point at the NaN row, which never hits.
+    order = np.where(np.take_along_axis(near, order, axis=1), order, segments.shape[0])
+    return _cast(origins, angles, seg[order], max_range)
+
+
+def _edge_form(segments: np.ndarray) -> np.ndarray:
+    """Segments ``x0, y0, x1, y1`` as ``x0, y0, x1 - x0, y1 - y0`` (precomputed once)."""
+    out = segments.copy()
+    out[:, 2:4] -= segments[:, 0:2]
+    return out
+
+
+def _cast(origins: np.ndarray, angles: np.ndarray, seg: np.ndarray, max_range: float
+          ) -> np.ndarray:
+    """Distances ``(n, k)`` of rays ``angles`` from ``origins`` to per-origin segments
+    ``seg`` ``(n, M, 4)`` in edge form; NaN rows never hit."""
     dx, dy = np.cos(angles)[:, :, None], np.sin(angles)[:, :, None]  # (n, k, 1)
-    ax = seg[:, None, :, 0]
-    ay = seg[:, None, :, 1]
-    ex = seg[:, None, :, 2] - ax
-    ey = seg[:, None, :, 3] - ay
-    qx = ax - origins[:, 0, None, None]
-    qy = ay - origins[:, 1, None, None]
-    denom = dx * ey - dy * ex
+    ex = seg[:, None, :, 2]
+    ey = seg[:, None, :, 3]
+    qx = seg[:, :, 0] - origins[:, 0, None]  # (n, M)
+    qy = seg[:, :, 1] - origins[:, 1, None]
+    tn = (qx * ey[:, 0] - qy * ex[:, 0])[:, None, :]  # does not depend on the ray
+    qx = qx[:, None, :]
+    qy = qy[:, None, :]
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / denom
-        t = (qx * ey - qy * ex) * inv  # along the ray
+        inv = 1.0 / (dx * ey - dy * ex)
+        t = tn * inv  # along the ray
         u = (qx * dy - qy * dx) * inv  # along the segment
-    hit = valid & (t >= 0.0) & (u >= 0.0) & (u <= 1.0)
+    hit = (t >= 0.0) & (u >= 0.0) & (u <= 1.0)
     return np.minimum(np.where(hit, t, max_range).min(axis=2), max_range)
 
 
@@ -295,6 +326,84 @@ def point_segment_distance(points: np.ndarray, segments: np.ndarray) -> np.ndarr
     u = np.clip(((p - a) * e).sum(-1) / ee, 0.0, 1.0)
     d = p - (a + u[..., None] * e)
     return np.sqrt((d * d).sum(-1))
+
+
+def _grid_distances(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
+    """:func:`point_segment_distance` for many points: a loop over the segments keeps the
+    temporaries at one column (10x faster than broadcasting the full ``(n, m, 2)`` block)."""
+    out = np.empty((points.shape[0], segments.shape[0]))
+    px, py = points[:, 0], points[:, 1]
+    for j, (x0, y0, x1, y1) in enumerate(segments.tolist()):
+        ex, ey = x1 - x0, y1 - y0
+        wx, wy = px - x0, py - y0
+        u = np.clip((wx * ex + wy * ey) / max(ex * ex + ey * ey, 1e-18), 0.0, 1.0)
+        out[:, j] = np.hypot(wx - u * ex, wy - u * ey)
+    return out
+
+
+class _StaticGrid:
+    """Ray-casting lookup tables over the static segments, rebuilt when the geometry changes.
+
+    Per ray range (built on first use, ~25 ms), the candidate segments of each grid cell: those
+    within the range plus the cell's half-diagonal of its centre -- a superset of what any ray
+    from the cell can hit within range, so the ranges equal those cast against every segment.
+    """
+
+    def __init__(self, segments: np.ndarray) -> None:
+        self.segments = segments
+        self._edges = _edge_form(np.vstack((segments, np.full((1, 4), np.nan))))
+        self._rays: dict[float, tuple] = {}
+        if segments.shape[0] == 0:
+            self._bbox = None
+            return
+        xs, ys = segments[:, 0::2], segments[:, 1::2]
+        self._bbox = (float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max()))
+    def _cells(self, h: float, pad: float) -> tuple[float, float, int, int, np.ndarray]:
+        xmin, ymin, xmax, ymax = self._bbox
+        x0, y0 = xmin - pad, ymin - pad
+        nx = math.ceil((xmax + pad - x0) / h) + 1
+        ny = math.ceil((ymax + pad - y0) / h) + 1
+        cx = x0 + (np.arange(nx) + 0.5) * h
+        cy = y0 + (np.arange(ny) + 0.5) * h
+        gx, gy = np.meshgrid(cx, cy, indexing="ij")
+        return x0, y0, nx, ny, np.column_stack((gx.ravel(), gy.ravel()))
+
+    def _ray_table(self, max_range: float) -> tuple:
+        table = self._rays.get(max_range)
+        if table is None:
+            h = _RAY_CELL_M
+            x0, y0, nx, ny, centres = self._cells(h, max_range)
+            reach = max_range + h * math.sqrt(0.5) + 1e-9
+            near = _grid_distances(centres, self.segments) <= reach
+            counts = near.sum(axis=1)
+            m = self.segments.shape[0]
+            # Candidates first (in segment order), then the NaN row; one extra empty cell
+            # stands for every origin outside the grid (nothing within range there).
+            order = np.argsort(~near, axis=1, kind="stable")[:, : max(1, int(counts.max()))]
+            cols = np.arange(order.shape[1])[None, :]
+            order = np.where(cols < counts[:, None], order, m)
+            order = np.vstack((order, np.full((1, order.shape[1]), m)))
+            counts = np.append(counts, 0)
+            table = (x0, y0, nx, ny, order, counts.tolist())
+            self._rays[max_range] = table
+        return table
+
+    def ranges(self, origins: np.ndarray, angles: np.ndarray, max_range: float) -> np.ndarray:
+        """Same as :func:`ray_cast` against all segments, over each origin's cell list."""
+        n, k = angles.shape
+        if self._bbox is None or n == 0:
+            return np.full((n, k), max_range)
+        x0, y0, nx, ny, order, counts = self._ray_table(max_range)
+        h = _RAY_CELL_M
+        cells = []
+        for x, y in origins.tolist():
+            fx, fy = (x - x0) / h, (y - y0) / h
+            inside = 0.0 <= fx < nx and 0.0 <= fy < ny
+            cells.append(int(fx) * ny + int(fy) if inside else nx * ny)
+        m = max(counts[c] for c in cells)
+        if m == 0:
+            return np.full((n, k), max_range)
+        return _cast(origins, angles, self._edges[order[cells, :m]], max_range)
 
 
 class PhysicsWorld:
@@ -334,27 +443,27 @@ class PhysicsWorld:
         self.space.iterations = 10
         self.states = np.zeros((n, 4))
         self.active = np.zeros(n, dtype=bool)
-        self._substep_times = np.arange(timing.physics_substeps + 1) * timing.substep_s
         self._bodies: list[pymunk.Body] = []
+        self._agent_shapes: list[pymunk.Shape] = []
         self._owner: dict[pymunk.Shape, tuple[str, str, int]] = {}  # shape -> (kind, name, idx)
-        for i, name in enumerate(self.agent_names):
-            body = pymunk.Body(1.0, math.inf)
-            body.position = _PARK
-            shape = pymunk.Circle(body, robot.footprint_radius_m)
-            shape.collision_type = CT_AGENT
-            shape.friction = 0.0
-            shape.elasticity = 0.0
-            self._bodies.append(body)
-            self._owner[shape] = ("agent", name, i)
-        self._agent_shapes = list(self._owner)
+        self._who: dict[int, tuple[int, str, str]] = {}  # body id -> (agent or -1, name, kind)
+        self._make_agents()
         self._static: dict[str, list] = {}  # name -> [static body, *segments]
         self._static_vertices: dict[str, tuple] = {}
         self.static_segments = np.zeros((0, 4))
-        self._contacts: dict[tuple[int, str], tuple[str, float]] = {}
+        self._grid = _StaticGrid(self.static_segments)
         self._n_touching = 0
+        # chipmunk handles of the hot loop, and the arbiter buffer with its request prebuilt.
+        self._space_ptr = self.space._space
         self._arb_buf = pymunk.batch.Buffer()
-        self._agent_of_body = {b.id: i for i, b in enumerate(self._bodies)}
-        self._boundary_of_body: dict[int, tuple[str, str]] = {}  # body id -> (kind, name)
+        self._arb_ints = self._arb_buf._int_arr
+        self._arb_floats = self._arb_buf._float_arr
+        self._arb_req = ffi.new("pmBatchedData *")
+        self._arb_req.fields = _ARB_FIELDS.value
+        self._arb_req.floatArray = self._arb_floats
+        self._arb_req.intArray = self._arb_ints
+        self._arb_iter = ffi.addressof(lib, "pmSpaceArbiterIteratorFuncBatched")
+        self._active_list: list[int] = []
         for ct in (CT_AGENT, CT_WALL, CT_OBSTACLE):
             self.space.on_collision(
                 CT_AGENT, ct, begin=self._on_begin, separate=self._on_separate
@@ -366,8 +475,8 @@ class PhysicsWorld:
     def set_world(self, world: WorldModel) -> None:
         """Rebuild the static shapes that changed (added, moved, removed) since the last call.
 
-        Only physical boundaries (walls, obstacles) become shapes; the cached segment array used
-        by ray casting and start sampling is refreshed too.
+        Only physical boundaries (walls, obstacles) become shapes; the cached segment array and
+        lookup grids used by ray casting, substep culling and start sampling are refreshed too.
         """
         wanted = {b.name: b for b in world.boundaries.values() if b.kind.physical}
         for name in list(self._static):
@@ -375,17 +484,16 @@ class PhysicsWorld:
             if b is None or (b.vertices, b.closed, b.kind) != self._static_vertices[name]:
                 body, *segs = self._static.pop(name)
                 self.space.remove(body, *segs)
-                del self._boundary_of_body[body.id]
+                del self._who[body.id]
                 del self._static_vertices[name]
         for name in sorted(wanted):
             if name in self._static:
                 continue
             b = wanted[name]
             ct = CT_WALL if b.kind is BoundaryKind.WALL else CT_OBSTACLE
-            segs = []
             # One static body per boundary: contacts then name the boundary by body id.
             body = pymunk.Body(body_type=pymunk.Body.STATIC)
-            self._boundary_of_body[body.id] = (_KIND_OF_CT[ct], name)
+            self._who[body.id] = (-1, name, _KIND_OF_CT[ct])
             segs: list = [body]
             for x0, y0, x1, y1 in boundary_segments(b):
                 seg = pymunk.Segment(body, (x0, y0), (x1, y1), 0.0)
@@ -397,21 +505,49 @@ class PhysicsWorld:
             self._static[name] = segs
             self._static_vertices[name] = (b.vertices, b.closed, b.kind)
         rows = [s for name in sorted(wanted) for s in boundary_segments(wanted[name])]
-        self.static_segments = np.array(rows, dtype=float).reshape(-1, 4)
+        segments = np.array(rows, dtype=float).reshape(-1, 4)
+        if segments.shape != self.static_segments.shape or (segments != self.static_segments).any():
+            self._grid = _StaticGrid(segments)
+        self.static_segments = segments
 
     # -- agents ---------------------------------------------------------------------------------
 
+    def _make_agents(self) -> None:
+        """Fresh agent bodies and shapes (not yet in the space)."""
+        for body in self._bodies:
+            del self._who[body.id]
+        self._bodies, self._agent_shapes, self._owner = [], [], {}
+        for i, name in enumerate(self.agent_names):
+            body = pymunk.Body(1.0, math.inf)
+            body.position = _PARK
+            shape = pymunk.Circle(body, self.robot.footprint_radius_m)
+            shape.collision_type = CT_AGENT
+            shape.friction = 0.0
+            shape.elasticity = 0.0
+            self._bodies.append(body)
+            self._agent_shapes.append(shape)
+            self._owner[shape] = ("agent", name, i)
+            self._who[body.id] = (i, name, "agent")
+        self._body_ptrs = [b._body for b in self._bodies]
+
     def reset(self, states: np.ndarray) -> None:
-        """Place every agent at ``states`` (``(n, 4)``) and make all of them active."""
+        """Place every agent at ``states`` (``(n, 4)``) and make all of them active.
+
+        The agents get fresh pymunk bodies: a used body keeps chipmunk's bias velocity (its
+        push-out of the last penetration) and its cached contacts, which would leak into the
+        next episode's first substep and break bit-for-bit seeding across resets.
+        """
         self.states = np.array(states, dtype=float).reshape(len(self.agent_names), 4)
+        for i in list(self._active_list):
+            self.remove_agent(i)
+        self._make_agents()
         for i, body in enumerate(self._bodies):
-            if not self.active[i]:
-                self.space.add(body, self._agent_shapes[i])
-                self.active[i] = True
             body.position = (self.states[i, 0], self.states[i, 1])
             body.velocity = (0.0, 0.0)
-        for body in self._bodies:
-            self.space.reindex_shapes_for_body(body)
+            self.space.add(body, self._agent_shapes[i])
+            self.active[i] = True
+        self._n_touching = 0
+        self._active_list = list(range(len(self._bodies)))
 
     def remove_agent(self, i: int) -> None:
         """Take a finished agent out of the space (it no longer blocks or collides)."""
@@ -419,6 +555,7 @@ class PhysicsWorld:
             self.space.remove(self._bodies[i], self._agent_shapes[i])
             self._bodies[i].position = _PARK
             self.active[i] = False
+            self._active_list.remove(i)
 
     # -- stepping -------------------------------------------------------------------------------
 
@@ -428,37 +565,43 @@ class PhysicsWorld:
     def _on_separate(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
         self._n_touching -= 1
 
-    def _read_contacts(self) -> set[int]:
-        """Record this substep's contacts (one batch read of all arbiters); the agents touched."""
-        buf = self._arb_buf
-        buf.clear()
-        pymunk.batch.get_space_arbiters(self.space, _ARB_FIELDS, buf)
-        ints = memoryview(buf.int_buf()).cast("P").tolist()
-        flts = memoryview(buf.float_buf()).cast("d").tolist()
-        touched: set[int] = set()
-        agent_of = self._agent_of_body
-        for r in range(len(ints) // _ARB_INT_STRIDE):
-            id_a, id_b, count = ints[r * _ARB_INT_STRIDE : (r + 1) * _ARB_INT_STRIDE]
-            if count == 0:
-                continue
-            f = flts[r * _ARB_FLOAT_STRIDE : (r + 1) * _ARB_FLOAT_STRIDE]
-            dist = f[_ARB_D1] if count == 1 else min(f[_ARB_D1], f[_ARB_D2])
+    def _collect_arbiters(self) -> None:
+        """Append this substep's arbiters to the buffer (one C call; parsed once per step)."""
+        lib.cpSpaceEachCachedArbiter(self._space_ptr, self._arb_iter, self._arb_req)
+
+    def _contacts_from_buffer(self) -> list[Contact]:
+        """The deepest contact of each touching pair over the buffered substeps."""
+        ints_arr, flts_arr = self._arb_ints, self._arb_floats
+        if ints_arr.num == 0:
+            return []
+        ints = ffi.unpack(ints_arr.arr, ints_arr.num)
+        flts = ffi.unpack(flts_arr.arr, flts_arr.num)
+        ints_arr.num = 0
+        flts_arr.num = 0
+        si, sf = _ARB_INT_STRIDE, _ARB_FLOAT_STRIDE
+        nearest: dict[tuple[int, int], float] = {}  # body-id pair -> smallest distance
+        for id_a, id_b, count, d1, d2 in zip(
+            ints[_ARB_A::si], ints[_ARB_B::si], ints[_ARB_N::si], flts[_ARB_D1::sf],
+            flts[_ARB_D2::sf], strict=True,
+        ):
+            if count:  # cached arbiters of pairs that separated have no contact points
+                dist = d1 if count == 1 else min(d1, d2)
+                key = (id_a, id_b) if id_a < id_b else (id_b, id_a)
+                old = nearest.get(key)
+                if old is None or dist < old:
+                    nearest[key] = dist
+        who = self._who
+        out = []
+        for (id_a, id_b), dist in nearest.items():
             depth = max(0.0, -dist)
-            owner = self._boundary_of_body.get(id_a) or self._boundary_of_body.get(id_b)
-            if owner is not None:
-                agent = agent_of[id_b if id_a in self._boundary_of_body else id_a]
-                pairs = [(agent, owner[1], owner[0])]
-            else:
-                ia, ib = agent_of[id_a], agent_of[id_b]
-                na, nb = self.agent_names[ia], self.agent_names[ib]
-                pairs = [(ia, nb, "agent"), (ib, na, "agent")]
-            for agent, other, kind in pairs:
-                key = (agent, other)
-                old = self._contacts.get(key)
-                if old is None or depth > old[1]:
-                    self._contacts[key] = (kind, depth)
-                touched.add(agent)
-        return touched
+            ia, name_a, kind_a = who[id_a]
+            ib, name_b, kind_b = who[id_b]
+            if ia >= 0:
+                out.append(Contact(agent=ia, other=name_b, kind=kind_b, depth_m=depth))
+            if ib >= 0:
+                out.append(Contact(agent=ib, other=name_a, kind=kind_a, depth_m=depth))
+        out.sort(key=lambda c: (c.agent, c.other))
+        return out
 
     def step(self, actions: np.ndarray, v_cap: np.ndarray) -> list[Contact]:
         """Advance one control period with ``actions`` (``(n, 2)``, within bounds) held.
@@ -466,54 +609,62 @@ class PhysicsWorld:
         Inactive agents' rows are ignored. ``v_cap`` (``(n,)``) is each agent's speed cap
         (``v_max`` or its area's speed limit). Returns the contacts seen over the substeps.
         """
-        idx = np.flatnonzero(self.active)
-        self._contacts = {}
-        if idx.size == 0:
+        active = self._active_list
+        if not active:
             return []
-        dt = self.timing.substep_s
-        k_sub = self.timing.physics_substeps
+        timing = self.timing
+        dt = timing.substep_s
+        k_sub = timing.physics_substeps
+        period = timing.control_period_s
         v_min = self.robot.v_min_mps
-        idx_list = idx.tolist()
-        vel = []
+        rows = self.states.tolist()
+        act = actions.tolist()
+        caps = v_cap.tolist()
+        ptrs = self._body_ptrs
+        moving = []
         v_end = []
-        for i in idx_list:
-            vi, ve = _substep_velocities(
-                float(self.states[i, 3]), float(self.states[i, 2]), float(actions[i, 0]),
-                float(actions[i, 1]), dt, k_sub, v_min, float(v_cap[i]),
-            )
-            vel.append(vi)
+        for i in active:
+            _, _, th, v = rows[i]
+            a, om = act[i]
+            vel, ve = _substep_velocities(v, th, a, om, dt, k_sub, v_min, caps[i])
+            moving.append((ptrs[i], vel))
             v_end.append(ve)
-        bodies = [self._bodies[i] for i in idx_list]
-        slot = {i: j for j, i in enumerate(idx_list)}
-        space_step = self.space.step
+        set_vel, get_vel = lib.cpBodySetVelocity, lib.cpBodyGetVelocity
+        set_pos, get_pos = lib.cpBodySetPosition, lib.cpBodyGetPosition
+        space_ptr = self._space_ptr
+        space_step = lib.cpSpaceStep
+        self._arb_ints.num = 0
+        self._arb_floats.num = 0
         for k in range(k_sub):
-            for j, body in enumerate(bodies):
-                body.velocity = vel[j][k]
-            space_step(dt)
+            for ptr, vel in moving:
+                set_vel(ptr, vel[k])
+            space_step(space_ptr, dt)
             # begin/separate keep a count of touching pairs, so free space costs no Python work.
             if self._n_touching > 0:
-                for i in self._read_contacts():
-                    # Take back the motion the contact solver removed (see module docstring).
-                    j = slot[i]
-                    body = bodies[j]
-                    cvx, cvy = vel[j][k]
-                    bvx, bvy = body.velocity
-                    px, py = body.position
-                    body.position = (px + (bvx - cvx) * dt, py + (bvy - cvy) * dt)
-        self.states[idx, 0:2] = [tuple(b.position) for b in bodies]
-        th = self.states[idx, 2] + actions[idx, 1] * self.timing.control_period_s
+                self._collect_arbiters()
+                # Take back the motion the contact solver removed (see module docstring). For
+                # an agent without contact the solved velocity is the commanded one exactly
+                # (no damping, gravity or forces), so this finds the touched ones.
+                for ptr, vel in moving:
+                    cvx, cvy = vel[k]
+                    bv = get_vel(ptr)
+                    if bv.x != cvx or bv.y != cvy:
+                        bp = get_pos(ptr)
+                        set_pos(ptr, (bp.x + (bv.x - cvx) * dt, bp.y + (bv.y - cvy) * dt))
+        xy = [(p.x, p.y) for p in (get_pos(ptr) for ptr, _ in moving)]
+        idx = np.array(active)
+        self.states[idx, 0:2] = xy
+        th = self.states[idx, 2] + actions[idx, 1] * period
         self.states[idx, 2] = np.mod(th + math.pi, 2.0 * math.pi) - math.pi
         self.states[idx, 3] = v_end
-        return [
-            Contact(agent=i, other=other, kind=kind, depth_m=depth)
-            for (i, other), (kind, depth) in sorted(self._contacts.items())
-        ]
+        return self._contacts_from_buffer()
 
     # -- queries --------------------------------------------------------------------------------
 
     def ranges(self, origins: np.ndarray, angles: np.ndarray, max_range: float) -> np.ndarray:
-        """Range readings ``(n, k)`` to walls and obstacles (numpy, over the cached outline)."""
-        return ray_cast(origins, angles, self.static_segments, max_range)
+        """Range readings ``(n, k)`` to walls and obstacles (numpy, over each origin's cell's
+        candidate segments; equal to :func:`ray_cast` over all of them)."""
+        return self._grid.ranges(origins, angles, max_range)
 
     def ranges_pymunk(self, origin: Sequence[float], angles: Sequence[float], max_range: float):
         """Range readings of one origin with pymunk segment queries (reference for the tests)."""

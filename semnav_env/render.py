@@ -19,12 +19,11 @@ Example:
 from __future__ import annotations
 
 import itertools
-import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -121,10 +120,11 @@ class Renderer:
                 (235, 240, 250) if area.speed_limit_mps is None else (250, 245, 215))
             pg.draw.polygon(surf, colour, [self._px(p) for p in area.polygon])
             pg.draw.polygon(surf, (200, 205, 215), [self._px(p) for p in area.polygon], 1)
+        view = env.world_view
         active = set()
         for a in env.agents:
-            legs = env._legs[a]
-            m = env.mode(a)
+            legs = view.legs(a)
+            m = view.mode(a)
             if m < len(legs):
                 active.add(legs[m].interface)
         for iface in world.interfaces.values():
@@ -147,7 +147,7 @@ class Renderer:
                 continue
             colour = AGENT_COLOURS[k % len(AGENT_COLOURS)]
             st = env.state(agent)
-            legs = env._legs[agent][env.mode(agent):]
+            legs = view.legs(agent)[view.mode(agent):]
             route = [self._px(st[:2])] + [
                 self._px(((lg.p0[0] + lg.p1[0]) / 2, (lg.p0[1] + lg.p1[1]) / 2)) for lg in legs
             ]
@@ -214,18 +214,3 @@ def save_video(frames: Sequence[np.ndarray], path: str | Path, fps: int = 4) -> 
         imageio.mimsave(path, list(frames), fps=fps)
     return path
 
-
-def record_episode(env: Any, policy: Any, path: str | Path, seed: int = 0,
-                   max_steps: int | None = None) -> Path:
-    """Run one episode of an ``rgb_array`` env with ``policy(obs) -> actions`` and save a video."""
-    if env.render_mode != "rgb_array":
-        raise ValueError(f"record_episode needs render_mode='rgb_array', got {env.render_mode!r}")
-    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
-    obs, _ = env.reset(seed=seed)
-    frames = [env.render()]
-    steps = 0
-    while env.agents and (max_steps is None or steps < max_steps):
-        obs, *_ = env.step(policy(obs))
-        frames.append(env.render())
-        steps += 1
-    return save_video(frames, path, fps=env.metadata["render_fps"])

@@ -18,11 +18,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from semnav_env.observations import ObservationLayout
 from semnav_env.robot import RobotParams, Timing
 from semnav_env.semantics.model import RelevantElements, Scenario, WorldModel
 
 if TYPE_CHECKING:
-    from semnav_env.env import SemnavParallelEnv
+    from semnav_env.env import RouteLeg, SemnavParallelEnv
     from semnav_env.semantics import SemanticMap
 
 
@@ -45,6 +46,11 @@ class WorldView:
     @property
     def timing(self) -> Timing:
         return self._env.timing
+
+    @property
+    def observation_layout(self) -> ObservationLayout:
+        """The named slices of the observation vector (same as ``env.observation_layout``)."""
+        return self._env.observation_layout
 
     @property
     def scenario(self) -> Scenario:
@@ -81,6 +87,19 @@ class WorldView:
     def route(self, agent: str) -> tuple[str, ...]:
         """The agent's route (areas, in order)."""
         return self._env.route(agent)
+
+    def legs(self, agent: str) -> tuple[RouteLeg, ...]:
+        """The agent's route as interface legs, ``legs[j]`` leading from ``route[j]`` into
+        ``route[j + 1]`` (frozen; ``legs[mode]`` is the active interface while one is left).
+
+        Example:
+            >>> import semnav_env
+            >>> env = semnav_env.parallel_env("scenario1")
+            >>> view = env.world_view
+            >>> len(view.legs("robot_0")) == len(view.route("robot_0")) - 1
+            True
+        """
+        return self._env.legs(agent)
 
     def mode(self, agent: str) -> int:
         """Index into the route of the agent's current area."""

@@ -190,7 +190,7 @@ def test_start_poses_valid():
             area = world.areas[env.world_view.route(a)[0]]
             assert point_in_polygon((x, y), area.polygon)
             assert v == 0.0
-            leg = env._legs[a][0]
+            leg = env.world_view.legs(a)[0]
             bearing = math.atan2((leg.p0[1] + leg.p1[1]) / 2 - y, (leg.p0[0] + leg.p1[0]) / 2 - x)
             assert abs(math.remainder(th - bearing, 2 * math.pi)) <= 0.1 + 1e-9
         pts = np.array([s[:2] for s in states.values()])

@@ -173,3 +173,26 @@ def test_numpy_rays_match_pymunk_segment_queries():
         fast = ray_cast(o[None], angles[None], phys.static_segments, 4.0)[0]
         ref = phys.ranges_pymunk(o, angles, 4.0)
         assert np.allclose(fast, ref, atol=1e-9)
+
+
+def test_grid_ranges_equal_full_ray_cast_on_the_warehouse_and_follow_edits():
+    # PhysicsWorld.ranges casts against each cell's candidate segments only; the numbers must
+    # be those of casting against every segment, inside, at the edges and outside the map.
+    import semnav_env
+
+    env = semnav_env.parallel_env("scenario3")
+    phys = env.physics
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        o = rng.uniform(-6.0, 27.0, size=(4, 2))
+        angles = rng.uniform(-math.pi, math.pi, size=(4, 16))
+        assert np.array_equal(phys.ranges(o, angles, 4.0),
+                              ray_cast(o, angles, phys.static_segments, 4.0))
+    o, angles = np.array([[10.0, 11.5]]), np.linspace(-math.pi, math.pi, 32)[None]
+    before = phys.ranges(o, angles, 4.0)
+    env.add_boundary("crate", BoundaryKind.OBSTACLE,
+                     ((10.5, 11.0), (11.0, 11.0), (11.0, 12.0), (10.5, 12.0)),
+                     areas=tuple(env.semantic_map.world.areas)[:1])
+    after = phys.ranges(o, angles, 4.0)
+    assert np.array_equal(after, ray_cast(o, angles, phys.static_segments, 4.0))
+    assert after.min() < before.min()

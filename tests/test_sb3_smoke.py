@@ -7,11 +7,12 @@ import pytest
 
 import semnav_env
 
-ss = pytest.importorskip("supersuit")
-sb3 = pytest.importorskip("stable_baselines3")
-
 
 def test_supersuit_vec_env_and_ppo_learn_a_few_hundred_steps():
+    # Imported here, not at module level: pytest's doctest collection probes every module
+    # global for ``__wrapped__``, and supersuit's module ``__getattr__`` raises ImportError.
+    ss = pytest.importorskip("supersuit")
+    sb3 = pytest.importorskip("stable_baselines3")
     env = semnav_env.parallel_env("scenario1", max_cycles=64)
     # Finished agents leave env.agents; SuperSuit's vector env needs a fixed agent set.
     env = ss.black_death_v3(env)
