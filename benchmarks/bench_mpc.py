@@ -9,6 +9,8 @@ It prints, in one process:
   cache, next to a rebuild from scratch (compiling the NLP), and their ratio;
 * solve time per control step (max over sets and sum) for ``always`` with four agents at an
   intersection, for the fast and the paper formulation, and their ratio;
+* the issue's figures: solve time median/max for ``always`` in scenario 4 and ``dynamic`` in
+  scenario 3 on the env (one seed with ``--quick``, ``--seeds`` otherwise);
 * optional env episodes: completion steps, collisions, solve times.
 """
 
@@ -133,6 +135,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--env", action="store_true", help="closed-loop episodes on the scenarios")
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--no-paper", action="store_true", help="skip the paper formulation")
+    ap.add_argument("--no-targets", action="store_true", help="skip the issue's env figures")
     args = ap.parse_args(argv)
     steps = 40 if args.quick else 80
     import platform
@@ -148,6 +151,28 @@ def main(argv: list[str] | None = None) -> None:
         paper = bench_solve(intersection_case, "paper", "always", min(steps, 30))
         r = np.median(paper["max"]) / np.median(fast["max"])
         print(f"paper/fast median solve-time ratio (always, 4 agents): {r:.1f}x")
+    if not args.no_targets:
+        # The issue's figures: solve time per step (max over sets) on the real scenarios,
+        # against the targets (always/scenario4 median <= 30 ms, max <= 150 ms; dynamic/scenario3
+        # median <= 10 ms; every step <= 250 ms). Step 0 (cold start) is included.
+        for scen, coord, med_t, max_t in (
+            ("scenario4", "always", 30.0, 150.0),
+            ("scenario3", "dynamic", 10.0, 250.0),
+        ):
+            sv: list[float] = []
+            for seed in range(1 if args.quick else args.seeds):
+                r = run_env(scen, coord, seed)
+                sv += r["solve"]
+                print(
+                    f"target {scen} {coord:8s} seed {seed}: done {len(r['done'])}/{r['n_agents']}"
+                    f" at {max(r['done'].values(), default=None)}, collisions "
+                    f"{len(r['collisions'])}, status {dict(r['status'])}"
+                )
+            a = np.asarray(sv) * 1e3
+            print(
+                f"target {scen} {coord:8s} solve median {np.median(a):6.1f} ms (<= {med_t:.0f}) "
+                f"max {a.max():6.1f} ms (<= {max_t:.0f})"
+            )
     if args.env:
         plan = [
             ("scenario1", "dynamic"),

@@ -263,7 +263,7 @@ class CompiledProblem:
             qp_opts["warm_start_primal"] = True
             qp_opts["warm_start_dual"] = True
         elif cfg.fast_qpsol == "piqp":
-            qp_opts["piqp"] = {"verbose": False}
+            qp_opts["piqp"] = {"verbose": False, **cfg.piqp_options}
         elif cfg.fast_qpsol == "qrqp":
             qp_opts["print_iter"] = False
             qp_opts["print_header"] = False
@@ -278,14 +278,38 @@ class CompiledProblem:
             "print_iteration": False,
             "print_status": False,
             "hessian_approximation": "exact",
-            "convexify_strategy": "regularize",
+            "convexify_strategy": "regularize"
+            if cfg.fast_hessian == "gauss-newton"
+            else cfg.fast_hessian,
             "convexify_margin": 1e-6,
             # Primal 0.1 mm; dual relative to a cost gradient of ~10-30 per metre. Tighter dual
             # tolerances only chase the flat direction of a terminal-only cost (timing).
             "tol_pr": 1e-4,
             "tol_du": 1e-2,
             "min_step_size": 1e-6,
+            "max_iter_ls": cfg.fast_max_iter_ls,
         }
+        if cfg.fast_hessian == "gauss-newton":
+            # Gauss-Newton / sequential convex programming: the QP's Hessian is the objective's
+            # alone (convex quadratic in the variables for fixed parameters); the dynamics'
+            # curvature (sin/cos times multipliers, indefinite) is dropped. PSD by
+            # construction, so no convexification and the line search sees descent directions.
+            w, p = nlp["x"], nlp["p"]
+            lam_f = ca.SX.sym("lam_f")
+            lam_g = ca.SX.sym("lam_g", nlp["g"].numel())
+            hess = lam_f * ca.hessian(nlp["f"], w)[0]  # sqpmethod wants it full (symmetric)
+            if cfg.fast_hessian_reg > 0.0:
+                # Levenberg-Marquardt damping: heading and speed carry no cost curvature, so
+                # without it the linearised dynamics allow long steps the line search rejects.
+                hess = hess + cfg.fast_hessian_reg * ca.SX.eye(w.numel())
+            opts["hess_lag"] = ca.Function(
+                "nlp_hess_l",
+                [w, p, lam_f, lam_g],
+                [hess],
+                ["x", "p", "lam_f", "lam_g"],
+                ["hess_gamma_x_x"],
+            )
+            del opts["convexify_strategy"], opts["convexify_margin"]  # default: none
         self.kind = "sqp"
         return ca.nlpsol("mpc", "sqpmethod", nlp, opts)
 
@@ -535,19 +559,28 @@ class CompiledProblem:
         if warm is not None and warm.lam_g is not None and warm.lam_g.size == self.lbg.size:
             args["lam_g0"] = warm.lam_g
             args["lam_x0"] = warm.lam_x
+        tol = self.cfg.inexact_tol
         try:
-            res = self.solver(**args)
-            stats = self.solver.stats()
+            iters, res = 0, None
+            for _call in range(1 + (self.cfg.fast_continuations if self.kind == "sqp" else 0)):
+                if res is not None:
+                    # Real-time iteration with a budget: the capped SQP ended short of
+                    # feasibility; continue from its iterate (primal and dual) once more.
+                    args.update(x0=res["x"], lam_x0=res["lam_x"], lam_g0=res["lam_g"])
+                res = self.solver(**args)
+                stats = self.solver.stats()
+                ok = bool(stats.get("success", False))
+                iters += max(int(stats.get("iter_count", -1)), 0)
+                gval = np.asarray(res["g"]).reshape(-1)
+                viol = float(
+                    np.max(np.concatenate([self.lbg - gval, gval - self.ubg, [0.0]]), initial=0.0)
+                )
+                if ok or viol <= tol or not np.isfinite(viol):
+                    break
             w = np.asarray(res["x"]).reshape(-1)
-            ok = bool(stats.get("success", False))
             solver_status = str(stats.get("return_status", "unknown"))
-            iters = int(stats.get("iter_count", -1))
             lam_x = np.asarray(res["lam_x"]).reshape(-1)
             lam_g = np.asarray(res["lam_g"]).reshape(-1)
-            gval = np.asarray(res["g"]).reshape(-1)
-            viol = float(
-                np.max(np.concatenate([self.lbg - gval, gval - self.ubg, [0.0]]), initial=0.0)
-            )
         except Exception as exc:  # a solver failure is a value, not a crash (DESIGN 5)
             w, ok, solver_status, iters, lam_x, lam_g = (
                 w0,
@@ -574,15 +607,15 @@ class CompiledProblem:
                 hard = max(hard, float(np.max(w[lay.sl("hp", j)], initial=0.0)))
         finite = bool(np.all(np.isfinite(w))) and np.isfinite(viol)
         # A converged solve is "ok"; a non-converged iterate that satisfies the constraints
-        # (dynamics defect, walls, agents) to 1e-3 is "inexact" and still applied; the rest
-        # goes to the caller's fallback.
+        # (dynamics defect, walls, agents) to MPCConfig.inexact_tol is "inexact" and still
+        # applied; the rest goes to the caller's fallback.
         if not finite:
             status = "solver_failed"
         elif hard > self.cfg.hard_violation_tol_m or "nfeasible" in solver_status:
             status = "infeasible"
-        elif ok and viol <= 1e-3:
+        elif ok and viol <= tol:
             status = "ok"
-        elif viol <= 1e-3:
+        elif viol <= tol:
             status = "inexact"
         else:
             status = "solver_failed"

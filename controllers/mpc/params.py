@@ -7,7 +7,7 @@ holds what belongs to the controller only: horizon, step, weights, solver settin
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 FORMULATIONS = ("fast", "paper")
 
@@ -60,8 +60,22 @@ class MPCConfig:
     repair_rounds: int = 1  # fast: extra re-linearisations when the hard slack was needed
     fast_solver: str = "sqp"  # "sqp" (CasADi sqpmethod over a sparse QP) or "ipopt"
     fast_qpsol: str = "piqp"  # QP solver of the SQP loop (measured: piqp best)
-    fast_max_iter: int = 20  # SQP / IPOPT iterations per round of the fast formulation
-    # (6 was tried: with the stage progress cost too many solves then end above 1e-3 violation)
+    # QP Hessian of the SQP loop: "gauss-newton" (the objective's Hessian only, PSD: convex
+    # QPs) or "exact" (the Lagrangian's, convexified by regularisation).
+    # Measured: gauss-newton cycles here (the objective is nearly linear, the curvature that
+    # matters is the dynamics'), "regularize" damps every step; per-block eigen-clip of the
+    # exact Hessian (blocks (x_k, u_k)) converges in 1-3 iterations from the shifted plan.
+    fast_hessian: str = "eigen-clip"
+    fast_hessian_reg: float = 0.0  # gauss-newton: + this * I (Levenberg-Marquardt damping)
+    fast_max_iter_ls: int = 3  # SQP line-search backtracking steps (CasADi's default 3)
+    piqp_options: dict = field(default_factory=dict)
+    fast_continuations: int = 1  # fast/sqp: re-call the solver from a still-infeasible iterate
+    # A non-converged iterate is applied ("inexact") when its constraint violation (dynamics
+    # defect, walls, agents) is below this [m]: small against r_v - footprint = 0.1 m.
+    inexact_tol: float = 5.0e-3
+    fast_max_iter: int = 6  # SQP / IPOPT iterations per round of the fast formulation
+    # (with the stage progress cost, 6 left too many solves above 1e-3 violation under the old
+    # exact + regularize Hessian; with eigen-clip most steps take 1-3, see fast_continuations)
     slot_multiple: int = 8  # boundary slots are padded to a multiple of this
     objective_multiple: int = 4  # objective slots are padded to a multiple of this
     fallback_max_age_steps: int = 8  # reuse a previous plan for at most this many control steps
@@ -88,6 +102,8 @@ class MPCConfig:
             "first_solve_rounds >= 1": self.first_solve_rounds >= 1,
             "progress_cost_stages in (terminal, all)": self.progress_cost_stages
             in ("terminal", "all"),
+            "fast_hessian is a known strategy": self.fast_hessian
+            in ("gauss-newton", "eigen-clip", "eigen-reflect", "regularize"),
             "fast_solver in (sqp, ipopt)": self.fast_solver in ("sqp", "ipopt"),
             "slot_multiple >= 1": self.slot_multiple >= 1,
             "objective_multiple >= 1": self.objective_multiple >= 1,

@@ -520,7 +520,7 @@ class SemanticMPC:
             sol is not None
             and status == "infeasible"
             and sol.hard_violation_m < margin
-            and sol.constraint_violation <= 1e-3
+            and sol.constraint_violation <= self.config.inexact_tol
         )
         if sol is not None and usable:
             plan = Plan(x=sol.x[k].copy(), u=sol.u[k].copy(), step=self._step, status=status)
