@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
@@ -40,6 +40,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from semnav_env.moving import MovingObstacle
 from semnav_env.observations import ObservationConfig, ObservationLayout, build_observations
 from semnav_env.physics import PhysicsWorld, point_segment_distance
 from semnav_env.rewards import REWARD_TERMS, RewardWeights
@@ -278,6 +279,7 @@ class SemnavParallelEnv(ParallelEnv):
         self._overlay = None
         self._renderer = None
         self.world_view = WorldView(self)
+        self._moving: dict[str, MovingObstacle] = {}
         self.semantic_map.subscribe(self._on_graph_change)
 
     # -- spaces ---------------------------------------------------------------------------------
@@ -356,6 +358,88 @@ class SemnavParallelEnv(ParallelEnv):
     def remove_boundary(self, name: str) -> WorldModel:
         """Remove a boundary (``SemanticMap.remove_boundary``)."""
         return self.semantic_map.remove_boundary(name)
+
+    # -- moving obstacles -----------------------------------------------------------------------
+
+    def add_moving_obstacle(
+        self,
+        name: str,
+        outline: Sequence[Point],
+        waypoints: Sequence[Point],
+        speed_mps: float,
+        *,
+        areas: Sequence[str],
+        motion: Literal["pingpong", "loop"] = "pingpong",
+    ) -> MovingObstacle:
+        """Add an obstacle that moves along ``waypoints`` at ``speed_mps`` (issue 7).
+
+        It becomes an ``sn:Obstacle`` of ``areas`` in the graph (so Algorithm 1 hands it to
+        every agent whose semantic horizon covers one of them) and a kinematic body in the
+        physics. Every control step the env moves the body along its path and writes all
+        moving obstacles' new outlines to the graph in one batched edit, so controllers see it
+        at its current pose each step (a static snapshot, renewed at 4 Hz; see
+        :mod:`semnav_env.moving`). Contacts with it are collisions of kind ``"obstacle"``.
+        Added before ``reset`` it starts at the first waypoint at every reset; added during an
+        episode it starts there now. It stays across resets until removed.
+
+        Args:
+            name: New boundary name.
+            outline: Polygon ring around the reference point (body frame), metres.
+            waypoints: Path of the reference point (>= 2 points), metres.
+            speed_mps: Constant speed along the path.
+            areas: Every area the obstacle can enter.
+            motion: ``"pingpong"`` (back and forth) or ``"loop"``.
+
+        Example:
+            >>> import semnav_env
+            >>> env = semnav_env.parallel_env("scenario1")
+            >>> box = [(-0.2, -0.2), (0.2, -0.2), (0.2, 0.2), (-0.2, 0.2)]
+            >>> _ = env.add_moving_obstacle("cart", box, [(4.0, 1.0), (7.0, 1.0)], 0.5,
+            ...                             areas=["H_0_0"])
+            >>> _ = env.reset(seed=0)
+            >>> env.world_view.world.boundaries["cart"].vertices[0]
+            (3.8, 0.8)
+        """
+        t = self.step_count * self.timing.control_period_s if self._has_reset else 0.0
+        ob = MovingObstacle(name, tuple(outline), tuple(waypoints), float(speed_mps),
+                            tuple(areas), motion, start_time_s=t)
+        if name in self._moving:
+            raise ValueError(f"moving obstacle {name!r} already exists")
+        self.semantic_map.add_boundary(name, BoundaryKind.OBSTACLE, ob.vertices_at(t),
+                                       areas=ob.areas, closed=True)
+        self._moving[name] = ob
+        self.physics.add_kinematic(name, ob.outline, ob.position(t))
+        return ob
+
+    def remove_moving_obstacle(self, name: str) -> WorldModel:
+        """Remove a moving obstacle from the graph and the physics."""
+        if name not in self._moving:
+            raise KeyError(f"no moving obstacle {name!r} (have: {sorted(self._moving)})")
+        del self._moving[name]
+        self.physics.remove_kinematic(name)
+        return self.semantic_map.remove_boundary(name)
+
+    @property
+    def moving_obstacles(self) -> Mapping[str, MovingObstacle]:
+        """The moving obstacles by name (read-only copy)."""
+        return dict(self._moving)
+
+    def _stage_moving_paths(self) -> None:
+        """Hand the physics each moving obstacle's path over the coming control step."""
+        if not self._moving:
+            return
+        dt = self.timing.substep_s
+        t0 = self.step_count * self.timing.control_period_s
+        times = t0 + dt * np.arange(self.timing.physics_substeps + 1)
+        for name, ob in self._moving.items():
+            self.physics.set_kinematic_path(name, ob.positions(times))
+
+    def _sync_moving_to_graph(self) -> None:
+        """One batched graph edit with every moving obstacle's current outline."""
+        if not self._moving:
+            return
+        t = self.step_count * self.timing.control_period_s
+        self.semantic_map.move_boundaries({n: ob.vertices_at(t) for n, ob in self._moving.items()})
 
     def _on_graph_change(self, world: WorldModel) -> None:
         self.physics.set_world(world)
@@ -438,6 +522,13 @@ class SemnavParallelEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         self._modes[:] = 0
         self.step_count = 0
+        if self._moving:
+            # Every moving obstacle starts over at its first waypoint (the episode's t = 0).
+            self._moving = {n: replace(ob, start_time_s=0.0) for n, ob in self._moving.items()}
+            for name, ob in self._moving.items():
+                self.physics.remove_kinematic(name)
+                self.physics.add_kinematic(name, ob.outline, ob.position(0.0))
+            self._sync_moving_to_graph()
         self._graph_changed = False
         self.physics.reset(self._sample_starts())
         rows = np.arange(len(self.agents))
@@ -521,8 +612,10 @@ class SemnavParallelEnv(ParallelEnv):
         rows = np.array(live, dtype=int)
         phys = self.physics
         prev_pos = phys.states[rows, 0:2].tolist()
+        self._stage_moving_paths()
         contacts = phys.step(act, self._v_caps())
         self.step_count += 1
+        self._sync_moving_to_graph()  # the world model follows the obstacles (one edit)
         events = self._stage_events(live, prev_pos)
         collisions: dict[int, list[dict]] = {i: [] for i in live}
         for c in contacts:

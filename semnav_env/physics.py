@@ -23,6 +23,13 @@ Method (DESIGN.md section 4):
   agent only against its grid cell's candidate segments (:class:`_StaticGrid`), which gives the
   same numbers as casting against every segment. Agents get fresh bodies at each reset, so no
   chipmunk state (bias velocity, cached contacts) leaks from one episode into the next.
+* Moving obstacles (issue 7) are *kinematic* bodies (:meth:`PhysicsWorld.add_kinematic`): their
+  outline is a set of segments in the body frame; the owner gives each control step's path
+  (positions at the substep boundaries, :meth:`PhysicsWorld.set_kinematic_path`) and every
+  substep the body's velocity is that substep's displacement over ``dt``, so it follows the path
+  exactly, pushes agents it runs into (infinite mass) and its contacts are recorded as kind
+  ``"obstacle"``. Their segments stay out of the static grid (rebuilding it every step would
+  cost more than the step); ray casts test them separately.
 * The unicycle speed ``v`` is the robot's wheel-speed state: contacts stop the body but do not
   change ``v`` (a robot pushing a wall keeps commanding its speed), and the heading follows the
   commanded ``omega`` regardless of contacts.
@@ -39,6 +46,7 @@ Example:
 from __future__ import annotations
 
 import cmath
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -448,6 +456,9 @@ class PhysicsWorld:
         self._owner: dict[pymunk.Shape, tuple[str, str, int]] = {}  # shape -> (kind, name, idx)
         self._who: dict[int, tuple[int, str, str]] = {}  # body id -> (agent or -1, name, kind)
         self._make_agents()
+        self._kinematic: dict[str, list] = {}  # name -> [kinematic body, *segments]
+        self._kinematic_local: dict[str, np.ndarray] = {}  # name -> (m, 4) body-frame segments
+        self._kinematic_paths: dict[str, list[tuple[float, float]]] = {}
         self._static: dict[str, list] = {}  # name -> [static body, *segments]
         self._static_vertices: dict[str, tuple] = {}
         self.static_segments = np.zeros((0, 4))
@@ -478,7 +489,10 @@ class PhysicsWorld:
         Only physical boundaries (walls, obstacles) become shapes; the cached segment array and
         lookup grids used by ray casting, substep culling and start sampling are refreshed too.
         """
-        wanted = {b.name: b for b in world.boundaries.values() if b.kind.physical}
+        wanted = {
+            b.name: b for b in world.boundaries.values()
+            if b.kind.physical and b.name not in self._kinematic
+        }
         for name in list(self._static):
             b = wanted.get(name)
             if b is None or (b.vertices, b.closed, b.kind) != self._static_vertices[name]:
@@ -505,6 +519,98 @@ class PhysicsWorld:
             self._static[name] = segs
             self._static_vertices[name] = (b.vertices, b.closed, b.kind)
         rows = [s for name in sorted(wanted) for s in boundary_segments(wanted[name])]
+        segments = np.array(rows, dtype=float).reshape(-1, 4)
+        if segments.shape != self.static_segments.shape or (segments != self.static_segments).any():
+            self._grid = _StaticGrid(segments)
+        self.static_segments = segments
+
+    def add_kinematic(
+        self, name: str, vertices: Sequence[tuple[float, float]], position: Sequence[float]
+    ) -> None:
+        """Add a moving obstacle: a closed outline ``vertices`` in its body frame, at ``position``.
+
+        A static shape of the same name (the graph's copy of the obstacle) is replaced: the
+        kinematic body is the physical one from now on, and :meth:`set_world` leaves it alone.
+
+        Example:
+            >>> from semnav_env.semantics.model import WorldModel
+            >>> w = WorldModel(source="empty", areas={}, interfaces={}, boundaries={},
+            ...                objectives={}, events={})
+            >>> phys = PhysicsWorld(w, ["a"], RobotParams(), Timing())
+            >>> phys.add_kinematic("box", [(-0.2, -0.2), (0.2, -0.2), (0.2, 0.2)], (3.0, 0.0))
+            >>> phys.kinematic_segments().shape
+            (3, 4)
+        """
+        if name in self._kinematic:
+            raise ValueError(f"moving obstacle {name!r} already exists")
+        if name in self._static:
+            body, *segs = self._static.pop(name)
+            self.space.remove(body, *segs)
+            del self._who[body.id]
+            del self._static_vertices[name]
+            self._refresh_static_segments()
+        body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+        body.position = (float(position[0]), float(position[1]))
+        self._who[body.id] = (-1, name, _KIND_OF_CT[CT_OBSTACLE])
+        pts = [(float(x), float(y)) for x, y in vertices]
+        local = [(*pts[i], *pts[(i + 1) % len(pts)]) for i in range(len(pts))]
+        shapes: list = [body]
+        for x0, y0, x1, y1 in local:
+            seg = pymunk.Segment(body, (x0, y0), (x1, y1), 0.0)
+            seg.collision_type = CT_OBSTACLE
+            seg.friction = 0.0
+            seg.elasticity = 0.0
+            shapes.append(seg)
+        self.space.add(*shapes)
+        self._kinematic[name] = shapes
+        self._kinematic_local[name] = np.array(local, dtype=float)
+
+    def remove_kinematic(self, name: str) -> None:
+        """Take a moving obstacle out of the space (unknown names are ignored)."""
+        shapes = self._kinematic.pop(name, None)
+        if shapes is None:
+            return
+        body, *segs = shapes
+        self.space.remove(body, *segs)
+        del self._who[body.id]
+        del self._kinematic_local[name]
+        self._kinematic_paths.pop(name, None)
+
+    def set_kinematic_path(self, name: str, path: np.ndarray) -> None:
+        """Where a moving obstacle is at each substep boundary of the next :meth:`step`.
+
+        ``path`` is ``(physics_substeps + 1, 2)``; row 0 should be its current position (the
+        body is put there first). Without a path the body stays where it is.
+        """
+        path = np.asarray(path, dtype=float)
+        if path.shape != (self.timing.physics_substeps + 1, 2):
+            raise ValueError(f"path of {name!r} must have shape "
+                             f"({self.timing.physics_substeps + 1}, 2), got {path.shape}")
+        body = self._kinematic[name][0]
+        body.position = tuple(path[0])
+        self._kinematic_paths[name] = [tuple(p) for p in path.tolist()]
+
+    def kinematic_position(self, name: str) -> tuple[float, float]:
+        """The current position of a moving obstacle's body frame."""
+        p = self._kinematic[name][0].position
+        return (p.x, p.y)
+
+    def kinematic_segments(self) -> np.ndarray:
+        """``(m, 4)`` world-frame segments of every moving obstacle (bodies do not rotate)."""
+        rows = []
+        for name, local in self._kinematic_local.items():
+            x, y = self.kinematic_position(name)
+            rows.append(local + np.array([x, y, x, y]))
+        return np.vstack(rows) if rows else np.zeros((0, 4))
+
+    def _refresh_static_segments(self) -> None:
+        names = sorted(self._static_vertices)
+        rows = [
+            s for n in names
+            for s in boundary_segments(Boundary(name=n, kind=self._static_vertices[n][2],
+                                                vertices=self._static_vertices[n][0],
+                                                closed=self._static_vertices[n][1]))
+        ]
         segments = np.array(rows, dtype=float).reshape(-1, 4)
         if segments.shape != self.static_segments.shape or (segments != self.static_segments).any():
             self._grid = _StaticGrid(segments)
@@ -635,8 +741,15 @@ class PhysicsWorld:
         space_step = lib.cpSpaceStep
         self._arb_ints.num = 0
         self._arb_floats.num = 0
+        # Moving obstacles: per-substep velocity = displacement along the given path over dt.
+        kin = []
+        for name, path in self._kinematic_paths.items():
+            vel = [((x1 - x0) / dt, (y1 - y0) / dt)
+                   for (x0, y0), (x1, y1) in itertools.pairwise(path)]
+            kin.append((self._kinematic[name][0]._body, vel))
+        moving_all = moving + kin
         for k in range(k_sub):
-            for ptr, vel in moving:
+            for ptr, vel in moving_all:
                 set_vel(ptr, vel[k])
             space_step(space_ptr, dt)
             # begin/separate keep a count of touching pairs, so free space costs no Python work.
@@ -651,6 +764,11 @@ class PhysicsWorld:
                     if bv.x != cvx or bv.y != cvy:
                         bp = get_pos(ptr)
                         set_pos(ptr, (bp.x + (bv.x - cvx) * dt, bp.y + (bv.y - cvy) * dt))
+        for name, path in self._kinematic_paths.items():
+            body = self._kinematic[name][0]
+            body.position = path[-1]  # exactly on the path (no float drift over an episode)
+            body.velocity = (0.0, 0.0)
+        self._kinematic_paths = {}
         xy = [(p.x, p.y) for p in (get_pos(ptr) for ptr, _ in moving)]
         idx = np.array(active)
         self.states[idx, 0:2] = xy
@@ -664,7 +782,10 @@ class PhysicsWorld:
     def ranges(self, origins: np.ndarray, angles: np.ndarray, max_range: float) -> np.ndarray:
         """Range readings ``(n, k)`` to walls and obstacles (numpy, over each origin's cell's
         candidate segments; equal to :func:`ray_cast` over all of them)."""
-        return self._grid.ranges(origins, angles, max_range)
+        out = self._grid.ranges(origins, angles, max_range)
+        if self._kinematic:
+            out = np.minimum(out, ray_cast(origins, angles, self.kinematic_segments(), max_range))
+        return out
 
     def ranges_pymunk(self, origin: Sequence[float], angles: Sequence[float], max_range: float):
         """Range readings of one origin with pymunk segment queries (reference for the tests)."""
