@@ -6,6 +6,8 @@ Example:
     'fast'
 """
 
+# controllers.learned registers the "learned" strategy (NumPy only: cheap to import).
+from controllers import learned as _learned  # noqa: F401
 from controllers.coordination import make_strategy, register_strategy
 from controllers.mpc import MPCConfig, SemanticMPC
 from controllers.policy import Policy, SB3Policy

@@ -150,7 +150,7 @@ def _extra(m: CellMetrics) -> str:
 
 
 def _config_order(key: tuple[str, str]) -> tuple[int, str]:
-    order = {"always": 0, "dynamic": 1, "never": 2, "distance": 3, "learned": 4}
+    order = {"always": 0, "dynamic": 1, "never": 2, "distance": 3, "learned": 4, "rl": 5}
     coordination = key[1].split("/")[0]
     return (order.get(coordination, 9), key[1])
 

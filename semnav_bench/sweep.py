@@ -42,7 +42,12 @@ def parse_configuration(configuration: str) -> tuple[str, str]:
 
 
 def make_policy(configuration: str) -> Any:
-    """The policy a configuration names (semantic MPC with the named coordination strategy)."""
+    """The policy a configuration names: ``rl`` (the shipped PPO navigation policy, no MPC), or
+    the semantic MPC with the named coordination strategy and formulation."""
+    if configuration == "rl":
+        from controllers.rl_navigation import make_rl_policy
+
+        return make_rl_policy()
     from controllers import SemanticMPC
 
     coordination, formulation = parse_configuration(configuration)

@@ -1,0 +1,288 @@
+"""Train (and evaluate) the end-to-end RL navigation baseline: PPO with parameter sharing.
+
+One network drives every agent from its own observation (turned into
+:func:`controllers.rl_navigation.nav_features`). The ParallelEnv becomes an SB3 vector env
+through SuperSuit: ``black_death_v3`` (finished agents leave the env; the vector env needs a
+fixed agent set, so they get zero observations until the episode ends) ->
+``pettingzoo_env_to_vec_env_v1`` (one vector slot per agent) -> ``ConcatVecEnv`` over copies of
+the training scenarios. Reward shaping goes through the env's ``RewardWeights``.
+
+Every ``--eval-every`` steps the deterministic policy is evaluated on scenario 1 with seeds
+disjoint from the benchmark's (10_000+), through the bench's own loop
+(:func:`semnav_bench.rollout.run_episode`); the best checkpoint by completion rate is kept.
+The curve goes to ``results/training/rl_navigation.csv`` / ``.png``.
+
+Usage::
+
+    python -m controllers.train_navigation --steps 500000 --seed 0    # ~6.5 min, 1 core
+    python -m controllers.train_navigation --smoke                    # a few hundred steps
+    python -m controllers.train_navigation --evaluate --runs 25       # scenarios 1-4, seeds 0-24
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controllers.rl_navigation import DEFAULT_MODEL, RLNavigationPolicy, feature_space, nav_features
+from semnav_env.rewards import RewardWeights
+
+RESULTS_DIR = Path("results/training")
+TRAIN_SCENARIOS = ("scenario1", "scenario1", "scenario1", "scenario2")
+# Shaping (DESIGN 4 reward terms): progress in metres is the dense signal; a collision step
+# costs as much as 2 m of progress, so sliding along walls never pays; the goal bonus makes
+# finishing worth more than loitering near the last interface; a small time cost breaks ties
+# towards fast routes.
+REWARD_WEIGHTS = RewardWeights(progress=1.0, goal=10.0, collision=2.0, control_effort=0.01,
+                               time=0.01)
+
+
+def make_vec_env(scenarios: Sequence[str], *, max_cycles: int = 400,
+                 reward_weights: RewardWeights = REWARD_WEIGHTS) -> Any:
+    """An SB3 vector env with one slot per agent of every copy in ``scenarios``.
+
+    All scenarios must have the same number of agents (SuperSuit concatenates fixed slots).
+
+    Example:
+        >>> venv = make_vec_env(["scenario1", "scenario2"], max_cycles=20)
+        >>> venv.num_envs
+        4
+    """
+    import supersuit as ss
+    from stable_baselines3.common.vec_env import VecMonitor
+    from supersuit.vector import ConcatVecEnv
+
+    import semnav_env
+
+    space = feature_space()
+
+    def one(scenario: str):
+        def build():
+            env = semnav_env.parallel_env(scenario, max_cycles=max_cycles,
+                                          reward_weights=reward_weights)
+            env = ss.observation_lambda_v0(env, lambda obs, _space: nav_features(obs),
+                                           lambda _space: space)
+            env = ss.black_death_v3(env)
+            return ss.pettingzoo_env_to_vec_env_v1(env)
+        return build
+
+    fns = [one(s) for s in scenarios]
+    first = fns[0]()
+    vec = ConcatVecEnv([lambda: first, *fns[1:]], first.observation_space, first.action_space)
+    return VecMonitor(sb3_vec_env(vec))
+
+
+def _seeded_wrapper_class() -> type:
+    from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
+
+    class SeededWrapper(SB3VecEnvWrapper):
+        """SuperSuit's SB3 wrapper with the ``seed`` SB3 calls (ConcatVecEnv 3.11 has none):
+        the seed is kept and passed to the next reset, SB3's own VecEnv semantics."""
+
+        _pending_seed: int | None = None
+
+        def seed(self, seed: int | None = None) -> list[int | None]:
+            self._pending_seed = seed
+            return [seed] * self.num_envs
+
+        def reset(self, seed: int | None = None, options: Any = None) -> np.ndarray:
+            seed = seed if seed is not None else self._pending_seed
+            self._pending_seed = None
+            observations, self.reset_infos = self.venv.reset(seed=seed, options=options)
+            return observations
+
+    return SeededWrapper
+
+
+def sb3_vec_env(vec: Any) -> Any:
+    """A SuperSuit vector env (``ConcatVecEnv``) as an SB3 ``VecEnv`` that accepts ``seed``."""
+    return _seeded_wrapper_class()(vec)
+
+
+def evaluate(model: Any, scenarios: Sequence[str], runs: int, *, base_seed: int = 0,
+             ) -> list[dict[str, Any]]:
+    """Deterministic runs of ``model`` through the bench's loop; one summary row per scenario.
+
+    Example:
+        >>> from controllers.rl_navigation import load_model
+        >>> evaluate(load_model(), ["scenario1"], 2)[0]["runs"]  # doctest: +SKIP
+        2
+    """
+    import semnav_env
+    from semnav_bench.rollout import run_episode
+
+    rows = []
+    for scenario in scenarios:
+        env = semnav_env.parallel_env(scenario)
+        policy = RLNavigationPolicy(model)
+        recs = [run_episode(env, policy, seed=base_seed + k, scenario=scenario,
+                            configuration="rl") for k in range(runs)]
+        env.close()
+        done = [r for r in recs if r.completed]
+        agents_done = sum(len(r.completion_step) for r in recs)
+        times = [r.task_time_steps for r in done]
+        rows.append({
+            "scenario": scenario,
+            "runs": runs,
+            "completed_runs": len(done),
+            "completion_rate": len(done) / runs,
+            "agents_reached_goal": agents_done / sum(len(r.agents) for r in recs),
+            "collision_runs": sum(1 for r in recs if r.collisions),
+            "agent_collision_runs": sum(
+                1 for r in recs if any(c["kind"] == "agent" for c in r.collisions)),
+            "task_time_steps": [min(times), float(np.mean(times)), max(times)] if times else None,
+            "min_wall_clearance_m": float(min(r.min_wall_clearance_m for r in recs)),
+        })
+    return rows
+
+
+def _plot(csv_path: Path, png_path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with csv_path.open() as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return
+    t = [int(r["timesteps"]) / 1000.0 for r in rows]
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
+    ax[0].plot(t, [float(r["train_ep_return"]) for r in rows], label="train episode return")
+    ax[0].set_xlabel("agent steps [thousands]")
+    ax[0].set_ylabel("return per agent")
+    ax[0].grid(alpha=0.3)
+    ax[1].plot(t, [float(r["eval_completion"]) for r in rows], "o-", label="runs completed")
+    ax[1].plot(t, [float(r["eval_collision_runs"]) for r in rows], "x--",
+               label="runs with a collision")
+    ax[1].set_ylim(-0.05, 1.05)
+    ax[1].set_xlabel("agent steps [thousands]")
+    ax[1].set_ylabel("fraction of eval runs (scenario 1)")
+    ax[1].legend()
+    ax[1].grid(alpha=0.3)
+    fig.suptitle("PPO navigation (parameter sharing), scenario 1 evaluation, seeds 10000+")
+    fig.tight_layout()
+    fig.savefig(png_path, dpi=110)
+    plt.close(fig)
+
+
+def train(*, steps: int, seed: int, output: Path, results: Path, eval_every: int,
+          eval_runs: int, smoke: bool = False) -> Path:
+    """Train PPO; save the best checkpoint (scenario-1 completion) to ``output``.
+
+    Example:
+        >>> train(steps=256, seed=0, output=Path("/tmp/nav.zip"), results=Path("/tmp/r"),
+        ...       eval_every=256, eval_runs=1, smoke=True)  # doctest: +SKIP
+    """
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    torch.set_num_threads(1)
+    torch.manual_seed(seed)
+    max_cycles = 40 if smoke else 400
+    venv = make_vec_env(TRAIN_SCENARIOS[:1] if smoke else TRAIN_SCENARIOS,
+                        max_cycles=max_cycles)
+    n_steps = 64 if smoke else 512
+    model = PPO(
+        "MlpPolicy", venv, n_steps=n_steps, batch_size=min(512, n_steps * venv.num_envs),
+        n_epochs=1 if smoke else 10, learning_rate=3e-4, gamma=0.99, gae_lambda=0.95,
+        clip_range=0.2, ent_coef=0.0, policy_kwargs={"net_arch": [64, 64]},
+        device="cpu", verbose=0, seed=seed,
+    )
+    results.mkdir(parents=True, exist_ok=True)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    csv_path = results / "rl_navigation.csv"
+    fields = ["timesteps", "wall_s", "train_ep_return", "eval_completion",
+              "eval_collision_runs", "eval_agents_goal"]
+    sink = csv_path.open("w", newline="")
+    writer = csv.DictWriter(sink, fieldnames=fields)
+    writer.writeheader()
+    start = time.perf_counter()
+    best = {"completion": -1.0, "goal": -1.0}
+
+    class Eval(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.next_eval = eval_every
+
+        def _on_training_start(self) -> None:
+            self._evaluate()  # the untrained policy: the curve's first point
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= self.next_eval:
+                self.next_eval += eval_every
+                self._evaluate()
+            return True
+
+        def _evaluate(self) -> None:
+            row = evaluate(self.model, ["scenario1"], eval_runs, base_seed=10_000)[0]
+            eps = [e["r"] for e in self.model.ep_info_buffer]
+            writer.writerow({
+                "timesteps": self.num_timesteps,
+                "wall_s": round(time.perf_counter() - start, 1),
+                "train_ep_return": float(np.mean(eps)) if eps else 0.0,
+                "eval_completion": row["completion_rate"],
+                "eval_collision_runs": row["collision_runs"] / eval_runs,
+                "eval_agents_goal": row["agents_reached_goal"],
+            })
+            sink.flush()
+            score = (row["completion_rate"], row["agents_reached_goal"])
+            if score >= (best["completion"], best["goal"]):
+                best["completion"], best["goal"] = score
+                self.model.save(output)
+            print(f"[{time.perf_counter() - start:7.1f}s] {self.num_timesteps} steps: "
+                  f"completion {row['completion_rate']:.2f} goal {row['agents_reached_goal']:.2f}"
+                  f" collisions {row['collision_runs']}/{eval_runs}", flush=True)
+
+    model.learn(total_timesteps=steps, callback=Eval())
+    sink.close()
+    if best["completion"] < 0:  # no evaluation happened (tiny smoke run)
+        model.save(output)
+    _plot(csv_path, results / "rl_navigation.png")
+    venv.close()
+    print(f"trained {steps} steps in {time.perf_counter() - start:.0f} s; best completion "
+          f"{best['completion']:.2f}; model -> {output}")
+    return output
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Command line: train (default) or ``--evaluate`` a model."""
+    p = argparse.ArgumentParser(prog="python -m controllers.train_navigation",
+                                description=__doc__.splitlines()[0])
+    p.add_argument("--steps", type=int, default=1_500_000, help="agent steps (all slots)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--output", type=Path, default=DEFAULT_MODEL)
+    p.add_argument("--results", type=Path, default=RESULTS_DIR)
+    p.add_argument("--eval-every", type=int, default=50_000)
+    p.add_argument("--eval-runs", type=int, default=10)
+    p.add_argument("--smoke", action="store_true", help="a few hundred steps, tiny episodes")
+    p.add_argument("--evaluate", action="store_true", help="evaluate --output, do not train")
+    p.add_argument("--runs", type=int, default=25)
+    p.add_argument("--scenarios", nargs="+",
+                   default=["scenario1", "scenario2", "scenario3", "scenario4"])
+    args = p.parse_args(argv)
+    if args.evaluate:
+        from controllers.rl_navigation import load_model
+
+        rows = evaluate(load_model(args.output), args.scenarios, args.runs)
+        args.results.mkdir(parents=True, exist_ok=True)
+        (args.results / "rl_navigation_eval.json").write_text(json.dumps(rows, indent=1))
+        for r in rows:
+            print(json.dumps(r))
+        return
+    if args.smoke:
+        args.steps, args.eval_every, args.eval_runs = 256, 256, 1
+    train(steps=args.steps, seed=args.seed, output=args.output, results=args.results,
+          eval_every=args.eval_every, eval_runs=args.eval_runs, smoke=args.smoke)
+
+
+if __name__ == "__main__":
+    main()
