@@ -102,6 +102,21 @@ def test_consistent_hyperplanes_do_not_flip_when_guess_crosses() -> None:
     assert np.all(n[:, 0, 0] < -0.99)  # always "stay on the left of the wall"
 
 
+def test_batched_hyperplanes_match_per_agent() -> None:
+    from controllers.mpc.geometry import consistent_hyperplanes_batch
+
+    rng = np.random.default_rng(1)
+    S, V, N, B = 5, 4, 25, 3
+    pieces = rng.uniform(-3, 3, (B, S, 1, 2)) + rng.uniform(-0.5, 0.5, (B, S, V, 2))
+    pieces[0, 4] = np.nan  # an unused slot
+    pos = np.cumsum(rng.uniform(-0.4, 0.6, (B, N + 1, 2)), axis=1) - 2.0
+    nb, sb = consistent_hyperplanes_batch(pos, pieces, r_hard=0.35)
+    for i in range(B):
+        n, sup = consistent_hyperplanes(pos[i], pieces[i], r_hard=0.35)
+        np.testing.assert_array_equal(nb[i], n)
+        np.testing.assert_array_equal(sb[i], sup)
+
+
 def test_objective_sign_convention_progress_lowers_cost() -> None:
     world = grid_world()
     itf = world.interface_between("H_0_0", "X_1_0")
@@ -150,7 +165,9 @@ def test_problem_shapes_are_cached_and_reconfiguration_reuses_them() -> None:
     res = run_closed_loop(mpc, view, max_steps=80)
     confs = [t["config_time_s"] for t in res["telemetry"] if t["config_time_s"] is not None]
     assert len(confs) >= 3  # start + every mode change
-    assert len(mpc.cache) <= 2
+    # one shape per padded slot count of the route (precompiled at reset), none per step
+    slots = {sh.n_slots for sh in mpc.cache._problems}
+    assert len(mpc.cache) == len(slots) <= 4
     assert mpc.cache.builds == len(mpc.cache)
 
 
@@ -293,6 +310,50 @@ def test_junction_arbiter_grants_one_side_and_releases() -> None:
         JunctionArbiter(3, 0.5, 0.3).stop_lines(view.world, view, view.states(), singles, r_soft)
         == {}
     )
+
+
+def _fast_arrivals_case(d_m: float = 1.6, v_mps: float = 1.0):
+    """robot_0 (from the west) and robot_2 (from the south) reach the 4-way junction X_1_1
+    together at full speed: both are committed by the arbiter's rule (closer than braking
+    distance + r_soft + margin)."""
+    from controllers.mpc.sandbox import _view
+
+    c = np.array([10.0, 8.0])
+    d = 1.0 + d_m  # the junction's edges are 1 m from its centre
+    routes = {
+        "robot_0": ("H_0_1", "X_1_1", "H_1_1", "X_2_1"),
+        "robot_2": ("V_1_0", "X_1_1", "V_1_1", "X_1_2"),
+    }
+    states = {
+        "robot_0": (c[0] - d, c[1] - 0.1, 0.0, v_mps),
+        "robot_2": (c[0] + 0.1, c[1] - d, np.pi / 2, v_mps),
+    }
+    return _view(routes, states)
+
+
+def test_junction_committed_agent_does_not_jump_the_queue() -> None:
+    """Strict first come, first served: of two simultaneous fast (committed) arrivals from
+    different sides only the first (tie: by name) gets the junction; the other gets its stop
+    line although it can no longer stop before it."""
+    from controllers.mpc.traffic import JunctionArbiter
+
+    view = _fast_arrivals_case()
+    arb = JunctionArbiter(min_interfaces=3, a_brake=0.5, margin=0.3)
+    sets = (frozenset(view.agents),)
+    r_soft = {a: 0.45 for a in view.agents}
+    lines = arb.stop_lines(view.world, view, view.states(), sets, r_soft)
+    assert set(lines) == {"robot_2"}
+    assert arb.queues["X_1_1"] == ["robot_0"]
+    # the grant is not revised on the next step either
+    lines = arb.stop_lines(view.world, view, view.states(), sets, r_soft)
+    assert set(lines) == {"robot_2"} and arb.queues["X_1_1"] == ["robot_0"]
+
+
+def test_two_fast_arrivals_pass_the_junction_without_collision() -> None:
+    res = run_closed_loop(SemanticMPC(coordination="always"), _fast_arrivals_case(), max_steps=120)
+    assert set(res["done"]) == {"robot_0", "robot_2"}, res["steps"]
+    _assert_clean(res)
+    assert res["min_agent_separation_m"] > 0.0
 
 
 def test_precompile_covers_the_shapes_of_an_episode() -> None:

@@ -273,7 +273,7 @@ class CompiledProblem:
             "error_on_fail": False,
             "qpsol": cfg.fast_qpsol,
             "qpsol_options": qp_opts,
-            "max_iter": cfg.fast_max_iter,
+            "max_iter": cfg.sqp_iter_per_call,
             "print_header": False,
             "print_iteration": False,
             "print_status": False,
@@ -548,22 +548,33 @@ class CompiledProblem:
                 lbx[lay.sl("hp", j)] = 0.0
         return lbx, ubx, w0
 
-    def solve(self, inp: SetInputs, warm: SetSolution | None = None) -> SetSolution:
-        """Solve once; never raises on solver trouble (the status says what happened)."""
+    def solve(
+        self, inp: SetInputs, warm: SetSolution | None = None, max_qp: int | None = None
+    ) -> SetSolution:
+        """Solve once; never raises on solver trouble (the status says what happened).
+
+        SQP: one call of ``MPCConfig.sqp_iter_per_call`` iterations (QPs), continued from its
+        iterate while it still violates the constraints, up to ``fast_continuations`` more
+        calls and ``max_qp`` QPs in all (None: no cap).
+        """
         sh, N = self.shape, self.cfg.horizon_steps
         A = sh.n_agents
         t0 = time.perf_counter()
         p = self._params(inp)
         lbx, ubx, w0 = self._bounds_and_guess(inp)
-        args = {"x0": w0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": self.lbg, "ubg": self.ubg}
+        lbg = self.lbg
+        args = {"x0": w0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": self.ubg}
         if warm is not None and warm.lam_g is not None and warm.lam_g.size == self.lbg.size:
             args["lam_g0"] = warm.lam_g
             args["lam_x0"] = warm.lam_x
         tol = self.cfg.inexact_tol
         try:
             iters, res = 0, None
-            for _call in range(1 + (self.cfg.fast_continuations if self.kind == "sqp" else 0)):
+            n_calls = 1 + (self.cfg.fast_continuations if self.kind == "sqp" else 0)
+            for _call in range(n_calls):
                 if res is not None:
+                    if max_qp is not None and iters + self.cfg.sqp_iter_per_call > max_qp:
+                        break
                     # Real-time iteration with a budget: the capped SQP ended short of
                     # feasibility; continue from its iterate (primal and dual) once more.
                     args.update(x0=res["x"], lam_x0=res["lam_x"], lam_g0=res["lam_g"])
@@ -573,7 +584,7 @@ class CompiledProblem:
                 iters += max(int(stats.get("iter_count", -1)), 0)
                 gval = np.asarray(res["g"]).reshape(-1)
                 viol = float(
-                    np.max(np.concatenate([self.lbg - gval, gval - self.ubg, [0.0]]), initial=0.0)
+                    np.max(np.concatenate([lbg - gval, gval - self.ubg, [0.0]]), initial=0.0)
                 )
                 if ok or viol <= tol or not np.isfinite(viol):
                     break
@@ -594,17 +605,12 @@ class CompiledProblem:
         dt = time.perf_counter() - t0
         xs = np.empty((A, N + 1, 4))
         us = np.empty((A, N, 2))
-        hard = 0.0
         lay = self.layout
         for i in range(A):
             xs[i, 0] = inp.x0[i]
             xs[i, 1:] = w[lay.sl("x", i)].reshape(N, 4)
             us[i] = w[lay.sl("u", i)].reshape(N, 2)
-            if sh.formulation == "fast":
-                hard = max(hard, float(np.max(w[lay.sl("hw", i)], initial=0.0)))
-        if sh.formulation == "fast":
-            for j in range(len(self.pairs)):
-                hard = max(hard, float(np.max(w[lay.sl("hp", j)], initial=0.0)))
+        hard = self._hard_slack(w)
         finite = bool(np.all(np.isfinite(w))) and np.isfinite(viol)
         # A converged solve is "ok"; a non-converged iterate that satisfies the constraints
         # (dynamics defect, walls, agents) to MPCConfig.inexact_tol is "inexact" and still
@@ -632,6 +638,17 @@ class CompiledProblem:
             lam_g=lam_g,
             w=w,
         )
+
+    def _hard_slack(self, w: np.ndarray) -> float:
+        """Largest "hard" slack (fast formulation; 0 for the paper's)."""
+        if self.shape.formulation != "fast":
+            return 0.0
+        lay, hard = self.layout, 0.0
+        for i in range(self.shape.n_agents):
+            hard = max(hard, float(np.max(w[lay.sl("hw", i)], initial=0.0)))
+        for j in range(len(self.pairs)):
+            hard = max(hard, float(np.max(w[lay.sl("hp", j)], initial=0.0)))
+        return hard
 
     def dynamics_defect(self, sol: SetSolution) -> float:
         """Max |x_{k+1} - f(x_k, u_k)| of a solution (0 for a converged solve)."""

@@ -104,56 +104,70 @@ def separating_hyperplanes(
         >>> np.round(n[0, 0], 6).tolist(), round(float(sep[0, 0]), 6)
         ([0.0, 1.0], 0.8)
     """
-    a = seg_start[:, None, None, :]  # (K,1,1,2)
-    b = seg_end[:, None, None, :]
-    v0 = pieces[None, :, :, :]  # (1,S,V,2)
-    v1 = np.roll(pieces, -1, axis=1)[None]
+    n, sup, sep = separating_hyperplanes_batch(seg_start[None], seg_end[None], pieces[None])
+    return n[0], sup[0], sep[0]
+
+
+def separating_hyperplanes_batch(
+    seg_start: np.ndarray, seg_end: np.ndarray, pieces: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`separating_hyperplanes` for ``B`` agents at once (one numpy pass per step).
+
+    Shapes: ``seg_start, seg_end (B, K, 2)``, ``pieces (B, S, V, 2)`` -> ``normal (B, K, S, 2)``,
+    ``support (B, K, S)``, ``separation (B, K, S)``.
+    """
+    B, K, S = seg_start.shape[0], seg_start.shape[1], pieces.shape[1]
+    a = seg_start[:, :, None, None, :]  # (B,K,1,1,2)
+    b = seg_end[:, :, None, None, :]
+    v0 = pieces[:, None]  # (B,1,S,V,2)
+    v1 = np.roll(pieces, -1, axis=2)[:, None]
     # Closest points between the segment and every edge of the piece (4 point-segment tests).
     cands_seg = []
     cands_piece = []
-    for p, (e0, e1) in ((a, (v0, v1)), (b, (v0, v1))):
-        q = _closest_on_segment(p, e0, e1)
+    for p in (a, b):
+        q = _closest_on_segment(p, v0, v1)
         cands_seg.append(np.broadcast_to(p, q.shape))
         cands_piece.append(q)
     for vv in (v0, v1):
         q = _closest_on_segment(vv, a, b)
         cands_seg.append(q)
         cands_piece.append(np.broadcast_to(vv, q.shape))
-    ps = np.stack(cands_seg, axis=3)  # (K,S,V,4,2)
-    pp = np.stack(cands_piece, axis=3)
+    ps = np.stack(cands_seg, axis=4)  # (B,K,S,V,4,2)
+    pp = np.stack(cands_piece, axis=4)
     diff = ps - pp
     dist = np.linalg.norm(diff, axis=-1)
-    K, S = seg_start.shape[0], pieces.shape[0]
-    flat = dist.reshape(K, S, -1)
+    flat = dist.reshape(B, K, S, -1)
     flat = np.where(np.isnan(flat), np.inf, flat)
     idx = np.argmin(flat, axis=-1)
     dmin = np.take_along_axis(flat, idx[..., None], axis=-1)[..., 0]
-    dvec = np.take_along_axis(diff.reshape(K, S, -1, 2), idx[..., None, None], axis=2)[:, :, 0]
+    dvec = np.take_along_axis(diff.reshape(B, K, S, -1, 2), idx[..., None, None], axis=3)[
+        :, :, :, 0
+    ]
     n_closest = dvec / np.maximum(dmin, _EPS)[..., None]
     n_closest = np.where((dmin > 1e-6)[..., None], n_closest, 0.0)
 
     # Axis candidates: edge normals of the piece and the segment's normal, both signs.
-    edges = np.roll(pieces, -1, axis=1) - pieces  # (S,V,2)
+    edges = np.roll(pieces, -1, axis=2) - pieces  # (B,S,V,2)
     en = np.stack([edges[..., 1], -edges[..., 0]], axis=-1)
     en = en / np.maximum(np.linalg.norm(en, axis=-1, keepdims=True), _EPS)
-    en = np.broadcast_to(en[None], (K, *en.shape))  # (K,S,V,2)
+    en = np.broadcast_to(en[:, None], (B, K, *en.shape[1:]))  # (B,K,S,V,2)
     sd = seg_end - seg_start
-    sn = np.stack([sd[:, 1], -sd[:, 0]], axis=-1)
+    sn = np.stack([sd[..., 1], -sd[..., 0]], axis=-1)
     sn = sn / np.maximum(np.linalg.norm(sn, axis=-1, keepdims=True), _EPS)
-    sn = np.broadcast_to(sn[:, None, None, :], (K, S, 1, 2))
-    cand = np.concatenate([n_closest[:, :, None, :], en, -en, sn, -sn], axis=2)  # (K,S,C,2)
+    sn = np.broadcast_to(sn[:, :, None, None, :], (B, K, S, 1, 2))
+    cand = np.concatenate([n_closest[:, :, :, None, :], en, -en, sn, -sn], axis=3)  # (B,K,S,C,2)
     valid = np.linalg.norm(cand, axis=-1) > 0.5
-    proj_piece = np.einsum("ksci,svi->kscv", cand, np.nan_to_num(pieces))
-    support = proj_piece.max(axis=-1)  # (K,S,C)
-    pa = np.einsum("ksci,ki->ksc", cand, seg_start)
-    pb = np.einsum("ksci,ki->ksc", cand, seg_end)
+    proj_piece = np.einsum("bksci,bsvi->bkscv", cand, np.nan_to_num(pieces))
+    support = proj_piece.max(axis=-1)  # (B,K,S,C)
+    pa = np.einsum("bksci,bki->bksc", cand, seg_start)
+    pb = np.einsum("bksci,bki->bksc", cand, seg_end)
     score = np.minimum(pa, pb) - support
     score = np.where(valid, score, -np.inf)
     best = np.argmax(score, axis=-1)
-    normal = np.take_along_axis(cand, best[..., None, None], axis=2)[:, :, 0]
-    sup = np.take_along_axis(support, best[..., None], axis=2)[..., 0]
-    sep = np.take_along_axis(score, best[..., None], axis=2)[..., 0]
-    unused = np.isnan(pieces[:, 0, 0])[None, :]
+    normal = np.take_along_axis(cand, best[..., None, None], axis=3)[:, :, :, 0]
+    sup = np.take_along_axis(support, best[..., None], axis=3)[..., 0]
+    sep = np.take_along_axis(score, best[..., None], axis=3)[..., 0]
+    unused = np.isnan(pieces[:, :, 0, 0])[:, None, :]  # (B,1,S)
     normal = np.where(unused[..., None], 0.0, normal)
     sup = np.where(unused, -np.inf, sup)
     sep = np.where(unused, np.inf, sep)
@@ -247,34 +261,48 @@ def consistent_hyperplanes(
     Returns:
         ``(normal (N, S, 2), support (N, S))``.
     """
-    start = positions[:-1] if segments else positions[1:]
-    normal, support, sep = separating_hyperplanes(start, positions[1:], pieces)
+    n, sup = consistent_hyperplanes_batch(positions[None], pieces[None], segments, r_hard)
+    return n[0], sup[0]
+
+
+def consistent_hyperplanes_batch(
+    positions: np.ndarray, pieces: np.ndarray, segments: bool = True, r_hard: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`consistent_hyperplanes` for ``B`` agents at once: ``positions (B, N+1, 2)``,
+    ``pieces (B, S, V, 2)`` -> ``normal (B, N, S, 2)``, ``support (B, N, S)``."""
+
+    def planes(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        start = pos[:, :-1] if segments else pos[:, 1:]
+        return separating_hyperplanes_batch(start, pos[:, 1:], pieces)
+
+    normal, support, sep = planes(positions)
     # Repair: after a reconfiguration the old plan may cross pieces it did not know about
     # (the semantic horizon moved on). From the first segment that comes closer than r_hard
     # to a piece, hold the guess at that segment's start (still clear), so every hyperplane
     # after it is taken from a point in the free space.
-    close = np.min(sep, axis=1) < r_hard
-    if close.any():
-        k = int(np.argmax(close))
+    close = np.min(sep, axis=2) < r_hard  # (B,N)
+    held = False
+    for i in np.flatnonzero(close.any(axis=1)):
+        k = int(np.argmax(close[i]))
         if k > 0 or not segments:
-            positions = positions.copy()
-            hold = positions[k] if segments else positions[max(k, 0)]
-            positions[k + 1 :] = hold
-            start = positions[:-1] if segments else positions[1:]
-            normal, support, sep = separating_hyperplanes(start, positions[1:], pieces)
-    bad = sep < 0.0
-    if bad[0].any():
-        n0, s0, _ = separating_hyperplanes(positions[:1], positions[:1], pieces)
-        normal[0] = np.where(bad[0][:, None], n0[0], normal[0])
-        support[0] = np.where(bad[0], s0[0], support[0])
+            if not held:
+                positions, held = positions.copy(), True
+            positions[i, k + 1 :] = positions[i, k]
+    if held:
+        normal, support, sep = planes(positions)
+    bad = sep < 0.0  # (B,N,S)
+    if bad[:, 0].any():
+        n0, s0, _ = separating_hyperplanes_batch(positions[:, :1], positions[:, :1], pieces)
+        normal[:, 0] = np.where(bad[:, 0][..., None], n0[:, 0], normal[:, 0])
+        support[:, 0] = np.where(bad[:, 0], s0[:, 0], support[:, 0])
     verts = np.nan_to_num(pieces)
-    for k in range(1, len(normal)):
+    for k in range(1, normal.shape[1]):
         # Penetrating, or on the far side of the piece (normal flipped): the guess crossed.
-        flip = bad[k] | (np.sum(normal[k] * normal[k - 1], axis=-1) < 0.0)
+        flip = bad[:, k] | (np.sum(normal[:, k] * normal[:, k - 1], axis=-1) < 0.0)
         if flip.any():
-            normal[k] = np.where(flip[:, None], normal[k - 1], normal[k])
-            sup = np.einsum("si,svi->sv", normal[k], verts).max(axis=-1)
-            support[k] = np.where(flip, sup, support[k])
-    unused = np.isnan(pieces[:, 0, 0])[None, :]
+            normal[:, k] = np.where(flip[..., None], normal[:, k - 1], normal[:, k])
+            sup = np.einsum("bsi,bsvi->bsv", normal[:, k], verts).max(axis=-1)
+            support[:, k] = np.where(flip, sup, support[:, k])
+    unused = np.isnan(pieces[:, :, 0, 0])[:, None, :]
     support = np.where(unused, -np.inf, support)
     return normal, support

@@ -70,14 +70,29 @@ class MPCConfig:
     fast_max_iter_ls: int = 3  # SQP line-search backtracking steps (CasADi's default 3)
     piqp_options: dict = field(default_factory=dict)
     fast_continuations: int = 1  # fast/sqp: re-call the solver from a still-infeasible iterate
+    # Real-time budget (fast/sqp): SQP iterations (= QP solves) per solver call, and the cap on
+    # QP solves per coordinating set and control step over continuations and repair rounds (a
+    # usable first result is applied at once; the best usable one otherwise; see
+    # SemanticMPC._solve_set). Measured: 2 per call / 4 per step (true RTI) leaves too many
+    # steps unusable after 2 QPs at junctions (scenario 3 dynamic: 2/4 agents, contacts), so
+    # the cap bounds the worst case only (the old code used up to 38 QPs in a step).
+    sqp_iter_per_call: int = 6
+    qp_budget: int = 12
+    qp_budget_cold: int = 18  # the first step (cold start, first_solve_rounds re-linearisations)
     # A non-converged iterate is applied ("inexact") when its constraint violation (dynamics
     # defect, walls, agents) is below this [m]: small against r_v - footprint = 0.1 m.
     inexact_tol: float = 5.0e-3
-    fast_max_iter: int = 6  # SQP / IPOPT iterations per round of the fast formulation
-    # (with the stage progress cost, 6 left too many solves above 1e-3 violation under the old
-    # exact + regularize Hessian; with eigen-clip most steps take 1-3, see fast_continuations)
-    slot_multiple: int = 8  # boundary slots are padded to a multiple of this
+    fast_max_iter: int = 6  # fast/ipopt: IPOPT iterations per round (sqp: see qp_budget)
+    # boundary slots are padded to a multiple of this (shapes are precompiled at reset, so
+    # small multiples cost compile time only; 8 kept ~12% inert wall rows in scenario 4)
+    slot_multiple: int = 2
     objective_multiple: int = 4  # objective slots are padded to a multiple of this
+    # An agent whose shifted plan stands still (|v| below this everywhere) and that no stop line
+    # holds is warm-started by turning towards its objective (to within stall_heading_rad) and
+    # creeping forward at stall_creep_mps (SemanticMPC._turn_guess: the SQP's v = 0 stall).
+    stall_speed_mps: float = 0.05
+    stall_heading_rad: float = 0.3
+    stall_creep_mps: float = 0.3
     fallback_max_age_steps: int = 8  # reuse a previous plan for at most this many control steps
     # Junction right of way (not in the paper, see controllers/mpc/traffic.py): inside a
     # coordinating set, an agent about to enter a junction (an area with >= 3 interfaces) that
@@ -100,6 +115,8 @@ class MPCConfig:
             "ipopt_max_iter >= 1": self.ipopt_max_iter >= 1,
             "rk4_substeps >= 1": self.rk4_substeps >= 1,
             "first_solve_rounds >= 1": self.first_solve_rounds >= 1,
+            "sqp_iter_per_call >= 1": self.sqp_iter_per_call >= 1,
+            "qp_budget >= sqp_iter_per_call": self.qp_budget >= self.sqp_iter_per_call,
             "progress_cost_stages in (terminal, all)": self.progress_cost_stages
             in ("terminal", "all"),
             "fast_hessian is a known strategy": self.fast_hessian

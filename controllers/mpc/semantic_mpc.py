@@ -35,7 +35,7 @@ from controllers.mpc.formulations import (
     SetSolution,
 )
 from controllers.mpc.geometry import (
-    consistent_hyperplanes,
+    consistent_hyperplanes_batch,
     element_pieces,
     objective_line,
     pad_pieces,
@@ -128,6 +128,9 @@ class SemanticMPC:
         self._sets: Partition = ()
         self._key: Any = None
         self._plans: dict[str, Plan] = {}
+        # Real-time iteration: the last iterate of a solve that was not applied (still violating
+        # the constraints) is where the next step's SQP continues from (not applied: fallback).
+        self._iterates: dict[str, Plan] = {}
         self._warm: dict[tuple[str, ProblemShape], SetSolution] = {}
         self._step = 0
         self._stop_lines: dict[str, np.ndarray] = {}
@@ -280,6 +283,9 @@ class SemanticMPC:
         for a in list(self._plans):
             if a not in agents:
                 del self._plans[a]
+        for a in list(self._iterates):
+            if a not in agents:
+                del self._iterates[a]
         self._key = key
         self._last_compile = self.cache.build_time_s - btime0
         self._last_builds = self.cache.builds - builds0
@@ -362,6 +368,9 @@ class SemanticMPC:
         cfg, robot = self.config, self._robot
         N = cfg.horizon_steps
         plan = self._plans.get(agent)
+        it = self._iterates.get(agent)
+        if it is not None and (plan is None or it.step > plan.step):
+            plan = it
         xs = np.empty((N + 1, 4))
         xs[0] = x0
         if plan is None:
@@ -385,7 +394,40 @@ class SemanticMPC:
         delta[2] = (delta[2] + np.pi) % (2 * np.pi) - np.pi
         fade = np.exp(-np.arange(N + 1) / 4.0)[:, None]
         xs = xs + fade * delta
+        if float(np.max(np.abs(xs[:, 3]))) < cfg.stall_speed_mps and agent not in self._stop_lines:
+            turned = self._turn_guess(agent, x0)
+            if turned is not None:
+                return (*turned, False)
         return xs, u, False
+
+    def _turn_guess(self, agent: str, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """Guess for an agent standing still (not held by a stop line): turn towards its
+        objective and creep forward. At ``v = 0`` the positions do not depend on the heading to
+        first order, and hyperplanes taken at a standing position can leave only a wedge the
+        current heading does not point into, so an SQP linearised at a stationary plan stays
+        put (the stall after braking hard at a stop line next to a corner)."""
+        cfg, robot = self.config, self._robot
+        su = self._setups.get(agent)
+        if su is None or not len(su.obj_offset):
+            return None
+        n = su.obj_normal[0]  # points from the current area into the next one
+        err = (math.atan2(n[1], n[0]) - x0[2] + np.pi) % (2 * np.pi) - np.pi
+        N, w_max = cfg.horizon_steps, float(robot.action_high[1])
+        u = np.zeros((N, 2))
+        left = float(err)
+        v = max(float(x0[3]), 0.0)
+        for k in range(N):
+            u[k, 1] = np.clip(left / cfg.step_s, -w_max, w_max)
+            left -= u[k, 1] * cfg.step_s
+            if abs(left) < cfg.stall_heading_rad:  # roughly facing it: creep forward
+                u[k, 0] = np.clip((cfg.stall_creep_mps - v) / cfg.step_s, 0.0, robot.action_high[0])
+                v += u[k, 0] * cfg.step_s
+        xs = np.empty((N + 1, 4))
+        xs[0] = x0
+        xs[0, 3] = max(x0[3], robot.v_min_mps)
+        for k in range(N):
+            xs[k + 1] = rk4_numpy(xs[k : k + 1], u[k : k + 1], cfg.step_s, cfg.rk4_substeps)[0]
+        return xs, u
 
     def _inputs(
         self,
@@ -406,16 +448,13 @@ class SemanticMPC:
         gu = np.stack([g[1] for g in guesses])
         pieces = np.stack([pad_pieces(self._pieces_of(a), S, V) for a in names])
         r_soft = np.array([self._setups[a].r_soft for a in names])
-        wn = np.zeros((A, N, S, 2))
-        wo = np.full((A, N, S), -np.inf)
-        for i in range(A):
-            # Fast: one hyperplane per prediction segment (both ends constrained); paper: the
-            # warm start of a, b at the sampled positions 1..N.
-            seg = cfg.segment_constraints and shape.formulation == "fast"
-            n, sup = consistent_hyperplanes(
-                gx[i, :, :2], pieces[i], segments=seg, r_hard=robot.mpc_radius_m
-            )
-            wn[i], wo[i] = n, sup + r_soft[i]
+        # Fast: one hyperplane per prediction segment (both ends constrained); paper: the warm
+        # start of a, b at the sampled positions 1..N. One numpy pass for all agents.
+        seg = cfg.segment_constraints and shape.formulation == "fast"
+        wn, sup = consistent_hyperplanes_batch(
+            gx[:, :, :2], pieces, segments=seg, r_hard=robot.mpc_radius_m
+        )
+        wo = sup + r_soft[:, None, None]
         pairs = [(i, j) for i in range(A) for j in range(i + 1, A)]
         pn = np.zeros((len(pairs), N, 2))
         for p, (i, j) in enumerate(pairs):
@@ -476,55 +515,84 @@ class SemanticMPC:
         cfg = self.config
         fast = self.formulation == "fast"
         rounds = cfg.first_solve_rounds if cold and fast else 1
-        # Fast formulation = one step of sequential convex programming per control step. If the
-        # hyperplanes taken from the shifted plan leave no feasible plan (the hard slack is
-        # used, e.g. an agent has to wait behind a corner its old plan had already turned),
-        # re-linearise around the relaxed solution and solve again, up to repair_rounds times.
+        # Fast formulation = real-time iteration: one short SQP call (MPCConfig.sqp_iter_per_call
+        # QPs) from the shifted plan per control step, and its result is applied when usable.
+        # Only an unusable result is worked on further -- a continuation inside ``solve`` (still
+        # violating the constraints) or a repair round (the hyperplanes taken from the shifted
+        # plan left no feasible plan: re-linearise around the relaxed solution) -- within a
+        # budget of QP calls per set and step (MPCConfig.qp_budget; qp_budget_cold on a cold
+        # start, whose extra rounds re-linearise the agent-agent hyperplanes). The best usable
+        # result of the step is applied.
         max_rounds = rounds + (cfg.repair_rounds if fast else 0)
+        budget = (cfg.qp_budget_cold if cold else cfg.qp_budget) if fast else None
+        best, best_rank = None, -1
         sol, iters, r = None, 0, 0
-        while r < max_rounds:
+        while r < max_rounds and (budget is None or iters < budget):
             inp = self._inputs(names, shape, states, guesses, paths)
             # Cold start of a joint problem: first plan every agent as if alone, so the pair
             # linearisation then starts from paths that already show who reaches a conflict
             # first (a stationary guess gives "everybody waits" hyperplanes: a deadlock).
             inp.pair_active = not (cold and r == 0 and len(names) > 1 and rounds > 1)
+            left = None if budget is None else budget - iters
             try:
-                sol = prob.solve(inp, warm)
+                sol = prob.solve(inp, warm, max_qp=left)
             except Exception as exc:  # never crash the episode (DESIGN 5)
                 return None, f"solver_failed: {exc}", iters
             iters += max(sol.iterations, 0)
             r += 1
             if sol.status == "solver_failed":
                 break
+            rank = self._rank(sol)
+            if rank >= best_rank and inp.pair_active:
+                best, best_rank = sol, rank
             guesses = [(sol.x[i], sol.u[i]) for i in range(len(names))]
             if sol.status in ("ok", "inexact"):
                 paths = [sol.x[i, :, :2] for i in range(len(names))]
                 warm = sol
-                if r >= rounds:
-                    break
+            if r >= rounds and rank >= 1:
+                break  # usable: apply it (real-time iteration)
+        if best is not None and (sol is None or sol.status == "solver_failed" or best_rank > 0):
+            sol = best
         if sol is not None and sol.status in ("ok", "inexact"):
             self._warm[wkey] = sol
         else:
             self._warm.pop(wkey, None)
+        finite = sol is not None and np.all(np.isfinite(sol.x)) and np.all(np.isfinite(sol.u))
+        if finite and fast and not self._usable(sol, sol.status):
+            for i, a in enumerate(names):
+                self._iterates[a] = Plan(sol.x[i].copy(), sol.u[i].copy(), self._step, "iterate")
         return sol, (sol.status if sol is not None else "solver_failed"), iters
+
+    def _usable(self, sol: SetSolution | None, status: str) -> bool:
+        """Can ``sol`` be applied? Converged or inexact; or a relaxed ("infeasible") solution
+        whose hard-radius violation stays inside the margin r_v - footprint (still
+        collision-free, and it moves the agent out of the violation, typically a start inside
+        the margin)."""
+        if sol is None:
+            return False
+        margin = self._robot.mpc_radius_m - self._robot.footprint_radius_m
+        return status in ("ok", "inexact") or (
+            status == "infeasible"
+            and sol.hard_violation_m < margin
+            and sol.constraint_violation <= self.config.inexact_tol
+        )
+
+    def _rank(self, sol: SetSolution) -> int:
+        """ok 3 > inexact 2 > usable relaxed 1 > unusable 0."""
+        if sol.status == "ok":
+            return 3
+        if sol.status == "inexact":
+            return 2
+        return 1 if self._usable(sol, sol.status) else 0
 
     def _action(
         self, agent: str, k: int, sol: SetSolution | None, status: str, state: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, bool]:
         robot = self._robot
-        # A relaxed ("infeasible") solution whose hard-radius violation stays inside the margin
-        # r_v - footprint is still collision-free and moves the agent out of the violation
-        # (typically a start inside the margin): apply it; anything worse falls back.
-        margin = robot.mpc_radius_m - robot.footprint_radius_m
-        usable = status in ("ok", "inexact") or (
-            sol is not None
-            and status == "infeasible"
-            and sol.hard_violation_m < margin
-            and sol.constraint_violation <= self.config.inexact_tol
-        )
-        if sol is not None and usable:
+        if sol is not None and self._usable(sol, status):  # anything worse falls back
             plan = Plan(x=sol.x[k].copy(), u=sol.u[k].copy(), step=self._step, status=status)
             self._plans[agent] = plan
+            self._iterates.pop(agent, None)
             u = plan.u[0]
             fell = False
         else:

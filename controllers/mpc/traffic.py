@@ -13,9 +13,11 @@ mutually exclusive resource, granted in arrival order), stated on the semantic m
 * an approaching agent is *committed* when it cannot stop before the line any more (distance
   ``< v^2 / (2 |a_min|) + r_soft + margin``) or is inside ``X``;
 * every junction keeps a queue of agents holding the grant. Each step, agents that left ``X``
-  drop out; agents inside or committed join; then the waiting agents, nearest first (ties by
-  name), join if no holder of their coordinating set entered, or enters, from another side
-  (agents from the same side follow each other and do not conflict);
+  drop out; agents inside join; then the approaching agents, nearest first (ties by name), join
+  if no holder of their coordinating set entered, or enters, from another side (agents from the
+  same side follow each other and do not conflict). Committed agents get no exception (strict
+  first come, first served): one that cannot stop before the line any more still gets the stop
+  line and brakes -- letting it in whenever it was committed jammed scenario 4 (seed 7);
 * an approaching agent without the grant gets its entry line as an extra virtual boundary (a
   stop line) in its MPC problem, until it holds the grant.
 
@@ -105,10 +107,11 @@ class JunctionArbiter:
             for a in sorted(inside.get(x, [])):
                 if a not in q:
                     q.append(a)
+            # Strictly first come, first served: a committed agent (it can no longer stop before
+            # the line) does *not* jump the queue when an agent of its set holds the junction
+            # from another side -- it gets the stop line and brakes (the hard radius then yields
+            # to the relaxed solution / fallback braking); letting it in jammed scenario 4.
             waiting = sorted(approach.get(x, []))
-            for _d, a, committed in waiting:
-                if committed and a not in q:
-                    q.append(a)
             for _d, a, _c in waiting:
                 if a in q:
                     continue
