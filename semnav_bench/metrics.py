@@ -94,6 +94,7 @@ class CellMetrics:
     min_agent_distance_m: float
     min_wall_clearance_m: float
     completed_runs: int
+    failed_solve_fraction: float  # set-solves with a failure status / steps with a solve
 
 
 def cell_metrics(records: Sequence[EpisodeRecord]) -> CellMetrics:
@@ -112,4 +113,6 @@ def cell_metrics(records: Sequence[EpisodeRecord]) -> CellMetrics:
         min_agent_distance_m=min((r.min_agent_distance_m for r in records), default=math.inf),
         min_wall_clearance_m=min((r.min_wall_clearance_m for r in records), default=math.inf),
         completed_runs=len(completed),
+        failed_solve_fraction=sum(len(r.solver_failures) for r in records)
+        / max(1, sum(len(r.solve_time_max_s) for r in records)),
     )

@@ -130,8 +130,9 @@ def markdown_tables(records: Sequence[EpisodeRecord]) -> str:
               else "–",
               lambda s, c: "/".join(f"{v:.1f}" for v in paper(s, c, "sets"))
               if paper(s, c, "sets") else ""),
-        table("Beyond the paper: completed runs; median and max solve time per step, max over "
-              "sets / sum over sets [ms]; smallest gap between footprints agent–agent / "
+        table("Beyond the paper: completed runs; failed solves per step (status infeasible or "
+              "solver failed: the fallback plan was applied); median and max solve time per step, "
+              "max over sets / sum over sets [ms]; smallest gap between footprints agent–agent / "
               "agent–wall [m] (negative: overlap)",
               _extra, lambda s, c: ""),
     ]
@@ -146,7 +147,8 @@ def _extra(m: CellMetrics) -> str:
     aw = "–" if math.isinf(m.min_wall_clearance_m) else f"{m.min_wall_clearance_m - r:.2f}"
     med = f"{m.solve_time_s.median * 1e3:.1f}/{m.solve_time_sum_s.median * 1e3:.1f}"
     mx = f"{m.solve_time_s.max * 1e3:.0f}/{m.solve_time_sum_s.max * 1e3:.0f}"
-    return f"{m.completed_runs}/{m.runs}; {med}; {mx}; {aa} / {aw}"
+    return (f"{m.completed_runs}/{m.runs}; {100 * m.failed_solve_fraction:.1f}%; {med}; {mx}; "
+            f"{aa} / {aw}")
 
 
 def _config_order(key: tuple[str, str]) -> tuple[int, str]:
