@@ -158,8 +158,8 @@ def register_strategy(name: str, factory: Callable[..., Strategy]) -> None:
     """Register a strategy factory by name (the hook for ``learned``).
 
     Example:
-        >>> register_strategy("learned", lambda **kw: Always())
-        >>> make_strategy("learned").name
+        >>> register_strategy("everyone", Always)
+        >>> make_strategy("everyone").name
         'always'
     """
     _REGISTRY[name] = factory
