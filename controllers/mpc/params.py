@@ -102,6 +102,9 @@ class MPCConfig:
     junction_min_interfaces: int = 3
     junction_commit_margin_m: float = 0.3  # closer than braking distance + r_soft + this: go
     precompile: bool = True  # compile the shapes the scenario can need at reset
+    # Set sizes compiled at reset; larger sets (big fleets) compile when first formed, since
+    # compiling every size 1..N at reset takes minutes at 16-32 agents.
+    precompile_max_set_size: int = 4
 
     def __post_init__(self) -> None:
         checks = {
@@ -114,6 +117,7 @@ class MPCConfig:
             "coordination_horizon >= 0": self.coordination_horizon >= 0,
             "ipopt_max_iter >= 1": self.ipopt_max_iter >= 1,
             "rk4_substeps >= 1": self.rk4_substeps >= 1,
+            "precompile_max_set_size >= 1": self.precompile_max_set_size >= 1,
             "first_solve_rounds >= 1": self.first_solve_rounds >= 1,
             "sqp_iter_per_call >= 1": self.sqp_iter_per_call >= 1,
             "qp_budget >= sqp_iter_per_call": self.qp_budget >= self.sqp_iter_per_call,

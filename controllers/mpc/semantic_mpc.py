@@ -125,6 +125,7 @@ class SemanticMPC:
     def reset_state(self) -> None:
         self._setups: dict[str, AgentSetup] = {}
         self._setup_cache: dict[tuple[str, int, int], AgentSetup] = {}
+        self._setup_version = -1
         self._sets: Partition = ()
         self._key: Any = None
         self._plans: dict[str, Plan] = {}
@@ -182,8 +183,9 @@ class SemanticMPC:
                 per_agent.append((len(pieces), len(rel.objectives), nv))
         if not per_agent:
             return []
-        sizes = [1] if getattr(self.strategy, "name", "") == "never" else range(1, len(agents) + 1)
         cfg = self.config
+        largest = min(len(agents), cfg.precompile_max_set_size)
+        sizes = [1] if getattr(self.strategy, "name", "") == "never" else range(1, largest + 1)
         reserve = 1 if cfg.junction_yield else 0
         slots = sorted({_pad(n + reserve, cfg.slot_multiple) for n, _, _ in per_agent})
         n_obj = _pad(max(o for _, o, _ in per_agent), cfg.objective_multiple)
@@ -292,8 +294,13 @@ class SemanticMPC:
         return time.perf_counter() - t0
 
     def _agent_setup(self, agent: str, view: Any, world: WorldModel) -> AgentSetup:
-        mode = int(view.mode(agent))
-        ck = (agent, mode, int(view.graph_version))
+        mode, version = int(view.mode(agent)), int(view.graph_version)
+        if version != self._setup_version:
+            # Entries of older graph versions are never hit again (moving obstacles make a new
+            # version every step): drop them instead of letting the cache grow.
+            self._setup_cache.clear()
+            self._setup_version = version
+        ck = (agent, mode, version)
         hit = self._setup_cache.get(ck)
         if hit is not None:
             return hit
