@@ -8,7 +8,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controllers.coordination import (
-    _algorithm2,
     available_strategies,
     make_strategy,
     normalise,
@@ -96,7 +95,7 @@ def test_normalise_rejects_overlap():
 def test_algorithm2_is_a_partition_closed_under_overlap(routes_raw, horizon):
     routes = {f"r{i}": tuple(f"A{x}" for x in r) for i, r in enumerate(routes_raw)}
     modes = {a: 0 for a in routes}
-    sets = _algorithm2(routes, modes, horizon)
+    sets = make_strategy("dynamic", horizon=horizon)(View(routes, modes))
     assert _is_partition(sets, routes)
     win = {a: set(routes[a][: horizon + 1]) for a in routes}
     for s in sets:

@@ -8,14 +8,13 @@ import numpy as np
 import pytest
 
 import semnav_env
-from controllers.coordination import available_strategies, make_strategy
+from controllers.coordination import available_strategies, closure, make_strategy
 from controllers.learned import (
     DEFAULT_WEIGHTS,
     N_FEATURES,
     LearnedCoordination,
     PairFeatures,
     PairNetwork,
-    closure,
 )
 
 
