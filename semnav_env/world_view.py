@@ -14,6 +14,7 @@ Example:
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -24,6 +25,7 @@ from semnav_env.semantics.model import RelevantElements, Scenario, WorldModel
 
 if TYPE_CHECKING:
     from semnav_env.env import RouteLeg, SemnavParallelEnv
+    from semnav_env.moving import MovingObstacle
     from semnav_env.semantics import SemanticMap
 
 
@@ -116,6 +118,15 @@ class WorldView:
     def states(self) -> dict[str, np.ndarray]:
         """Copies of the states of the active agents."""
         return {a: self._env.state(a) for a in self._env.agents}
+
+    @property
+    def moving_obstacles(self) -> Mapping[str, MovingObstacle]:
+        """The env's moving obstacles by name (frozen; ``position(t)`` gives their motion).
+
+        The graph holds only their current outline; a controller that wants to predict their
+        motion reads it here (env time is ``step_count * timing.control_period_s``).
+        """
+        return self._env.moving_obstacles
 
     def relevant_elements(self, agent: str, horizon: int = 2) -> RelevantElements:
         """Algorithm 1 for ``agent`` at its current mode over ``horizon`` areas (N_h)."""
