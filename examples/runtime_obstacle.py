@@ -84,9 +84,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--max-cycles", type=int, default=250)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=PICTURES)
-    p.add_argument("--hessian", default=None, help="MPCConfig.fast_hessian (default: its own)")
     args = p.parse_args(argv)
-    config = MPCConfig() if args.hessian is None else MPCConfig(fast_hessian=args.hessian)
+    config = MPCConfig()
     routes = semnav_env.parallel_env("scenario1").scenario.routes
     edits = {args.add: "add", args.move: "move", args.remove: "remove"}
     data: dict[str, Any] = {}

@@ -57,7 +57,7 @@ def summarise_episode(record: EpisodeRecord) -> dict[str, Any]:
         "completed agents": f"{len(record.completion_step)}/{len(record.agents)}",
         "task time [steps]": record.task_time_steps,
         "collisions (contacts)": len(record.collisions),
-        "solver failures (steps)": len(record.solver_failures),
+        "failed set-solves": len(record.solver_failures),
         "min agent-agent gap [m]": _gap(record.min_agent_distance_m, 2 * radius),
         "min agent-wall gap [m]": _gap(record.min_wall_clearance_m, radius),
         "T_mpc [ms] min/avg/max": solve.fmt(1e3),
