@@ -18,9 +18,9 @@ from controllers.mpc.params import MPCConfig
 from controllers.mpc.sandbox import (
     corner_case,
     corridor_case,
-    grid_world,
     intersection_case,
     run_closed_loop,
+    sandbox_map,
 )
 from controllers.mpc.semantic_mpc import SemanticMPC
 from controllers.policy import Policy
@@ -118,7 +118,7 @@ def test_batched_hyperplanes_match_per_agent() -> None:
 
 
 def test_objective_sign_convention_progress_lowers_cost() -> None:
-    world = grid_world()
+    world = sandbox_map().world
     itf = world.interface_between("H_0_0", "X_1_0")
     obj = world.objectives[itf.objectives[0]]
     n, c = objective_line(obj, "H_0_0", world)

@@ -1,9 +1,8 @@
 """A tiny closed-loop world for developing and testing the MPC without the env.
 
-It mirrors the env's world view (``semnav_env/env_contract.md``) on a hand-built
-:class:`~semnav_env.semantics.model.WorldModel` of the grid warehouse (the same names and
-geometry as ``semnav_env.semantics.generate``), with a direct (non-SPARQL) Algorithm 1 and exact
-unicycle integration over the 0.25 s control period.
+It mirrors the env's world view (``semnav_env/env_contract.md``) on the paper's grid warehouse
+(the real semantic map and its Algorithm 1), with exact unicycle integration over the 0.25 s
+control period instead of the physics.
 
 Example:
     >>> view = corridor_case()
@@ -23,161 +22,25 @@ import shapely
 from controllers.mpc.geometry import points_in_polygon
 from controllers.mpc.model import unicycle_exact
 from semnav_env.robot import RobotParams, Timing
-from semnav_env.semantics.model import (
-    Area,
-    Boundary,
-    BoundaryKind,
-    Event,
-    Interface,
-    Objective,
-    RelevantElements,
-    WorldModel,
-)
-
-Box = tuple[float, float, float, float]
+from semnav_env.semantics import SemanticMap, load_map_from_string
+from semnav_env.semantics.generate import paper_warehouse
+from semnav_env.semantics.model import RelevantElements, WorldModel
 
 
-def _ring(b: Box) -> tuple[tuple[float, float], ...]:
-    x0, y0, x1, y1 = b
-    return ((x0, y0), (x1, y0), (x1, y1), (x0, y1))
-
-
-def grid_world(
-    xs: Sequence[float] = (1.0, 10.0, 19.0),
-    ys: Sequence[float] = (1.0, 8.0, 15.0, 22.0),
-    width: float = 2.0,
-    wall: float = 0.2,
-) -> WorldModel:
-    """The grid warehouse as a WorldModel (same layout and names as the lead's map)."""
-    h, t = width / 2, wall
-    areas: dict[str, dict[str, Any]] = {}
-    boundaries: dict[str, Boundary] = {}
-    interfaces: dict[str, Interface] = {}
-    objectives: dict[str, Objective] = {}
-    events: dict[str, Event] = {}
-
-    def add_area(name: str, box: Box) -> None:
-        areas[name] = {"polygon": _ring(box), "interfaces": [], "boundaries": []}
-
-    def add_wall(area: str, side: str, box: Box) -> None:
-        name = f"W_{area}_{side}"
-        boundaries[name] = Boundary(
-            name=name, kind=BoundaryKind.WALL, vertices=_ring(box), closed=True
-        )
-        areas[area]["boundaries"].append(name)
-
-    def add_interface(a: str, b: str, line: tuple[tuple[float, float], tuple[float, float]]):
-        sfx = f"{a}_{b}"
-        name = f"I_{sfx}"
-        interfaces[name] = Interface(
-            name=name,
-            line=line,
-            areas=tuple(sorted((a, b))),
-            objectives=(f"O_{sfx}",),
-            events=(f"E_{sfx}",),
-        )
-        objectives[f"O_{sfx}"] = Objective(name=f"O_{sfx}", line=line, interface=name)
-        events[f"E_{sfx}"] = Event(name=f"E_{sfx}", interface=name)
-        areas[a]["interfaces"].append(name)
-        areas[b]["interfaces"].append(name)
-
-    nc, nr = len(xs), len(ys)
-    edges = [((c, r), (c + 1, r)) for r in range(nr) for c in range(nc - 1)]
-    edges += [((c, r), (c, r + 1)) for c in range(nc) for r in range(nr - 1)]
-    open_sides: dict[tuple[int, int], set[str]] = {}
-    for (c, r), (c2, r2) in edges:
-        hor = r == r2
-        open_sides.setdefault((c, r), set()).add("e" if hor else "n")
-        open_sides.setdefault((c2, r2), set()).add("w" if hor else "s")
-    for c, x in enumerate(xs):
-        for r, y in enumerate(ys):
-            name = f"X_{c}_{r}"
-            add_area(name, (x - h, y - h, x + h, y + h))
-            sides = {
-                "n": (x - h - t, y + h, x + h + t, y + h + t),
-                "s": (x - h - t, y - h - t, x + h + t, y - h),
-                "e": (x + h, y - h - t, x + h + t, y + h + t),
-                "w": (x - h - t, y - h - t, x - h, y + h + t),
-            }
-            for side in sorted({"n", "e", "s", "w"} - open_sides.get((c, r), set())):
-                add_wall(name, side, sides[side])
-    for (c, r), (c2, r2) in edges:
-        a, b = f"X_{c}_{r}", f"X_{c2}_{r2}"
-        if r == r2:
-            name, x0, x1, y = f"H_{c}_{r}", xs[c] + h, xs[c2] - h, ys[r]
-            add_area(name, (x0, y - h, x1, y + h))
-            add_wall(name, "n", (x0, y + h, x1, y + h + t))
-            add_wall(name, "s", (x0, y - h - t, x1, y - h))
-            add_interface(a, name, ((x0, y - h), (x0, y + h)))
-            add_interface(name, b, ((x1, y - h), (x1, y + h)))
-        else:
-            name, y0, y1, x = f"V_{c}_{r}", ys[r] + h, ys[r2] - h, xs[c]
-            add_area(name, (x - h, y0, x + h, y1))
-            add_wall(name, "e", (x + h, y0, x + h + t, y1))
-            add_wall(name, "w", (x - h - t, y0, x - h, y1))
-            add_interface(a, name, ((x - h, y0), (x + h, y0)))
-            add_interface(name, b, ((x - h, y1), (x + h, y1)))
-    return WorldModel(
-        source="sandbox grid",
-        areas={
-            n: Area(
-                name=n,
-                polygon=d["polygon"],
-                interfaces=tuple(sorted(d["interfaces"])),
-                boundaries=tuple(sorted(d["boundaries"])),
-            )
-            for n, d in areas.items()
-        },
-        interfaces=interfaces,
-        boundaries=boundaries,
-        objectives=objectives,
-        events=events,
-    )
-
-
-def relevant_elements(
-    world: WorldModel, agent: str, route: Sequence[str], mode: int, horizon: int = 2
-) -> RelevantElements:
-    """Algorithm 1, directly on the WorldModel (reading of ``api_contract.md``)."""
-    idx = list(range(mode, min(mode + horizon, len(route) - 1) + 1))
-    areas = tuple(route[j] for j in idx)
-    bnames: list[str] = []
-    inactive: list[str] = []
-    active: list[Interface] = []
-    for j in idx:
-        a = world.areas[route[j]]
-        bnames += [b for b in a.boundaries if b not in bnames]
-        near = {route[k] for k in (j - 1, j + 1) if 0 <= k < len(route)}
-        for iname in a.interfaces:
-            other = world.interfaces[iname].other_area(route[j])
-            if (other not in near or world.areas[other].keep_out) and iname not in inactive:
-                inactive.append(iname)
-        if j + 1 < len(route):
-            itf = world.interface_between(route[j], route[j + 1])
-            assert itf is not None, f"route {route[j]} -> {route[j + 1]} has no interface"
-            active.append(itf)
-    return RelevantElements(
-        agent=agent,
-        mode=mode,
-        horizon_areas=areas,
-        boundaries=tuple(world.boundaries[b] for b in bnames),
-        inactive_interfaces=tuple(world.interfaces[i] for i in inactive),
-        active_interfaces=tuple(active),
-        objectives=tuple(world.objectives[o] for i in active for o in i.objectives),
-        events=tuple(world.events[e] for i in active for e in i.events),
-    )
+def sandbox_map() -> SemanticMap:
+    """The paper's grid warehouse (``semnav_env.semantics.generate``) as a live semantic map."""
+    return load_map_from_string(paper_warehouse().to_turtle(), source="sandbox warehouse")
 
 
 @dataclass
 class SandboxView:
     """The env's read-only world view, on the sandbox world, plus a ``step`` to simulate."""
 
-    world: WorldModel
+    semantic_map: SemanticMap
     routes: dict[str, tuple[str, ...]]
     _states: dict[str, np.ndarray]
     robot: RobotParams = field(default_factory=RobotParams)
     timing: Timing = field(default_factory=Timing)
-    graph_version: int = 0
     step_count: int = 0
     modes: dict[str, int] = field(default_factory=dict)
     done: dict[str, int] = field(default_factory=dict)  # agent -> completion step
@@ -196,6 +59,14 @@ class SandboxView:
 
     # --- world view API ---
     @property
+    def world(self) -> WorldModel:
+        return self.semantic_map.world
+
+    @property
+    def graph_version(self) -> int:
+        return self.semantic_map.version
+
+    @property
     def agents(self) -> tuple[str, ...]:
         return tuple(a for a in self.possible_agents if a not in self.done)
 
@@ -212,7 +83,9 @@ class SandboxView:
         return {a: self.state(a) for a in self.agents}
 
     def relevant_elements(self, agent: str, horizon: int = 2) -> RelevantElements:
-        return relevant_elements(self.world, agent, self.routes[agent], self.modes[agent], horizon)
+        return self.semantic_map.relevant_elements(
+            agent, self.routes[agent], self.modes[agent], horizon
+        )
 
     # --- simulation ---
     def _update_modes(self) -> None:
@@ -287,7 +160,7 @@ def run_closed_loop(policy: Any, view: SandboxView, max_steps: int = 400) -> dic
 
 def _view(routes: dict[str, tuple[str, ...]], states: dict[str, Sequence[float]]) -> SandboxView:
     return SandboxView(
-        world=grid_world(),
+        semantic_map=sandbox_map(),
         routes=routes,
         _states={a: np.asarray(s, dtype=float) for a, s in states.items()},
     )
