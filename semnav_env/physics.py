@@ -414,6 +414,18 @@ class _StaticGrid:
         return _cast(origins, angles, self._edges[order[cells, :m]], max_range)
 
 
+def _boundary_shapes(body: pymunk.Body, segments, collision_type: int) -> list[pymunk.Segment]:
+    """Frictionless, inelastic segments of one boundary (x0, y0, x1, y1 each) on ``body``."""
+    shapes = []
+    for x0, y0, x1, y1 in segments:
+        seg = pymunk.Segment(body, (x0, y0), (x1, y1), 0.0)
+        seg.collision_type = collision_type
+        seg.friction = 0.0
+        seg.elasticity = 0.0
+        shapes.append(seg)
+    return shapes
+
+
 class PhysicsWorld:
     """The pymunk space of one env: static boundaries from a world model, agents as circles.
 
@@ -508,13 +520,7 @@ class PhysicsWorld:
             # One static body per boundary: contacts then name the boundary by body id.
             body = pymunk.Body(body_type=pymunk.Body.STATIC)
             self._who[body.id] = (-1, name, _KIND_OF_CT[ct])
-            segs: list = [body]
-            for x0, y0, x1, y1 in boundary_segments(b):
-                seg = pymunk.Segment(body, (x0, y0), (x1, y1), 0.0)
-                seg.collision_type = ct
-                seg.friction = 0.0
-                seg.elasticity = 0.0
-                segs.append(seg)
+            segs: list = [body, *_boundary_shapes(body, boundary_segments(b), ct)]
             self.space.add(*segs)
             self._static[name] = segs
             self._static_vertices[name] = (b.vertices, b.closed, b.kind)
@@ -554,13 +560,7 @@ class PhysicsWorld:
         self._who[body.id] = (-1, name, _KIND_OF_CT[CT_OBSTACLE])
         pts = [(float(x), float(y)) for x, y in vertices]
         local = [(*pts[i], *pts[(i + 1) % len(pts)]) for i in range(len(pts))]
-        shapes: list = [body]
-        for x0, y0, x1, y1 in local:
-            seg = pymunk.Segment(body, (x0, y0), (x1, y1), 0.0)
-            seg.collision_type = CT_OBSTACLE
-            seg.friction = 0.0
-            seg.elasticity = 0.0
-            shapes.append(seg)
+        shapes: list = [body, *_boundary_shapes(body, local, CT_OBSTACLE)]
         self.space.add(*shapes)
         self._kinematic[name] = shapes
         self._kinematic_local[name] = np.array(local, dtype=float)

@@ -67,7 +67,7 @@ BOUNDARY_CLASSES: Mapping[URIRef, BoundaryKind] = {
     SEMNAV.VirtualBoundary: BoundaryKind.VIRTUAL,
 }
 # The classes a node may have at most one of (sn:Boundary is the abstract superclass of the kinds).
-_LEAF_CLASSES = (
+LEAF_CLASSES = (
     SEMNAV.Area,
     SEMNAV.Interface,
     SEMNAV.Wall,
@@ -367,7 +367,7 @@ def derive_world(
     names: dict[Node, str] = {}
     by_name: dict[str, Node] = {}
     classes: dict[Node, list[URIRef]] = {}
-    for cls in _LEAF_CLASSES:
+    for cls in LEAF_CLASSES:
         for node in graph.subjects(_T.type, cls):
             classes.setdefault(node, []).append(cls)
     for node in graph.subjects(_T.type, _T.Boundary):

@@ -18,6 +18,7 @@ from rdflib.namespace import XSD
 
 from semnav_env.semantics.errors import MapError, Problem
 from semnav_env.semantics.loader import (
+    LEAF_CLASSES,
     derive_world,
     linestring_wkt,
     local_name,
@@ -351,15 +352,7 @@ class SemanticMap:
     # ------------------------------------------------------------------------------ helpers
     def _index_names(self) -> None:
         self._iris = {}
-        for cls in (
-            SEMNAV.Area,
-            SEMNAV.Interface,
-            SEMNAV.Wall,
-            SEMNAV.Obstacle,
-            SEMNAV.VirtualBoundary,
-            SEMNAV.Objective,
-            SEMNAV.Event,
-        ):
+        for cls in LEAF_CLASSES:
             for node in self._graph.subjects(RDF.type, cls):
                 if isinstance(node, URIRef):
                     self._iris[local_name(node)] = node
