@@ -16,6 +16,7 @@ from controllers.mpc.geometry import (
 from controllers.mpc.model import rk4_numpy, unicycle_exact
 from controllers.mpc.params import MPCConfig
 from controllers.mpc.sandbox import (
+    SandboxView,
     corner_case,
     corridor_case,
     intersection_case,
@@ -240,6 +241,28 @@ def test_corner_does_not_stall() -> None:
     res = run_closed_loop(SemanticMPC(coordination="never"), corner_case(), max_steps=160)
     assert "robot_0" in res["done"], res["steps"]
     _assert_clean(res)
+
+
+def test_heading_reported_on_the_other_branch_changes_nothing() -> None:
+    """The env wraps headings into [-pi, pi) while a plan's heading is continuous, so an agent
+    driving west sees its heading jump by 2 pi; the solve must not (it used to start the SQP
+    with a dynamics defect of 2 pi and fail)."""
+    views, mpcs = [], []
+    for _ in range(2):
+        views.append(SandboxView(
+            semantic_map=sandbox_map(),
+            routes={"robot_0": ("H_1_0", "X_1_0", "H_0_0", "X_0_0")},
+            _states={"robot_0": np.array([14.0, 1.0, np.pi - 0.05, 0.5])},
+        ))
+        mpcs.append(SemanticMPC(coordination="never"))
+        mpcs[-1].reset(views[-1])
+    for _ in range(4):
+        for mpc, view in zip(mpcs, views, strict=True):
+            view.step(mpc.predict({}, view)[0])
+    views[1]._states["robot_0"][2] -= 2.0 * np.pi  # the same pose, as the env may report it
+    (act_a, tel_a), (act_b, tel_b) = (m.predict({}, v) for m, v in zip(mpcs, views, strict=True))
+    assert tel_b["status"] == tel_a["status"] == {"robot_0": "ok"}
+    np.testing.assert_allclose(act_b["robot_0"], act_a["robot_0"], atol=1e-4)
 
 
 def test_prediction_respects_hard_radius_on_chords() -> None:

@@ -107,7 +107,9 @@ class SandboxView:
         active = self.agents
         for a in active:
             u = np.clip(np.asarray(actions[a], float), rb.action_low, rb.action_high)
-            self._states[a] = unicycle_exact(self._states[a], u, dt, rb.v_min_mps, rb.v_max_mps)
+            s = unicycle_exact(self._states[a], u, dt, rb.v_min_mps, rb.v_max_mps)
+            s[2] = (s[2] + np.pi) % (2.0 * np.pi) - np.pi  # wrapped into [-pi, pi), as the env
+            self._states[a] = s
         self.step_count += 1
         r = rb.footprint_radius_m
         pts = shapely.points([self._states[a][:2] for a in active])

@@ -452,6 +452,10 @@ class SemanticMPC:
         )
         x0 = np.array([states[a] for a in names], dtype=float)
         gx = np.stack([g[0] for g in guesses])
+        # The env wraps headings into [-pi, pi); the plans are continuous. Give x0 the guess's
+        # branch (the same angle up to 2 pi), or a plan heading west across the wrap would
+        # start with a dynamics defect of 2 pi (the SQP then wanders far from a feasible guess).
+        x0[:, 2] = gx[:, 0, 2]
         gu = np.stack([g[1] for g in guesses])
         pieces = np.stack([pad_pieces(self._pieces_of(a), S, V) for a in names])
         r_soft = np.array([self._setups[a].r_soft for a in names])
