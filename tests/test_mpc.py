@@ -249,11 +249,13 @@ def test_heading_reported_on_the_other_branch_changes_nothing() -> None:
     with a dynamics defect of 2 pi and fail)."""
     views, mpcs = [], []
     for _ in range(2):
-        views.append(SandboxView(
-            semantic_map=sandbox_map(),
-            routes={"robot_0": ("H_1_0", "X_1_0", "H_0_0", "X_0_0")},
-            _states={"robot_0": np.array([14.0, 1.0, np.pi - 0.05, 0.5])},
-        ))
+        views.append(
+            SandboxView(
+                semantic_map=sandbox_map(),
+                routes={"robot_0": ("H_1_0", "X_1_0", "H_0_0", "X_0_0")},
+                _states={"robot_0": np.array([14.0, 1.0, np.pi - 0.05, 0.5])},
+            )
+        )
         mpcs.append(SemanticMPC(coordination="never"))
         mpcs[-1].reset(views[-1])
     for _ in range(4):
