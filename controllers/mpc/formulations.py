@@ -81,7 +81,6 @@ class SetInputs:
     wall_normal: np.ndarray | None = None
     wall_offset: np.ndarray | None = None
     pair_normal: np.ndarray | None = None
-    pair_active: bool = True  # fast: False makes the agent-agent constraints inert
 
 
 @dataclass
@@ -482,12 +481,9 @@ class CompiledProblem:
                         -1, order="F"
                     ),
                 ]
-            act = 1.0 if inp.pair_active else 0.0
             for j in range(len(self.pairs)):
-                parts += [act * inp.pair_normal[j, :, 0], act * inp.pair_normal[j, :, 1]]
+                parts += [inp.pair_normal[j, :, 0], inp.pair_normal[j, :, 1]]
             pc = np.array([inp.r_soft[a] + inp.r_soft[b] for a, b in self.pairs])
-            if not inp.pair_active:
-                pc = -np.ones_like(pc)
             parts.append(pc if len(pc) else np.zeros(1))
         else:
             mask = ~np.isnan(inp.pieces[:, :, 0, 0])  # (A,S)

@@ -538,12 +538,15 @@ class SemanticMPC:
         budget = (cfg.qp_budget_cold if cold else cfg.qp_budget) if fast else None
         best, best_rank = None, -1
         sol, iters, r = None, 0, 0
-        while r < max_rounds and (budget is None or iters < budget):
-            inp = self._inputs(names, shape, states, guesses, paths)
+        if cold and len(names) > 1 and rounds > 1:
             # Cold start of a joint problem: first plan every agent as if alone, so the pair
             # linearisation then starts from paths that already show who reaches a conflict
-            # first (a stationary guess gives "everybody waits" hyperplanes: a deadlock).
-            inp.pair_active = not (cold and r == 0 and len(names) > 1 and rounds > 1)
+            # first (a stationary guess gives "everybody waits" hyperplanes: a deadlock). The
+            # single-agent problems are a fraction of the joint one's cost.
+            guesses, paths = self._solo_guesses(names, states, guesses, paths)
+            r = 1
+        while r < max_rounds and (budget is None or iters < budget):
+            inp = self._inputs(names, shape, states, guesses, paths)
             left = None if budget is None else budget - iters
             try:
                 sol = prob.solve(inp, warm, max_qp=left)
@@ -554,7 +557,7 @@ class SemanticMPC:
             if sol.status == "solver_failed":
                 break
             rank = self._rank(sol)
-            if rank >= best_rank and inp.pair_active:
+            if rank >= best_rank:
                 best, best_rank = sol, rank
             guesses = [(sol.x[i], sol.u[i]) for i in range(len(names))]
             if sol.status in ("ok", "inexact"):
@@ -573,6 +576,27 @@ class SemanticMPC:
             for i, a in enumerate(names):
                 self._iterates[a] = Plan(sol.x[i].copy(), sol.u[i].copy(), self._step, "iterate")
         return sol, (sol.status if sol is not None else "solver_failed"), iters
+
+    def _solo_guesses(
+        self,
+        names: list[str],
+        states: Mapping[str, np.ndarray],
+        guesses: list[tuple[np.ndarray, np.ndarray]],
+        paths: list[np.ndarray],
+    ) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[np.ndarray]]:
+        """Each agent's plan when alone (one short solve each), as the joint problem's guess."""
+        guesses, paths = list(guesses), list(paths)
+        for i, a in enumerate(names):
+            shape = self._shape([a])
+            inp = self._inputs([a], shape, states, [guesses[i]], [paths[i]])
+            try:
+                sol = self.cache.get(shape).solve(inp, None, max_qp=self.config.sqp_iter_per_call)
+            except Exception:  # keep the rolled-out guess; the joint solve reports trouble
+                continue
+            if np.all(np.isfinite(sol.x)) and np.all(np.isfinite(sol.u)):
+                guesses[i] = (sol.x[0], sol.u[0])
+                paths[i] = sol.x[0, :, :2]
+        return guesses, paths
 
     def _usable(self, sol: SetSolution | None, status: str) -> bool:
         """Can ``sol`` be applied? Converged or inexact; or a relaxed ("infeasible") solution
