@@ -10,7 +10,9 @@ from controllers.mpc.formulations import CompiledProblem, ProblemShape
 from controllers.mpc.geometry import (
     consistent_hyperplanes,
     element_pieces,
+    hard_radius_violation,
     objective_line,
+    piece_distances,
     separating_hyperplanes,
 )
 from controllers.mpc.model import rk4_numpy, unicycle_exact
@@ -94,6 +96,36 @@ def test_separating_hyperplane_puts_path_and_vertices_on_opposite_sides() -> Non
         assert min(start @ n, end @ n) - sup >= 0.05 - 1e-9  # the path on the other
         dist = shapely.LineString([start, end]).distance(shapely.Polygon(piece))
         assert sep[0, 0] == pytest.approx(dist, abs=1e-6)  # the best hyperplane
+
+
+def test_piece_distances_match_shapely() -> None:
+    rng = np.random.default_rng(3)
+    hulls = [shapely.MultiPoint(rng.uniform(-1, 1, (6, 2))).convex_hull for _ in range(3)]
+    rings = [np.asarray(h.exterior.coords)[:-1] for h in hulls]
+    V = max(len(r) for r in rings)
+    pieces = np.full((1, 4, V, 2), np.nan)
+    for s, ring in enumerate(rings):
+        pieces[0, s, : len(ring)] = ring
+        pieces[0, s, len(ring) :] = ring[-1]
+    pieces[0, 3, :2] = [[2.0, -1.0], [2.0, 1.0]]  # a line piece (an inactive interface)
+    pieces[0, 3, 2:] = [2.0, 1.0]
+    pts = rng.uniform(-2, 3, (1, 200, 2))
+    got = piece_distances(pts, pieces)[0]
+    geoms = [*hulls, shapely.LineString([(2.0, -1.0), (2.0, 1.0)])]
+    want = shapely.distance(shapely.points(pts[0])[:, None], np.array(geoms)[None, :])
+    np.testing.assert_allclose(got, want, atol=1e-9)
+
+
+def test_hard_radius_violation_on_samples_midpoints_and_agents() -> None:
+    wall = np.array([[[[0.0, 1.0], [4.0, 1.0], [4.0, 1.2], [0.0, 1.2]]]])
+    along = np.stack([np.linspace(0, 3, 4), np.full(4, 0.5)], axis=1)[None]  # 0.5 m off
+    assert hard_radius_violation(along, wall, 0.4) == 0.0
+    assert hard_radius_violation(along, wall, 0.6) == pytest.approx(0.1)
+    # two agents passing between samples: only the segment midpoints see them 0.5 m apart
+    a = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
+    b = np.array([[4.0, 0.3], [3.0, 0.3], [0.8, 0.3]])
+    none = np.full((2, 1, 2, 2), np.nan)
+    assert hard_radius_violation(np.stack([a, b]), none, 0.4) == pytest.approx(0.3)
 
 
 def test_consistent_hyperplanes_do_not_flip_when_guess_crosses() -> None:

@@ -17,7 +17,10 @@ Two formulations, both for one coordinating set of ``A`` agents solved jointly (
     is imposed on both ends of its prediction segment, so the chord between two samples stays
     clear too. The hard radius is enforced by bounding the soft slack
     (``0 <= s <= r_soft - r_v``) and a heavily penalised, normally zero, "hard" slack keeps the
-    problem always feasible: a positive hard slack is reported as status ``infeasible``.
+    problem always feasible. A plan that comes inside the hard radius ``r_v`` of a piece or
+    another agent, measured on the true geometry at the samples and the segment midpoints
+    (:func:`controllers.mpc.geometry.hard_radius_violation`), is reported as ``infeasible``; a
+    positive hard slack alone is not, since the linearisation is conservative.
     Solved by CasADi's SQP over a sparse QP solver (or IPOPT) warm-started from the shift.
 
 Terminal cost (eq. (9)): ``Σ_o w_o [Q d_o² + q d_o]`` at the last predicted position, with
@@ -38,6 +41,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from controllers.mpc.geometry import hard_radius_violation
 from controllers.mpc.model import rk4_step
 from controllers.mpc.params import MPCConfig
 from semnav_env.robot import RobotParams
@@ -598,7 +602,6 @@ class CompiledProblem:
                 None,
             )
             viol = _INF
-        dt = time.perf_counter() - t0
         xs = np.empty((A, N + 1, 4))
         us = np.empty((A, N, 2))
         lay = self.layout
@@ -606,8 +609,13 @@ class CompiledProblem:
             xs[i, 0] = inp.x0[i]
             xs[i, 1:] = w[lay.sl("x", i)].reshape(N, 4)
             us[i] = w[lay.sl("u", i)].reshape(N, 2)
-        hard = self._hard_slack(w)
         finite = bool(np.all(np.isfinite(w))) and np.isfinite(viol)
+        hard = (
+            hard_radius_violation(xs[:, :, :2], inp.pieces, self.robot.mpc_radius_m)
+            if finite
+            else _INF
+        )
+        dt = time.perf_counter() - t0
         # A converged solve is "ok"; a non-converged iterate that satisfies the constraints
         # (dynamics defect, walls, agents) to MPCConfig.inexact_tol is "inexact" and still
         # applied; the rest goes to the caller's fallback.
@@ -634,17 +642,6 @@ class CompiledProblem:
             lam_g=lam_g,
             w=w,
         )
-
-    def _hard_slack(self, w: np.ndarray) -> float:
-        """Largest "hard" slack (fast formulation; 0 for the paper's)."""
-        if self.shape.formulation != "fast":
-            return 0.0
-        lay, hard = self.layout, 0.0
-        for i in range(self.shape.n_agents):
-            hard = max(hard, float(np.max(w[lay.sl("hw", i)], initial=0.0)))
-        for j in range(len(self.pairs)):
-            hard = max(hard, float(np.max(w[lay.sl("hp", j)], initial=0.0)))
-        return hard
 
     def dynamics_defect(self, sol: SetSolution) -> float:
         """Max |x_{k+1} - f(x_k, u_k)| of a solution (0 for a converged solve)."""

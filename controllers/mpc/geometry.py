@@ -306,3 +306,47 @@ def consistent_hyperplanes_batch(
     unused = np.isnan(pieces[:, :, 0, 0])[:, None, :]
     support = np.where(unused, -np.inf, support)
     return normal, support
+
+
+def piece_distances(points: np.ndarray, pieces: np.ndarray) -> np.ndarray:
+    """Euclidean distances ``(B, M, S)`` from points ``(B, M, 2)`` to convex pieces
+    ``(B, S, V, 2)`` (0 inside a polygon; NaN slots are +inf).
+
+    Example:
+        >>> box = np.array([[[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]]])
+        >>> pts = np.array([[[0.5, 0.5], [2.0, 0.5]]])
+        >>> piece_distances(pts, box).round(6).tolist()
+        [[[0.0], [1.0]]]
+    """
+    p = points[:, :, None, None, :]  # (B,M,1,1,2)
+    a = pieces[:, None, :, :, :]  # (B,1,S,V,2)
+    b = np.roll(pieces, -1, axis=2)[:, None]
+    edge_d = np.linalg.norm(p - _closest_on_segment(p, a, b), axis=-1)  # (B,M,S,V)
+    with np.errstate(invalid="ignore"):
+        dist = np.min(edge_d, axis=-1)
+        e, w = b - a, p - a
+        cross = e[..., 0] * w[..., 1] - e[..., 1] * w[..., 0]
+        real = np.sum(e * e, axis=-1) > _EPS  # padding repeats the last vertex
+        pos = np.all((cross >= 0.0) | ~real, axis=-1)
+        neg = np.all((cross <= 0.0) | ~real, axis=-1)
+    polygon = np.sum(real, axis=-1) >= 3  # (B,1,S): a 2-vertex piece has no inside
+    dist = np.where(polygon & (pos | neg), 0.0, dist)
+    return np.where(np.isnan(dist), np.inf, dist)
+
+
+def hard_radius_violation(xy: np.ndarray, pieces: np.ndarray, r_hard: float) -> float:
+    """How far a joint plan comes inside the hard radius, metres (0 when clear).
+
+    ``xy (A, N+1, 2)`` are the predicted positions from the initial one, ``pieces (A, S, V, 2)``
+    each agent's constrained pieces. Checked at the positions 1..N and at the midpoints of the
+    prediction segments, against the pieces (``r_hard``) and between agents (``2 r_hard``), on
+    the true geometry: the linear constraints of the fast formulation are conservative, so their
+    slack can be positive where the plan is in fact clear.
+    """
+    pts = np.concatenate([xy[:, 1:], 0.5 * (xy[:, 1:] + xy[:, :-1])], axis=1)
+    worst = float(np.max(r_hard - piece_distances(pts, pieces), initial=0.0))
+    for i in range(xy.shape[0]):
+        for j in range(i + 1, xy.shape[0]):
+            gap = np.linalg.norm(pts[i] - pts[j], axis=-1)
+            worst = max(worst, float(np.max(2.0 * r_hard - gap)))
+    return max(worst, 0.0)

@@ -536,7 +536,7 @@ class SemanticMPC:
         # result of the step is applied.
         max_rounds = rounds + (cfg.repair_rounds if fast else 0)
         budget = (cfg.qp_budget_cold if cold else cfg.qp_budget) if fast else None
-        best, best_rank = None, -1
+        best, best_rank = None, (-1, 0.0)
         sol, iters, r = None, 0, 0
         if cold and len(names) > 1 and rounds > 1:
             # Cold start of a joint problem: first plan every agent as if alone, so the pair
@@ -557,15 +557,15 @@ class SemanticMPC:
             if sol.status == "solver_failed":
                 break
             rank = self._rank(sol)
-            if rank >= best_rank:
-                best, best_rank = sol, rank
+            if (rank, -sol.hard_violation_m) >= best_rank:  # the better, then the clearer
+                best, best_rank = sol, (rank, -sol.hard_violation_m)
             guesses = [(sol.x[i], sol.u[i]) for i in range(len(names))]
             if sol.status in ("ok", "inexact"):
                 paths = [sol.x[i, :, :2] for i in range(len(names))]
                 warm = sol
-            if r >= rounds and rank >= 1:
-                break  # usable: apply it (real-time iteration)
-        if best is not None and (sol is None or sol.status == "solver_failed" or best_rank > 0):
+            if r >= rounds and rank >= 2:
+                break  # converged or inexact: apply it (real-time iteration)
+        if best is not None and (sol is None or sol.status == "solver_failed" or best_rank[0] > 0):
             sol = best
         if sol is not None and sol.status in ("ok", "inexact"):
             self._warm[wkey] = sol
