@@ -611,7 +611,12 @@ class CompiledProblem:
             us[i] = w[lay.sl("u", i)].reshape(N, 2)
         finite = bool(np.all(np.isfinite(w))) and np.isfinite(viol)
         hard = (
-            hard_radius_violation(xs[:, :, :2], inp.pieces, self.robot.mpc_radius_m)
+            hard_radius_violation(
+                xs[:, :, :2],
+                inp.pieces,
+                self.robot.mpc_radius_m,
+                midpoints=sh.formulation == "fast" and self.cfg.segment_constraints,
+            )
             if finite
             else _INF
         )

@@ -334,16 +334,21 @@ def piece_distances(points: np.ndarray, pieces: np.ndarray) -> np.ndarray:
     return np.where(np.isnan(dist), np.inf, dist)
 
 
-def hard_radius_violation(xy: np.ndarray, pieces: np.ndarray, r_hard: float) -> float:
+def hard_radius_violation(
+    xy: np.ndarray, pieces: np.ndarray, r_hard: float, midpoints: bool = True
+) -> float:
     """How far a joint plan comes inside the hard radius, metres (0 when clear).
 
     ``xy (A, N+1, 2)`` are the predicted positions from the initial one, ``pieces (A, S, V, 2)``
-    each agent's constrained pieces. Checked at the positions 1..N and at the midpoints of the
-    prediction segments, against the pieces (``r_hard``) and between agents (``2 r_hard``), on
-    the true geometry: the linear constraints of the fast formulation are conservative, so their
-    slack can be positive where the plan is in fact clear.
+    each agent's constrained pieces. Checked at the positions 1..N (and at the midpoints of the
+    prediction segments, where the formulation constrains the chords), against the pieces
+    (``r_hard``) and between agents (``2 r_hard``), on the true geometry: the linear constraints
+    of the fast formulation are conservative, so their slack can be positive where the plan is
+    in fact clear.
     """
-    pts = np.concatenate([xy[:, 1:], 0.5 * (xy[:, 1:] + xy[:, :-1])], axis=1)
+    pts = xy[:, 1:]
+    if midpoints:
+        pts = np.concatenate([pts, 0.5 * (xy[:, 1:] + xy[:, :-1])], axis=1)
     worst = float(np.max(r_hard - piece_distances(pts, pieces), initial=0.0))
     for i in range(xy.shape[0]):
         for j in range(i + 1, xy.shape[0]):
