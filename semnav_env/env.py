@@ -258,6 +258,9 @@ class SemnavParallelEnv(ParallelEnv):
         )
         self._act_lo = np.array(self.robot.action_low, dtype=float)
         self._act_hi = np.array(self.robot.action_high, dtype=float)
+        # lo_a, lo_w, hi_a, hi_w
+        self._act_bounds = (*self._act_lo.tolist(), *self._act_hi.tolist())
+        self._all_rows = np.arange(len(self.possible_agents))
         self._modes = np.zeros(len(self.possible_agents), dtype=int)
         self._togo = np.zeros(len(self.possible_agents))
         self._rng = np.random.default_rng()
@@ -606,9 +609,9 @@ class SemnavParallelEnv(ParallelEnv):
             KeyError: an action for an unknown or finished agent, or none for a live agent.
             ValueError: an action of the wrong shape, or NaN/inf.
         """
-        act, clipped = self._stage_actions(actions)
         names = self.possible_agents
         live = [self._index[a] for a in self.agents]
+        act, clipped = self._stage_actions(actions, live)
         rows = np.array(live, dtype=int)
         phys = self.physics
         prev_pos = phys.states[rows, 0:2].tolist()
@@ -657,15 +660,15 @@ class SemnavParallelEnv(ParallelEnv):
             self.render()
         return obs, rewards, terminations, truncations, infos
 
-    def _stage_actions(self, actions: Mapping[str, Any]) -> tuple[np.ndarray, dict[int, bool]]:
+    def _stage_actions(
+        self, actions: Mapping[str, Any], rows: list[int]
+    ) -> tuple[np.ndarray, dict[int, bool]]:
         if not self._has_reset:
             raise RuntimeError("step() called before reset(); call env.reset(seed=...) first")
         if not isinstance(actions, Mapping):
             raise TypeError(f"actions must be a mapping agent -> [a, omega], got {actions!r}")
         agents = self.agents
-        rows = [self._index[a] for a in agents]
-        lo_a, lo_w = self._act_lo.tolist()
-        hi_a, hi_w = self._act_hi.tolist()
+        lo_a, lo_w, hi_a, hi_w = self._act_bounds
         # Fast path: exactly the live agents, each action a numeric ndarray of shape (2,)
         # (what policies return), in plain Python; anything else goes through numpy and the
         # per-agent checks, which name the culprit.
@@ -676,7 +679,10 @@ class SemnavParallelEnv(ParallelEnv):
             full = [[0.0, 0.0] for _ in self.possible_agents]
             clipped = {}
             for agent, i in zip(agents, rows, strict=True):
-                a, w = (float(x) for x in actions[agent].tolist())
+                u = actions[agent]
+                a, w = u.tolist()  # Python floats already for float arrays
+                if u.dtype.kind != "f":
+                    a, w = float(a), float(w)
                 if not (math.isfinite(a) and math.isfinite(w)):
                     raise ValueError(f"action of agent {agent!r} is not finite: {[a, w]}")
                 ca, cw = min(max(a, lo_a), hi_a), min(max(w, lo_w), hi_w)
@@ -731,7 +737,7 @@ class SemnavParallelEnv(ParallelEnv):
 
     def _v_caps(self) -> np.ndarray:
         """Each agent's speed cap in its current mode (``v_max`` or the area's speed limit)."""
-        return self._caps[np.arange(len(self.possible_agents)), self._modes]
+        return self._caps[self._all_rows, self._modes]
 
     def _stage_events(self, live: list[int], prev_pos: list[list[float]]
                       ) -> dict[int, list[dict]]:
@@ -774,35 +780,35 @@ class SemnavParallelEnv(ParallelEnv):
         reached: dict[int, bool],
     ) -> tuple[dict[str, float], dict[int, dict[str, float]]]:
         a_b, w_b = self._effort_scale
-        weights = self._weights
+        w_prog, w_goal, w_coll, w_eff, w_time = self._weights  # REWARD_TERMS order
         states = self.physics.states.tolist()
         acts = act.tolist()
-        togo_before = self._togo.tolist()
+        togo_now = self._togo
+        togo_before = togo_now.tolist()
+        names = self.possible_agents
         rewards, terms = {}, {}
         for i in live:
-            togo = self._distance_to_go(i, states[i][0], states[i][1])
+            x, y = states[i][0], states[i][1]
+            togo = self._distance_to_go(i, x, y)
             a, om = acts[i]
-            t = {
-                "progress": togo_before[i] - togo,
-                "goal": 1.0 if reached[i] else 0.0,
-                "collision": -1.0 if collisions[i] else 0.0,
-                "control_effort": -((a / a_b) ** 2 + (om / w_b) ** 2),
-                "time": -1.0,
-            }
-            self._togo[i] = togo
-            terms[i] = t
-            # RewardWeights.combine without its key check (the keys are REWARD_TERMS here).
-            rewards[self.possible_agents[i]] = float(
-                sum(w * v for w, v in zip(weights, t.values(), strict=True))
-            )
+            prog = togo_before[i] - togo
+            goal = 1.0 if reached[i] else 0.0
+            coll = -1.0 if collisions[i] else 0.0
+            effort = -((a / a_b) ** 2 + (om / w_b) ** 2)
+            terms[i] = {"progress": prog, "goal": goal, "collision": coll,
+                        "control_effort": effort, "time": -1.0}
+            togo_now[i] = togo
+            # RewardWeights.combine without its key check (the same sum, term by term).
+            rewards[names[i]] = float(sum((w_prog * prog, w_goal * goal, w_coll * coll,
+                                           w_eff * effort, w_time * -1.0)))
         return rewards, terms
 
     def _observe(self, rows: np.ndarray) -> dict[str, np.ndarray]:
         geom = self._geom[rows, self._modes[rows]]  # a copy: fill in the distance to go
         geom[:, 2] = self._togo[rows]
         out = build_observations(
-            self._layout, self.physics, rows, self._v_caps()[rows], geom[:, 0:3], geom[:, 3:7],
-            geom[:, 7:12], self._obs_space,
+            self._layout, self.physics, rows, self._caps[rows, self._modes[rows]], geom[:, 0:3],
+            geom[:, 3:7], geom[:, 7:12], self._obs_space,
         )
         names = self.possible_agents
         return {names[i]: out[k] for k, i in enumerate(rows.tolist())}

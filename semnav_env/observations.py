@@ -179,41 +179,44 @@ def build_observations(
     """
     cfg = layout.config
     n = rows.size
-    out = np.zeros((n, layout.size))
     if n == 0:
-        return out.astype(np.float32)
+        return np.zeros((0, layout.size), dtype=np.float32)
     st = physics.states[rows]
     th = st[:, 2]
     c, s = np.cos(th), np.sin(th)
     pos = st[:, 0:2]
     pos_l, v_l, c_l, s_l = pos.tolist(), st[:, 3].tolist(), c.tolist(), s.tolist()
+    out = np.empty((n, layout.size))
     # own_state .. next_interface are contiguous: one row of 18 scalars per agent.
     head = []
     for (x, y), ci, si, v, cap, prog, ai, ni in zip(
         pos_l, c_l, s_l, v_l, v_cap.tolist(), progress.tolist(), active_if.tolist(),
         next_if.tolist(), strict=True,
     ):
-        row = [x, y, ci, si, v, cap, *prog]
-        for px, py in ((ai[0], ai[1]), (ai[2], ai[3])):
-            dx, dy = px - x, py - y
-            row += (ci * dx + si * dy, -si * dx + ci * dy)  # into the frame: x ahead, y left
+        # Interface endpoints into the agent's frame: x ahead, y left.
+        ax0, ay0, ax1, ay1 = ai[0] - x, ai[1] - y, ai[2] - x, ai[3] - y
+        nx0, ny0, nx1, ny1 = ni[0] - x, ni[1] - y, ni[2] - x, ni[3] - y
         flag = ni[4]
-        for px, py in ((ni[0], ni[1]), (ni[2], ni[3])):
-            dx, dy = px - x, py - y
-            row += ((ci * dx + si * dy) * flag, (-si * dx + ci * dy) * flag)
-        row.append(flag)
-        head.append(row)
+        head.append([
+            x, y, ci, si, v, cap, *prog,
+            ci * ax0 + si * ay0, -si * ax0 + ci * ay0, ci * ax1 + si * ay1, -si * ax1 + ci * ay1,
+            (ci * nx0 + si * ny0) * flag, (-si * nx0 + ci * ny0) * flag,
+            (ci * nx1 + si * ny1) * flag, (-si * nx1 + ci * ny1) * flag, flag,
+        ])
     out[:, : layout.slices["ranges"].start] = head
     if cfg.n_rays:
         angles = th[:, None] + layout.ray_offsets
         out[:, layout.slices["ranges"]] = physics.ranges(pos, angles, cfg.ray_range_m)
     k = cfg.n_neighbours
-    if k and n > 1:
+    if k:
         nb = layout.slices["neighbours"].start
         m = min(k, n - 1)
-        out[:, nb : nb + 5 * m] = _neighbours(pos_l, v_l, c_l, s_l, m, cfg.neighbour_range_m)
-    np.minimum(np.maximum(out, box.low, out=out), box.high, out=out)
-    return out.astype(np.float32)
+        if m:
+            out[:, nb : nb + 5 * m] = _neighbours(pos_l, v_l, c_l, s_l, m, cfg.neighbour_range_m)
+        out[:, nb + 5 * m :] = 0.0  # padding rows are all 0
+    # Clip in float64, then round once into the float32 result.
+    res = np.empty((n, layout.size), dtype=np.float32)
+    return np.minimum(np.maximum(out, box.low, out=out), box.high, out=res)
 
 
 def _neighbours(
@@ -234,7 +237,7 @@ def _neighbours(
             if j != i:
                 dx, dy = pos[j][0] - xi, pos[j][1] - yi
                 dist.append((math.sqrt(dx * dx + dy * dy), j, dx, dy))
-        dist.sort(key=lambda e: e[0])  # stable: ties keep agent order
+        dist.sort()  # by distance; ties keep agent order (j is unique)
         row: list[float] = []
         for d, j, dx, dy in dist[:m]:
             dvx, dvy = vel[j][0] - vxi, vel[j][1] - vyi

@@ -142,10 +142,23 @@ def _substep_velocities(
     a_dt, b_dt = _ab_scalar(om, dt)
     z = cmath.exp(1j * th0)
     rot = cmath.exp(1j * om * dt)
-    out = []
+    out: list[tuple[float, float]] = []
+    room = cap - v if a > 0.0 else v - v_min
+    if a != 0.0 and abs(a) * (k * dt) < room - 1e-9:
+        # v cannot saturate within the hold (the margin covers the rounding of the running
+        # sum), so the general loop's saturation tests would all fail: skip them.
+        ab = a * b_dt
+        for _ in range(k):
+            d = z * (v * a_dt + ab)
+            v += a * dt
+            out.append((d.real / dt, d.imag / dt))
+            z *= rot
+        return out, v
     for _ in range(k):
         if (a > 0.0 and v >= cap) or (a < 0.0 and v <= v_min):
             a = 0.0  # saturated for the rest of the hold
+        if a == 0.0:
+            break
         v1 = v + a * dt
         if v_min <= v1 <= cap:
             d = z * (v * a_dt + a * b_dt)
@@ -157,6 +170,14 @@ def _substep_velocities(
             a_r, _ = _ab_scalar(om, dt - ts)
             d = z * (v * a_s + a * b_s + bound * cmath.exp(1j * om * ts) * a_r)
             v = bound
+        out.append((d.real / dt, d.imag / dt))
+        z *= rot
+    else:
+        return out, v
+    # Constant speed for the remaining substeps: the same displacement, turned each time.
+    c = v * a_dt + a * b_dt
+    for _ in range(k - len(out)):
+        d = z * c
         out.append((d.real / dt, d.imag / dt))
         z *= rot
     return out, v
@@ -292,37 +313,43 @@ def ray_cast(
     if m_near == 0:
         return np.full((n, k), max_range)
     order = np.argsort(~near, axis=1, kind="stable")[:, :m_near]  # near segments first
-    seg = _edge_form(np.vstack((segments, np.full((1, 4), np.nan))))
-    # Rows past an agent's own count point at the NaN row, which never hits.
+    cols = _edge_columns(segments)
+    # Rows past an agent's own count point at the NaN column, which never hits.
     order = np.where(np.take_along_axis(near, order, axis=1), order, segments.shape[0])
-    return _cast(origins, angles, seg[order], max_range)
+    return _cast(origins, angles, cols[:, order.T], max_range)
 
 
-def _edge_form(segments: np.ndarray) -> np.ndarray:
-    """Segments ``x0, y0, x1, y1`` as ``x0, y0, x1 - x0, y1 - y0`` (precomputed once)."""
-    out = segments.copy()
-    out[:, 2:4] -= segments[:, 0:2]
+def _edge_columns(segments: np.ndarray) -> np.ndarray:
+    """``(4, m + 1)`` rows ``x0, y0, x1 - x0, y1 - y0`` of the segments (edge form, computed
+    once), plus a NaN column that stands for "no candidate" and never hits."""
+    out = np.vstack((segments, np.full((1, 4), np.nan))).T.copy()
+    out[2:4] -= out[0:2]
     return out
 
 
 def _cast(origins: np.ndarray, angles: np.ndarray, seg: np.ndarray, max_range: float
           ) -> np.ndarray:
-    """Distances ``(n, k)`` of rays ``angles`` from ``origins`` to per-origin segments
-    ``seg`` ``(n, M, 4)`` in edge form; NaN rows never hit."""
-    dx, dy = np.cos(angles)[:, :, None], np.sin(angles)[:, :, None]  # (n, k, 1)
-    ex = seg[:, None, :, 2]
-    ey = seg[:, None, :, 3]
-    qx = seg[:, :, 0] - origins[:, 0, None]  # (n, M)
-    qy = seg[:, :, 1] - origins[:, 1, None]
-    tn = (qx * ey[:, 0] - qy * ex[:, 0])[:, None, :]  # does not depend on the ray
-    qx = qx[:, None, :]
-    qy = qy[:, None, :]
+    """Distances ``(n, k)`` of rays ``angles`` from ``origins`` to per-origin candidate
+    segments ``seg`` ``(4, M, n)`` in edge form (:func:`_edge_columns`); NaN ones never hit.
+
+    Laid out ``(M, n * k)``, candidates by agent-ray, with every operand materialised
+    contiguous: at a few thousand elements numpy's cost is per call and per broadcast inner
+    loop, and the reduction over the candidates is then element-wise.
+    """
+    n, k = angles.shape
+    q = np.empty((5, *seg.shape[1:]))  # qx, qy, ex, ey, q x e for each candidate and origin
+    np.subtract(seg[0:2], origins.T[:, None, :], out=q[0:2])
+    q[2:4] = seg[2:4]
+    np.subtract(q[0] * q[3], q[1] * q[2], out=q[4])  # does not depend on the ray
+    qx, qy, ex, ey, tn = np.repeat(q, k, axis=2)  # each agent's column once per ray
+    dx, dy = np.cos(angles).ravel(), np.sin(angles).ravel()
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = 1.0 / (dx * ey - dy * ex)
         t = tn * inv  # along the ray
         u = (qx * dy - qy * dx) * inv  # along the segment
-    hit = (t >= 0.0) & (u >= 0.0) & (u <= 1.0)
-    return np.minimum(np.where(hit, t, max_range).min(axis=2), max_range)
+    # t >= 0 and 0 <= u <= 1 (min() keeps a NaN, so NaN rows and parallel rays never hit).
+    hit = (np.minimum(t, u) >= 0.0) & (u <= 1.0)
+    return np.minimum(np.where(hit, t, max_range).min(axis=0), max_range).reshape(n, k)
 
 
 def point_segment_distance(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
@@ -359,7 +386,7 @@ class _StaticGrid:
 
     def __init__(self, segments: np.ndarray) -> None:
         self.segments = segments
-        self._edges = _edge_form(np.vstack((segments, np.full((1, 4), np.nan))))
+        self._edges = _edge_columns(segments)
         self._rays: dict[float, tuple] = {}
         if segments.shape[0] == 0:
             self._bbox = None
@@ -385,12 +412,13 @@ class _StaticGrid:
             near = _grid_distances(centres, self.segments) <= reach
             counts = near.sum(axis=1)
             m = self.segments.shape[0]
-            # Candidates first (in segment order), then the NaN row; one extra empty cell
+            # Candidates first (in segment order), then the NaN column; one extra empty cell
             # stands for every origin outside the grid (nothing within range there).
             order = np.argsort(~near, axis=1, kind="stable")[:, : max(1, int(counts.max()))]
             cols = np.arange(order.shape[1])[None, :]
             order = np.where(cols < counts[:, None], order, m)
-            order = np.vstack((order, np.full((1, order.shape[1]), m)))
+            # Stored (candidate, cell): a query gathers the (M, n) block _cast works on.
+            order = np.vstack((order, np.full((1, order.shape[1]), m))).T.copy()
             counts = np.append(counts, 0)
             table = (x0, y0, nx, ny, order, counts.tolist())
             self._rays[max_range] = table
@@ -411,7 +439,7 @@ class _StaticGrid:
         m = max(counts[c] for c in cells)
         if m == 0:
             return np.full((n, k), max_range)
-        return _cast(origins, angles, self._edges[order[cells, :m]], max_range)
+        return _cast(origins, angles, self._edges[:, order[:m, cells]], max_range)
 
 
 def _boundary_shapes(body: pymunk.Body, segments, collision_type: int) -> list[pymunk.Segment]:
@@ -691,7 +719,7 @@ class PhysicsWorld:
             flts[_ARB_D2::sf], strict=True,
         ):
             if count:  # cached arbiters of pairs that separated have no contact points
-                dist = d1 if count == 1 else min(d1, d2)
+                dist = d2 if count != 1 and d2 < d1 else d1  # min(d1, d2) of the points
                 key = (id_a, id_b) if id_a < id_b else (id_b, id_a)
                 old = nearest.get(key)
                 if old is None or dist < old:
@@ -739,6 +767,7 @@ class PhysicsWorld:
         set_pos, get_pos = lib.cpBodySetPosition, lib.cpBodyGetPosition
         space_ptr = self._space_ptr
         space_step = lib.cpSpaceStep
+        collect, arb_iter, arb_req = lib.cpSpaceEachCachedArbiter, self._arb_iter, self._arb_req
         self._arb_ints.num = 0
         self._arb_floats.num = 0
         # Moving obstacles: per-substep velocity = displacement along the given path over dt.
@@ -754,7 +783,7 @@ class PhysicsWorld:
             space_step(space_ptr, dt)
             # begin/separate keep a count of touching pairs, so free space costs no Python work.
             if self._n_touching > 0:
-                self._collect_arbiters()
+                collect(space_ptr, arb_iter, arb_req)  # = self._collect_arbiters()
                 # Take back the motion the contact solver removed (see module docstring). For
                 # an agent without contact the solved velocity is the commanded one exactly
                 # (no damping, gravity or forces), so this finds the touched ones.
@@ -769,12 +798,13 @@ class PhysicsWorld:
             body.position = path[-1]  # exactly on the path (no float drift over an episode)
             body.velocity = (0.0, 0.0)
         self._kinematic_paths = {}
-        xy = [(p.x, p.y) for p in (get_pos(ptr) for ptr, _ in moving)]
-        idx = np.array(active)
-        self.states[idx, 0:2] = xy
-        th = self.states[idx, 2] + actions[idx, 1] * period
-        self.states[idx, 2] = np.mod(th + math.pi, 2.0 * math.pi) - math.pi
-        self.states[idx, 3] = v_end
+        # New states in plain Python (Python's float % is numpy's mod: the same wrapped theta).
+        new = []
+        for i, (ptr, _), ve in zip(active, moving, v_end, strict=True):
+            p = get_pos(ptr)
+            th = rows[i][2] + act[i][1] * period
+            new.append((p.x, p.y, (th + math.pi) % (2.0 * math.pi) - math.pi, ve))
+        self.states[active] = new
         return self._contacts_from_buffer()
 
     # -- queries --------------------------------------------------------------------------------

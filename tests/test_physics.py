@@ -11,6 +11,8 @@ from hypothesis import strategies as st
 
 from semnav_env.physics import (
     PhysicsWorld,
+    _ab_scalar,
+    _substep_velocities,
     ray_cast,
     unicycle_rollout,
     unicycle_step,
@@ -196,3 +198,48 @@ def test_grid_ranges_equal_full_ray_cast_on_the_warehouse_and_follow_edits():
     after = phys.ranges(o, angles, 4.0)
     assert np.array_equal(after, ray_cast(o, angles, phys.static_segments, 4.0))
     assert after.min() < before.min()
+
+
+def _substep_velocities_reference(v0, th0, a, om, dt, k, v_min, cap):
+    """The plain per-substep loop (saturation tested every substep), which
+    :func:`_substep_velocities` shortcuts when v cannot saturate or stays constant."""
+    import cmath
+
+    v = min(max(v0, v_min), cap)
+    a_dt, b_dt = _ab_scalar(om, dt)
+    z = cmath.exp(1j * th0)
+    rot = cmath.exp(1j * om * dt)
+    out = []
+    for _ in range(k):
+        if (a > 0.0 and v >= cap) or (a < 0.0 and v <= v_min):
+            a = 0.0
+        v1 = v + a * dt
+        if v_min <= v1 <= cap:
+            d = z * (v * a_dt + a * b_dt)
+            v = v1
+        else:
+            bound = cap if a > 0.0 else v_min
+            ts = (bound - v) / a
+            a_s, b_s = _ab_scalar(om, ts)
+            a_r, _ = _ab_scalar(om, dt - ts)
+            d = z * (v * a_s + a * b_s + bound * cmath.exp(1j * om * ts) * a_r)
+            v = bound
+        out.append((d.real / dt, d.imag / dt))
+        z *= rot
+    return out, v
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    v0=st.sampled_from([0.0, 1.0, 0.875, 0.125, 0.875 + 1e-10, 0.5]) | st.floats(-0.2, 1.2),
+    th0=st.floats(-4.0, 4.0),
+    a=st.sampled_from([0.0, -0.0, 0.5, -0.5, 1e-12, -1e-12]) | st.floats(-0.5, 0.5),
+    om=st.sampled_from([0.0, 1e-5]) | st.floats(-0.5, 0.5),
+    k=st.sampled_from([1, 3, 10, 20]),
+    cap=st.sampled_from([1.0, 0.3]),
+)
+def test_substep_velocities_equal_the_plain_loop_bit_for_bit(v0, th0, a, om, k, cap):
+    dt = 0.25 / k
+    assert repr(_substep_velocities(v0, th0, a, om, dt, k, 0.0, cap)) == repr(
+        _substep_velocities_reference(v0, th0, a, om, dt, k, 0.0, cap)
+    )
