@@ -56,7 +56,10 @@ class MPCConfig:
     # segments it ends/starts, so the whole chord between samples is kept clear (see README of
     # controllers/mpc: the paper's collisions "between sample points").
     segment_constraints: bool = True
-    first_solve_rounds: int = 3  # fast: re-linearise the hyperplanes on a cold start
+    # fast, cold start: rounds of (re-)linearisation; for a joint set the first is each agent
+    # planned alone (cheap), the second the joint problem from those plans (3 measured no
+    # better over 24 runs of scenarios 3-4, and 60-100 ms slower at the first step).
+    first_solve_rounds: int = 2
     repair_rounds: int = 1  # fast: extra re-linearisations when the hard slack was needed
     fast_solver: str = "sqp"  # "sqp" (CasADi sqpmethod over a sparse QP) or "ipopt"
     fast_qpsol: str = "piqp"  # QP solver of the SQP loop (measured: piqp best)
@@ -68,7 +71,10 @@ class MPCConfig:
     fast_hessian: str = "eigen-clip"
     fast_hessian_reg: float = 0.0  # gauss-newton: + this * I (Levenberg-Marquardt damping)
     fast_max_iter_ls: int = 3  # SQP line-search backtracking steps (CasADi's default 3)
-    piqp_options: dict = field(default_factory=dict)
+    # PIQP's iteration cap (its default is 250): an ill-conditioned QP near a tight passing
+    # otherwise took 40 ms instead of ~10 at 4 agents; 30 changed no outcome in 24 runs of
+    # scenarios 3 and 4 (always, dynamic).
+    piqp_options: dict = field(default_factory=lambda: {"max_iter": 30})
     fast_continuations: int = 1  # fast/sqp: re-call the solver from a still-infeasible iterate
     # Real-time budget (fast/sqp): SQP iterations (= QP solves) per solver call, and the cap on
     # QP solves per coordinating set and control step over continuations and repair rounds (a
