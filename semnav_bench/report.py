@@ -130,8 +130,9 @@ def markdown_tables(records: Sequence[EpisodeRecord]) -> str:
               else "–",
               lambda s, c: "/".join(f"{v:.1f}" for v in paper(s, c, "sets"))
               if paper(s, c, "sets") else ""),
-        table("Beyond the paper: completed runs; failed solves per step (status infeasible or "
-              "solver failed: the fallback plan was applied); median and max solve time per step, "
+        table("Beyond the paper: completed runs; failed solves per step (status infeasible: the "
+              "plan comes inside r_v, or solver failed: the fallback plan is applied); median and "
+              "max solve time per step, "
               "max over sets / sum over sets [ms]; smallest gap between footprints agent–agent / "
               "agent–wall [m] (negative: overlap)",
               _extra, lambda s, c: ""),
