@@ -616,7 +616,7 @@ class SemnavParallelEnv(ParallelEnv):
         phys = self.physics
         prev_pos = phys.states[rows, 0:2].tolist()
         self._stage_moving_paths()
-        contacts = phys.step(act, self._v_caps())
+        contacts = phys.step(act, self._v_caps(self._all_rows))
         self.step_count += 1
         self._sync_moving_to_graph()  # the world model follows the obstacles (one edit)
         events = self._stage_events(live, prev_pos)
@@ -735,9 +735,10 @@ class SemnavParallelEnv(ParallelEnv):
             out[k] = u
         return out
 
-    def _v_caps(self) -> np.ndarray:
-        """Each agent's speed cap in its current mode (``v_max`` or the area's speed limit)."""
-        return self._caps[self._all_rows, self._modes]
+    def _v_caps(self, rows: np.ndarray) -> np.ndarray:
+        """The speed caps of agents ``rows`` in their current modes (``v_max`` or the area's
+        speed limit)."""
+        return self._caps[rows, self._modes[rows]]
 
     def _stage_events(self, live: list[int], prev_pos: list[list[float]]
                       ) -> dict[int, list[dict]]:
@@ -807,7 +808,7 @@ class SemnavParallelEnv(ParallelEnv):
         geom = self._geom[rows, self._modes[rows]]  # a copy: fill in the distance to go
         geom[:, 2] = self._togo[rows]
         out = build_observations(
-            self._layout, self.physics, rows, self._caps[rows, self._modes[rows]], geom[:, 0:3],
+            self._layout, self.physics, rows, self._v_caps(rows), geom[:, 0:3],
             geom[:, 3:7], geom[:, 7:12], self._obs_space,
         )
         names = self.possible_agents

@@ -699,10 +699,6 @@ class PhysicsWorld:
     def _on_separate(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
         self._n_touching -= 1
 
-    def _collect_arbiters(self) -> None:
-        """Append this substep's arbiters to the buffer (one C call; parsed once per step)."""
-        lib.cpSpaceEachCachedArbiter(self._space_ptr, self._arb_iter, self._arb_req)
-
     def _contacts_from_buffer(self) -> list[Contact]:
         """The deepest contact of each touching pair over the buffered substeps."""
         ints_arr, flts_arr = self._arb_ints, self._arb_floats
@@ -783,7 +779,8 @@ class PhysicsWorld:
             space_step(space_ptr, dt)
             # begin/separate keep a count of touching pairs, so free space costs no Python work.
             if self._n_touching > 0:
-                collect(space_ptr, arb_iter, arb_req)  # = self._collect_arbiters()
+                # This substep's arbiters into the buffer (one C call; parsed once per step).
+                collect(space_ptr, arb_iter, arb_req)
                 # Take back the motion the contact solver removed (see module docstring). For
                 # an agent without contact the solved velocity is the commanded one exactly
                 # (no damping, gravity or forces), so this finds the touched ones.
