@@ -11,6 +11,16 @@ import casadi as ca
 import numpy as np
 
 
+def wrap_angle(angle):
+    """``angle`` (a float or an array) wrapped into ``[-pi, pi)``, as the env reports headings.
+
+    Example:
+        >>> round(wrap_angle(3.5 * np.pi), 6)
+        -1.570796
+    """
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
 def unicycle_rhs(x: ca.SX, u: ca.SX) -> ca.SX:
     """Continuous-time unicycle: ``ẋ = v cos θ, ẏ = v sin θ, θ̇ = ω, v̇ = a``."""
     return ca.vertcat(x[3] * ca.cos(x[2]), x[3] * ca.sin(x[2]), u[1], u[0])

@@ -60,7 +60,7 @@ class MPCConfig:
     # planned alone (cheap), the second the joint problem from those plans (3 measured no
     # better over 24 runs of scenarios 3-4, and 60-100 ms slower at the first step).
     first_solve_rounds: int = 2
-    repair_rounds: int = 1  # fast: extra re-linearisations when the hard slack was needed
+    repair_rounds: int = 1  # fast: extra re-linearisations when a round is not ok/inexact
     fast_solver: str = "sqp"  # "sqp" (CasADi sqpmethod over a sparse QP) or "ipopt"
     fast_qpsol: str = "piqp"  # QP solver of the SQP loop (measured: piqp best)
     # QP Hessian of the SQP loop: "gauss-newton" (the objective's Hessian only, PSD: convex

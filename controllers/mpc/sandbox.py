@@ -20,7 +20,7 @@ import numpy as np
 import shapely
 
 from controllers.mpc.geometry import points_in_polygon
-from controllers.mpc.model import unicycle_exact
+from controllers.mpc.model import unicycle_exact, wrap_angle
 from semnav_env.robot import RobotParams, Timing
 from semnav_env.semantics import SemanticMap, load_map_from_string
 from semnav_env.semantics.generate import paper_warehouse
@@ -108,7 +108,7 @@ class SandboxView:
         for a in active:
             u = np.clip(np.asarray(actions[a], float), rb.action_low, rb.action_high)
             s = unicycle_exact(self._states[a], u, dt, rb.v_min_mps, rb.v_max_mps)
-            s[2] = (s[2] + np.pi) % (2.0 * np.pi) - np.pi  # wrapped into [-pi, pi), as the env
+            s[2] = wrap_angle(s[2])
             self._states[a] = s
         self.step_count += 1
         r = rb.footprint_radius_m

@@ -42,7 +42,7 @@ from controllers.mpc.geometry import (
     pair_hyperplanes,
     points_in_polygon,
 )
-from controllers.mpc.model import rk4_numpy
+from controllers.mpc.model import rk4_numpy, wrap_angle
 from controllers.mpc.params import FORMULATIONS, MPCConfig
 from controllers.mpc.traffic import JunctionArbiter
 from semnav_env.robot import RobotParams
@@ -398,7 +398,7 @@ class SemanticMPC:
         u = ((1 - frac) * ext_u[np.minimum(i0, N)] + frac * ext_u[np.minimum(i0 + 1, N)])[:N]
         # Blend the measured state in at k = 0 and fade the correction out over the horizon.
         delta = x0 - xs[0]
-        delta[2] = (delta[2] + np.pi) % (2 * np.pi) - np.pi
+        delta[2] = wrap_angle(delta[2])
         fade = np.exp(-np.arange(N + 1) / 4.0)[:, None]
         xs = xs + fade * delta
         if float(np.max(np.abs(xs[:, 3]))) < cfg.stall_speed_mps and agent not in self._stop_lines:
@@ -418,7 +418,7 @@ class SemanticMPC:
         if su is None or not len(su.obj_offset):
             return None
         n = su.obj_normal[0]  # points from the current area into the next one
-        err = (math.atan2(n[1], n[0]) - x0[2] + np.pi) % (2 * np.pi) - np.pi
+        err = wrap_angle(math.atan2(n[1], n[0]) - x0[2])
         N, w_max = cfg.horizon_steps, float(robot.action_high[1])
         u = np.zeros((N, 2))
         left = float(err)
@@ -527,23 +527,23 @@ class SemanticMPC:
         fast = self.formulation == "fast"
         rounds = cfg.first_solve_rounds if cold and fast else 1
         # Fast formulation = real-time iteration: one short SQP call (MPCConfig.sqp_iter_per_call
-        # QPs) from the shifted plan per control step, and its result is applied when usable.
-        # Only an unusable result is worked on further -- a continuation inside ``solve`` (still
-        # violating the constraints) or a repair round (the hyperplanes taken from the shifted
-        # plan left no feasible plan: re-linearise around the relaxed solution) -- within a
-        # budget of QP calls per set and step (MPCConfig.qp_budget; qp_budget_cold on a cold
-        # start, whose extra rounds re-linearise the agent-agent hyperplanes). The best usable
-        # result of the step is applied.
+        # QPs) from the shifted plan per control step, and its result is applied when converged
+        # or inexact. Anything else is worked on further -- a continuation inside ``solve``
+        # (still violating the constraints) or a repair round (the plan comes inside r_v, or
+        # none was found: re-linearise around the relaxed solution) -- within a budget of QP
+        # calls per set and step (MPCConfig.qp_budget; qp_budget_cold on a cold start, whose
+        # extra rounds re-linearise the agent-agent hyperplanes; the solo plans of a cold joint
+        # start are outside it, each capped at sqp_iter_per_call). The best result is applied.
         max_rounds = rounds + (cfg.repair_rounds if fast else 0)
         budget = (cfg.qp_budget_cold if cold else cfg.qp_budget) if fast else None
         best, best_rank = None, (-1, 0.0)
-        sol, iters, r = None, 0, 0
+        sol, iters, r, solo_qps = None, 0, 0, 0
         if cold and len(names) > 1 and rounds > 1:
             # Cold start of a joint problem: first plan every agent as if alone, so the pair
             # linearisation then starts from paths that already show who reaches a conflict
             # first (a stationary guess gives "everybody waits" hyperplanes: a deadlock). The
             # single-agent problems are a fraction of the joint one's cost.
-            guesses, paths = self._solo_guesses(names, states, guesses, paths)
+            guesses, paths, solo_qps = self._solo_guesses(names, states, guesses, paths)
             r = 1
         while r < max_rounds and (budget is None or iters < budget):
             inp = self._inputs(names, shape, states, guesses, paths)
@@ -551,7 +551,7 @@ class SemanticMPC:
             try:
                 sol = prob.solve(inp, warm, max_qp=left)
             except Exception as exc:  # never crash the episode (DESIGN 5)
-                return None, f"solver_failed: {exc}", iters
+                return None, f"solver_failed: {exc}", iters + solo_qps
             iters += max(sol.iterations, 0)
             r += 1
             if sol.status == "solver_failed":
@@ -575,7 +575,7 @@ class SemanticMPC:
         if finite and fast and not self._usable(sol, sol.status):
             for i, a in enumerate(names):
                 self._iterates[a] = Plan(sol.x[i].copy(), sol.u[i].copy(), self._step, "iterate")
-        return sol, (sol.status if sol is not None else "solver_failed"), iters
+        return sol, (sol.status if sol is not None else "solver_failed"), iters + solo_qps
 
     def _solo_guesses(
         self,
@@ -583,9 +583,10 @@ class SemanticMPC:
         states: Mapping[str, np.ndarray],
         guesses: list[tuple[np.ndarray, np.ndarray]],
         paths: list[np.ndarray],
-    ) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[np.ndarray]]:
-        """Each agent's plan when alone (one short solve each), as the joint problem's guess."""
-        guesses, paths = list(guesses), list(paths)
+    ) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[np.ndarray], int]:
+        """Each agent's plan when alone (one short solve each), as the joint problem's guess;
+        and the QPs it took."""
+        guesses, paths, qps = list(guesses), list(paths), 0
         for i, a in enumerate(names):
             shape = self._shape([a])
             inp = self._inputs([a], shape, states, [guesses[i]], [paths[i]])
@@ -593,10 +594,11 @@ class SemanticMPC:
                 sol = self.cache.get(shape).solve(inp, None, max_qp=self.config.sqp_iter_per_call)
             except Exception:  # keep the rolled-out guess; the joint solve reports trouble
                 continue
+            qps += max(sol.iterations, 0)
             if np.all(np.isfinite(sol.x)) and np.all(np.isfinite(sol.u)):
                 guesses[i] = (sol.x[0], sol.u[0])
                 paths[i] = sol.x[0, :, :2]
-        return guesses, paths
+        return guesses, paths, qps
 
     def _usable(self, sol: SetSolution | None, status: str) -> bool:
         """Can ``sol`` be applied? Converged or inexact; or a relaxed ("infeasible") solution
