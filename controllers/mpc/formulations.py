@@ -208,6 +208,26 @@ class CompiledProblem:
             cost += (w / n) * sum(self._stage_progress(x[:, k], ob) for k in range(n - 1))
         return cost
 
+    def _slack_cost(self, s: ca.SX, hard: bool) -> ca.SX:
+        """Linear plus quadratic penalty of a soft (or, fast formulation, hard) slack."""
+        cfg = self.cfg
+        if hard:
+            return cfg.hard_weight_linear * ca.sum1(s) + cfg.hard_weight_quadratic * ca.sumsqr(s)
+        return cfg.soft_weight_linear * ca.sum1(s) + cfg.soft_weight_quadratic * ca.sumsqr(s)
+
+    def _segment_rows(
+        self, nx: ca.SX, ny: ca.SX, c: ca.SX, px: ca.SX, py: ca.SX, slack: ca.SX
+    ) -> list[ca.SX]:
+        """Rows ``n·p - c + slack >= 0`` of the fast formulation, one hyperplane per prediction
+        segment (columns k = 0..N-1): at the segment's end, position k+1 (column k of ``px``),
+        and, with ``segment_constraints``, at its start, position k (k >= 1: x_0 is given)."""
+        rows = [ca.vec(nx * px + ny * py - c + slack)]
+        if self.cfg.segment_constraints:
+            rows.append(
+                ca.vec(nx[:, 1:] * px[:, :-1] + ny[:, 1:] * py[:, :-1] - c[:, 1:] + slack[:, :-1])
+            )
+        return rows
+
     def _make_solver(self, nlp: dict) -> ca.Function:
         cfg = self.cfg
         if self.shape.formulation == "paper" or cfg.fast_solver == "ipopt":
@@ -348,46 +368,32 @@ class CompiledProblem:
             gd, cu = self._dynamics_and_input_cost(p_x0[:, i], u, x)
             g_dyn.append(gd)
             cost += cu + self._progress_cost(x, p_ob[:, i])
-            cost += cfg.soft_weight_linear * ca.sum1(sw) + cfg.soft_weight_quadratic * ca.sumsqr(sw)
-            cost += cfg.hard_weight_linear * ca.sum1(hw) + cfg.hard_weight_quadratic * ca.sumsqr(hw)
+            cost += self._slack_cost(sw, hard=False) + self._slack_cost(hw, hard=True)
             xs_all.append(x)
             slack = (sw + hw).T  # (1, N): slack of positions 1..N
-            px = ca.repmat(x[0, :], S, 1)
-            py = ca.repmat(x[1, :], S, 1)
-            sl = ca.repmat(slack, S, 1)
-            # Segment k ends at position k+1 (columns 0..N-1 of x).
-            g_wall.append(ca.vec(p_wx[i] * px + p_wy[i] * py - p_wc[i] + sl))
-            if cfg.segment_constraints:
-                # ... and starts at position k (k >= 1: x_0 is given).
-                g_wall.append(
-                    ca.vec(
-                        p_wx[i][:, 1:] * px[:, :-1]
-                        + p_wy[i][:, 1:] * py[:, :-1]
-                        - p_wc[i][:, 1:]
-                        + sl[:, :-1]
-                    )
-                )
+            g_wall += self._segment_rows(
+                p_wx[i],
+                p_wy[i],
+                p_wc[i],
+                ca.repmat(x[0, :], S, 1),
+                ca.repmat(x[1, :], S, 1),
+                ca.repmat(slack, S, 1),
+            )
         for j, (a, b) in enumerate(self.pairs):
             sp = ca.SX.sym(f"sp{j}", N)
             hp = ca.SX.sym(f"hp{j}", N)
             self.layout.add("sp", j, N)
             self.layout.add("hp", j, N)
             self._w_parts += [sp, hp]
-            cost += cfg.soft_weight_linear * ca.sum1(sp) + cfg.soft_weight_quadratic * ca.sumsqr(sp)
-            cost += cfg.hard_weight_linear * ca.sum1(hp) + cfg.hard_weight_quadratic * ca.sumsqr(hp)
-            dx = xs_all[a][0, :] - xs_all[b][0, :]
-            dy = xs_all[a][1, :] - xs_all[b][1, :]
-            sl = (sp + hp).T
-            g_pair.append(ca.vec(p_px[j] * dx + p_py[j] * dy - p_pc[j] + sl))
-            if cfg.segment_constraints:
-                g_pair.append(
-                    ca.vec(
-                        p_px[j][:, 1:] * dx[:, :-1]
-                        + p_py[j][:, 1:] * dy[:, :-1]
-                        - p_pc[j]
-                        + sl[:, :-1]
-                    )
-                )
+            cost += self._slack_cost(sp, hard=False) + self._slack_cost(hp, hard=True)
+            g_pair += self._segment_rows(
+                p_px[j],
+                p_py[j],
+                ca.repmat(p_pc[j], 1, N),
+                xs_all[a][0, :] - xs_all[b][0, :],
+                xs_all[a][1, :] - xs_all[b][1, :],
+                (sp + hp).T,
+            )
         g_parts = [*g_dyn, *g_wall, *g_pair]
         self._n_dyn = int(sum(int(g.numel()) for g in g_dyn))
         g = ca.vertcat(*g_parts)
@@ -433,7 +439,7 @@ class CompiledProblem:
             gd, cu = self._dynamics_and_input_cost(p_x0[:, i], u, x)
             g_dyn.append(gd)
             cost += cu + self._progress_cost(x, p_ob[:, i])
-            cost += cfg.soft_weight_linear * ca.sum1(sw) + cfg.soft_weight_quadratic * ca.sumsqr(sw)
+            cost += self._slack_cost(sw, hard=False)
             xs_all.append(x)
             m = ca.repmat(p_mask[:, i], 1, N)
             for v in range(V):
@@ -449,7 +455,7 @@ class CompiledProblem:
             sp = ca.SX.sym(f"sp{j}", N)
             self.layout.add("sp", j, N)
             self._w_parts.append(sp)
-            cost += cfg.soft_weight_linear * ca.sum1(sp) + cfg.soft_weight_quadratic * ca.sumsqr(sp)
+            cost += self._slack_cost(sp, hard=False)
             d2 = (xs_all[a][0, :] - xs_all[b_][0, :]) ** 2 + (
                 xs_all[a][1, :] - xs_all[b_][1, :]
             ) ** 2
