@@ -98,6 +98,27 @@ def test_separating_hyperplane_puts_path_and_vertices_on_opposite_sides() -> Non
         assert sep[0, 0] == pytest.approx(dist, abs=1e-6)  # the best hyperplane
 
 
+def test_separating_hyperplane_is_the_best_axis_also_when_the_path_overlaps() -> None:
+    # Crossing an edge, lying inside, touching or clear: the separation is the best over all
+    # directions of min(n·start, n·end) - max(n·vertices) (a brute force over 3600 of them).
+    rng = np.random.default_rng(5)
+    dirs = np.stack([np.cos(t := np.linspace(0, 2 * np.pi, 3600, endpoint=False)), np.sin(t)], 1)
+    square = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+    line = np.array([[-1.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 0.0]])  # a 2-vertex piece
+    cases = [([-2.0, 0.3], [2.0, -0.2]), ([-0.3, -0.2], [0.4, 0.5]), ([1.0, -2.0], [1.0, 2.0])]
+    cases += [tuple(rng.uniform(-2.5, 2.5, (2, 2))) for _ in range(40)]
+    for piece in (square, line):
+        for start, end in cases:
+            start, end = np.asarray(start), np.asarray(end)
+            n, sup, sep = separating_hyperplanes(start[None], end[None], piece[None])
+            brute = np.max(np.minimum(dirs @ start, dirs @ end) - (dirs @ piece.T).max(axis=1))
+            assert sep[0, 0] == pytest.approx(brute, abs=2e-3)
+            assert sep[0, 0] >= brute - 1e-9
+            if np.linalg.norm(n[0, 0]) > 0:  # the hyperplane it reports has that separation
+                got = min(start @ n[0, 0], end @ n[0, 0]) - sup[0, 0]
+                assert got == pytest.approx(sep[0, 0], abs=1e-9)
+
+
 def test_piece_distances_match_shapely() -> None:
     rng = np.random.default_rng(3)
     hulls = [shapely.MultiPoint(rng.uniform(-1, 1, (6, 2))).convex_hull for _ in range(3)]

@@ -115,38 +115,92 @@ def separating_hyperplanes_batch(
 
     Shapes: ``seg_start, seg_end (B, K, 2)``, ``pieces (B, S, V, 2)`` -> ``normal (B, K, S, 2)``,
     ``support (B, K, S)``, ``separation (B, K, S)``.
+
+    A segment clear of a convex piece is best separated along the direction between their
+    closest points, by their distance; only the (rare) agents with a segment touching or
+    overlapping a piece go through the search over the axis candidates.
+    """
+    normal, sep, overlap = _closest_directions(seg_start, seg_end, pieces)
+    verts = np.nan_to_num(pieces)
+    support = np.einsum("bksi,bsvi->bksv", normal, verts).max(axis=-1)
+    rows = np.flatnonzero(overlap.any(axis=(1, 2)))
+    if rows.size:
+        n_ax, sup_ax, sep_ax = _axis_hyperplanes(
+            seg_start[rows], seg_end[rows], pieces[rows], normal[rows]
+        )
+        m = overlap[rows]
+        normal[rows] = np.where(m[..., None], n_ax, normal[rows])
+        support[rows] = np.where(m, sup_ax, support[rows])
+        sep[rows] = np.where(m, sep_ax, sep[rows])
+    unused = np.isnan(pieces[:, :, 0, 0])[:, None, :]  # (B,1,S)
+    normal = np.where(unused[..., None], 0.0, normal)
+    support = np.where(unused, -np.inf, support)
+    sep = np.where(unused, np.inf, sep)
+    return normal, support, sep
+
+
+def _closest_directions(
+    seg_start: np.ndarray, seg_end: np.ndarray, pieces: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per segment ``(B, K)`` and piece ``(B, S)``: the unit direction ``(B, K, S, 2)`` from the
+    piece's closest point towards the segment, their distance ``(B, K, S)`` (inf for NaN
+    slots), and whether they overlap ``(B, K, S)``: the segment crosses an edge, touches the
+    piece or starts inside a polygon (then the direction means nothing).
+
+    Written on x and y components: numpy's reductions over a last axis of 2 cost more than the
+    arithmetic here.
     """
     B, K, S = seg_start.shape[0], seg_start.shape[1], pieces.shape[1]
-    a = seg_start[:, :, None, None, :]  # (B,K,1,1,2)
-    b = seg_end[:, :, None, None, :]
-    v0 = pieces[:, None]  # (B,1,S,V,2)
-    v1 = np.roll(pieces, -1, axis=2)[:, None]
-    # Closest points between the segment and every edge of the piece (4 point-segment tests).
-    cands_seg = []
-    cands_piece = []
-    for p in (a, b):
-        q = _closest_on_segment(p, v0, v1)
-        cands_seg.append(np.broadcast_to(p, q.shape))
-        cands_piece.append(q)
-    for vv in (v0, v1):
-        q = _closest_on_segment(vv, a, b)
-        cands_seg.append(q)
-        cands_piece.append(np.broadcast_to(vv, q.shape))
-    ps = np.stack(cands_seg, axis=4)  # (B,K,S,V,4,2)
-    pp = np.stack(cands_piece, axis=4)
-    diff = ps - pp
-    dist = np.linalg.norm(diff, axis=-1)
-    flat = dist.reshape(B, K, S, -1)
-    flat = np.where(np.isnan(flat), np.inf, flat)
-    idx = np.argmin(flat, axis=-1)
-    dmin = np.take_along_axis(flat, idx[..., None], axis=-1)[..., 0]
-    dvec = np.take_along_axis(diff.reshape(B, K, S, -1, 2), idx[..., None, None], axis=3)[
-        :, :, :, 0
-    ]
-    n_closest = dvec / np.maximum(dmin, _EPS)[..., None]
-    n_closest = np.where((dmin > 1e-6)[..., None], n_closest, 0.0)
+    ax, ay = seg_start[:, :, None, None, 0], seg_start[:, :, None, None, 1]  # (B,K,1,1)
+    sx, sy = seg_end[:, :, None, None, 0] - ax, seg_end[:, :, None, None, 1] - ay
+    px, py = pieces[:, None, :, :, 0], pieces[:, None, :, :, 1]  # (B,1,S,V)
+    ex, ey = np.roll(px, -1, axis=-1) - px, np.roll(py, -1, axis=-1) - py
+    ee = np.maximum(ex * ex + ey * ey, _EPS)
+    ss = np.maximum(sx * sx + sy * sy, _EPS)
+    wx, wy = ax - px, ay - py  # segment start relative to each vertex, (B,K,S,V)
+    # The closest points of two segments are among four point-segment tests; each difference
+    # points from the piece towards the segment.
+    diffs = []
+    for qx, qy in ((wx, wy), (wx + sx, wy + sy)):  # the segment's ends against each edge
+        t = np.clip((qx * ex + qy * ey) / ee, 0.0, 1.0)
+        diffs.append((qx - t * ex, qy - t * ey))
+    for vx, vy in ((-wx, -wy), (ex - wx, ey - wy)):  # each edge's ends against the segment
+        t = np.clip((vx * sx + vy * sy) / ss, 0.0, 1.0)
+        diffs.append((t * sx - vx, t * sy - vy))
+    dx = np.stack([d[0] for d in diffs], axis=-1).reshape(B, K, S, -1)
+    dy = np.stack([d[1] for d in diffs], axis=-1).reshape(B, K, S, -1)
+    d2 = dx * dx + dy * dy
+    d2 = np.where(np.isnan(d2), np.inf, d2)
+    idx = np.argmin(d2, axis=-1)[..., None]
+    dist = np.sqrt(np.take_along_axis(d2, idx, axis=-1)[..., 0])
+    inv = 1.0 / np.maximum(dist, _EPS)
+    normal = np.stack(
+        (np.take_along_axis(dx, idx, axis=-1)[..., 0] * inv,
+         np.take_along_axis(dy, idx, axis=-1)[..., 0] * inv),
+        axis=-1,
+    )
+    touching = dist <= 1e-6
+    normal[touching] = 0.0
+    with np.errstate(invalid="ignore"):
+        # Sides of the segment's ends w.r.t. each edge's line, and of each edge's ends w.r.t.
+        # the segment's line: opposite on both means the two cross.
+        side_a = ex * wy - ey * wx
+        side_b = ex * (wy + sy) - ey * (wx + sx)
+        side_v0 = sy * wx - sx * wy
+        side_v1 = sy * (wx - ex) - sx * (wy - ey)
+        crossing = np.any((side_a * side_b < 0.0) & (side_v0 * side_v1 < 0.0), axis=-1)
+        real = ex * ex + ey * ey > _EPS  # padding repeats the last vertex
+        inside = np.all((side_a > 0.0) | ~real, axis=-1) | np.all((side_a < 0.0) | ~real, axis=-1)
+    polygon = np.sum(real, axis=-1) >= 3
+    return normal, dist, touching | crossing | (inside & polygon)
 
-    # Axis candidates: edge normals of the piece and the segment's normal, both signs.
+
+def _axis_hyperplanes(
+    seg_start: np.ndarray, seg_end: np.ndarray, pieces: np.ndarray, n_closest: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The best of the closest-point direction, the piece's edge normals and the segment's
+    normal, both signs: the least-penetrating axis where a segment overlaps a piece."""
+    B, K = seg_start.shape[:2]
     edges = np.roll(pieces, -1, axis=2) - pieces  # (B,S,V,2)
     en = np.stack([edges[..., 1], -edges[..., 0]], axis=-1)
     en = en / np.maximum(np.linalg.norm(en, axis=-1, keepdims=True), _EPS)
@@ -154,23 +208,17 @@ def separating_hyperplanes_batch(
     sd = seg_end - seg_start
     sn = np.stack([sd[..., 1], -sd[..., 0]], axis=-1)
     sn = sn / np.maximum(np.linalg.norm(sn, axis=-1, keepdims=True), _EPS)
-    sn = np.broadcast_to(sn[:, :, None, None, :], (B, K, S, 1, 2))
+    sn = np.broadcast_to(sn[:, :, None, None, :], (B, K, pieces.shape[1], 1, 2))
     cand = np.concatenate([n_closest[:, :, :, None, :], en, -en, sn, -sn], axis=3)  # (B,K,S,C,2)
     valid = np.linalg.norm(cand, axis=-1) > 0.5
-    proj_piece = np.einsum("bksci,bsvi->bkscv", cand, np.nan_to_num(pieces))
-    support = proj_piece.max(axis=-1)  # (B,K,S,C)
+    support = np.einsum("bksci,bsvi->bkscv", cand, np.nan_to_num(pieces)).max(axis=-1)
     pa = np.einsum("bksci,bki->bksc", cand, seg_start)
     pb = np.einsum("bksci,bki->bksc", cand, seg_end)
-    score = np.minimum(pa, pb) - support
-    score = np.where(valid, score, -np.inf)
+    score = np.where(valid, np.minimum(pa, pb) - support, -np.inf)
     best = np.argmax(score, axis=-1)
     normal = np.take_along_axis(cand, best[..., None, None], axis=3)[:, :, :, 0]
     sup = np.take_along_axis(support, best[..., None], axis=3)[..., 0]
     sep = np.take_along_axis(score, best[..., None], axis=3)[..., 0]
-    unused = np.isnan(pieces[:, :, 0, 0])[:, None, :]  # (B,1,S)
-    normal = np.where(unused[..., None], 0.0, normal)
-    sup = np.where(unused, -np.inf, sup)
-    sep = np.where(unused, np.inf, sep)
     return normal, sup, sep
 
 
@@ -318,15 +366,17 @@ def piece_distances(points: np.ndarray, pieces: np.ndarray) -> np.ndarray:
         >>> piece_distances(pts, box).round(6).tolist()
         [[[0.0], [1.0]]]
     """
-    p = points[:, :, None, None, :]  # (B,M,1,1,2)
-    a = pieces[:, None, :, :, :]  # (B,1,S,V,2)
-    b = np.roll(pieces, -1, axis=2)[:, None]
-    edge_d = np.linalg.norm(p - _closest_on_segment(p, a, b), axis=-1)  # (B,M,S,V)
+    # On x and y components, like _closest_directions.
+    px, py = pieces[:, None, :, :, 0], pieces[:, None, :, :, 1]  # (B,1,S,V)
+    ex, ey = np.roll(px, -1, axis=-1) - px, np.roll(py, -1, axis=-1) - py
+    wx = points[:, :, None, None, 0] - px  # (B,M,S,V)
+    wy = points[:, :, None, None, 1] - py
     with np.errstate(invalid="ignore"):
-        dist = np.min(edge_d, axis=-1)
-        e, w = b - a, p - a
-        cross = e[..., 0] * w[..., 1] - e[..., 1] * w[..., 0]
-        real = np.sum(e * e, axis=-1) > _EPS  # padding repeats the last vertex
+        ee = ex * ex + ey * ey
+        t = np.clip((wx * ex + wy * ey) / np.maximum(ee, _EPS), 0.0, 1.0)
+        dist = np.sqrt(np.min((wx - t * ex) ** 2 + (wy - t * ey) ** 2, axis=-1))
+        cross = ex * wy - ey * wx
+        real = ee > _EPS  # padding repeats the last vertex
         pos = np.all((cross >= 0.0) | ~real, axis=-1)
         neg = np.all((cross <= 0.0) | ~real, axis=-1)
     polygon = np.sum(real, axis=-1) >= 3  # (B,1,S): a 2-vertex piece has no inside
