@@ -10,9 +10,10 @@ step it
    (``SemanticMap.move_boundaries``), so the world model, the world view and Algorithm 1 see it
    where it is now, and controllers reconfigure at their next step.
 
-Controllers therefore see a moving obstacle as a *static snapshot* at its current pose, renewed
-every control step (4 Hz); nothing in the graph says where it will be. Predicting its motion
-inside the MPC (a time-varying constraint per prediction step) is an MPC change, not made here.
+The graph holds a *snapshot* at the current pose, renewed every control step (4 Hz); nothing in
+it says where the obstacle will be. The world view gives the motion
+(``WorldView.moving_obstacles``): the semantic MPC constrains each prediction step against the
+obstacle's pose at that step's time (``SemanticMPC._obstacle_motion``).
 
 The motion is a pure function of time, so episodes stay reproducible bit for bit: the obstacle
 is at ``path_position(speed * t)`` where ``t`` is the time since reset (or since it was added

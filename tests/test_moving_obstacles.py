@@ -114,6 +114,28 @@ def test_a_moving_obstacle_is_avoided_in_closed_loop(tmp_path):
     assert len(set(seen)) > 5  # the MPC got the cart at a new pose step after step
 
 
+def test_the_mpc_predicts_a_crossing_cart(tmp_path):
+    """A cart crossing the robot's lane at 1.2 m/s, faster than the robot: planned against
+    where the cart will be at each prediction step, the robot lets it pass. (Planned against
+    its current pose only, renewed at 4 Hz, the robot was hit in this run.)"""
+    from controllers import SemanticMPC
+
+    scenario = _one_agent_scenario(tmp_path, route=("H_0_0", "X_1_0", "H_1_0"))
+    env = semnav_env.parallel_env(str(scenario))
+    env.add_moving_obstacle("cart", BOX, [(10.0, 6.5), (10.0, 0.6)], 1.2,
+                            areas=["X_1_0", "V_1_0", "H_1_0"])
+    obs, _ = env.reset(seed=0)
+    mpc = SemanticMPC(coordination="never")
+    mpc.reset(env.world_view)
+    contacts = []
+    while env.agents:
+        actions, _ = mpc.predict(obs, env.world_view)
+        obs, _, _, _, infos = env.step(actions)
+        contacts += infos.get("robot_0", {}).get("collisions", [])
+    assert infos["robot_0"]["reached_goal"]
+    assert contacts == []
+
+
 def test_pettingzoo_api_and_seeding_hold_with_a_moving_obstacle():
     from pettingzoo.test import parallel_api_test
 

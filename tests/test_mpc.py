@@ -119,6 +119,30 @@ def test_separating_hyperplane_is_the_best_axis_also_when_the_path_overlaps() ->
                 assert got == pytest.approx(sep[0, 0], abs=1e-9)
 
 
+def test_hyperplanes_and_violations_follow_a_moving_piece() -> None:
+    # A box moving +x at 1 m per position past an agent standing still: each segment's
+    # hyperplane keeps the box's poses at both ends of the segment on the far side, and the
+    # hard-radius check looks at the box where it is at each position's time.
+    box = np.array([[[-2.2, 0.5], [-1.8, 0.5], [-1.8, 0.9], [-2.2, 0.9]]])
+    N = 4
+    path = np.zeros((N + 1, 2))
+    offsets = np.zeros((N + 1, 1, 2))
+    offsets[:, 0, 0] = np.arange(N + 1)
+    n, sup = consistent_hyperplanes(path, box, r_hard=0.4, offsets=offsets)
+    for k in range(N):
+        for pose in (box[0] + offsets[k, 0], box[0] + offsets[k + 1, 0]):
+            assert np.all(pose @ n[k, 0] <= sup[k, 0] + 1e-9)
+        assert path[k + 1] @ n[k, 0] - sup[k, 0] > 0.0  # and the agent on the near side
+    static_n, _ = consistent_hyperplanes(path, box, r_hard=0.4)
+    assert not np.allclose(n, static_n)
+    # Standing at the origin is clear of the box at every pose but one: 2 m to the right, it
+    # passes 0.5 m above the agent (inside r_v = 0.6 only there).
+    xy = path[None]
+    assert hard_radius_violation(xy, box[None], 0.6, midpoints=False) == 0.0
+    got = hard_radius_violation(xy, box[None], 0.6, midpoints=False, offsets=offsets[None])
+    assert got == pytest.approx(0.1)
+
+
 def test_piece_distances_match_shapely() -> None:
     rng = np.random.default_rng(3)
     hulls = [shapely.MultiPoint(rng.uniform(-1, 1, (6, 2))).convex_hull for _ in range(3)]

@@ -72,7 +72,9 @@ class SetInputs:
     Shapes: ``x0 (A,4)``, ``guess_x (A,N+1,4)``, ``guess_u (A,N,2)``, ``pieces (A,S,V,2)``
     (NaN where unused), ``wall_normal (A,N,S,2)`` and ``wall_offset (A,N,S)`` (fast: per
     prediction segment, offset already includes ``r_soft``), ``pair_normal (P,N,2)``,
-    ``objectives (A,n_obj,4)`` rows ``(n_x, n_y, c, w)``, ``v_max (A,N)``, ``r_soft (A,)``.
+    ``objectives (A,n_obj,4)`` rows ``(n_x, n_y, c, w)``, ``v_max (A,N)``, ``r_soft (A,)``;
+    ``piece_offsets (A,N+1,S,2)``: fast, where each piece will have moved at the prediction
+    times (moving obstacles; None: all static).
     """
 
     x0: np.ndarray
@@ -85,6 +87,7 @@ class SetInputs:
     wall_normal: np.ndarray | None = None
     wall_offset: np.ndarray | None = None
     pair_normal: np.ndarray | None = None
+    piece_offsets: np.ndarray | None = None
 
 
 @dataclass
@@ -622,6 +625,7 @@ class CompiledProblem:
                 inp.pieces,
                 self.robot.mpc_radius_m,
                 midpoints=sh.formulation == "fast" and self.cfg.segment_constraints,
+                offsets=inp.piece_offsets if sh.formulation == "fast" else None,
             )
             if finite
             else _INF

@@ -113,16 +113,18 @@ def separating_hyperplanes_batch(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`separating_hyperplanes` for ``B`` agents at once (one numpy pass per step).
 
-    Shapes: ``seg_start, seg_end (B, K, 2)``, ``pieces (B, S, V, 2)`` -> ``normal (B, K, S, 2)``,
+    Shapes: ``seg_start, seg_end (B, K, 2)``, ``pieces (B, S, V, 2)``, or ``(B, K, S, V, 2)``
+    for pieces that differ per segment (moving obstacles) -> ``normal (B, K, S, 2)``,
     ``support (B, K, S)``, ``separation (B, K, S)``.
 
     A segment clear of a convex piece is best separated along the direction between their
     closest points, by their distance; only the (rare) agents with a segment touching or
     overlapping a piece go through the search over the axis candidates.
     """
+    if pieces.ndim == 4:
+        pieces = pieces[:, None]  # (B,1,S,V,2): the same for every segment
     normal, sep, overlap = _closest_directions(seg_start, seg_end, pieces)
-    verts = np.nan_to_num(pieces)
-    support = np.einsum("bksi,bsvi->bksv", normal, verts).max(axis=-1)
+    support = _support(normal, pieces)
     rows = np.flatnonzero(overlap.any(axis=(1, 2)))
     if rows.size:
         n_ax, sup_ax, sep_ax = _axis_hyperplanes(
@@ -132,17 +134,24 @@ def separating_hyperplanes_batch(
         normal[rows] = np.where(m[..., None], n_ax, normal[rows])
         support[rows] = np.where(m, sup_ax, support[rows])
         sep[rows] = np.where(m, sep_ax, sep[rows])
-    unused = np.isnan(pieces[:, :, 0, 0])[:, None, :]  # (B,1,S)
+    unused = np.isnan(pieces[:, :, :, 0, 0])  # (B,K|1,S)
     normal = np.where(unused[..., None], 0.0, normal)
     support = np.where(unused, -np.inf, support)
     sep = np.where(unused, np.inf, sep)
     return normal, support, sep
 
 
+def _support(normal: np.ndarray, pieces: np.ndarray) -> np.ndarray:
+    """``max_v n·v`` ``(B, K, S)`` of normals ``(B, K, S, 2)`` over pieces ``(B, K|1, S, V, 2)``
+    (NaN slots count as the origin; callers mask them)."""
+    verts = np.nan_to_num(pieces)
+    return (normal[..., 0, None] * verts[..., 0] + normal[..., 1, None] * verts[..., 1]).max(-1)
+
+
 def _closest_directions(
     seg_start: np.ndarray, seg_end: np.ndarray, pieces: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per segment ``(B, K)`` and piece ``(B, S)``: the unit direction ``(B, K, S, 2)`` from the
+    """Per segment ``(B, K)`` and piece ``(B, K|1, S, V, 2)``: the unit direction ``(B, K, S, 2)`` from the
     piece's closest point towards the segment, their distance ``(B, K, S)`` (inf for NaN
     slots), and whether they overlap ``(B, K, S)``: the segment crosses an edge, touches the
     piece or starts inside a polygon (then the direction means nothing).
@@ -150,10 +159,10 @@ def _closest_directions(
     Written on x and y components: numpy's reductions over a last axis of 2 cost more than the
     arithmetic here.
     """
-    B, K, S = seg_start.shape[0], seg_start.shape[1], pieces.shape[1]
+    B, K, S = seg_start.shape[0], seg_start.shape[1], pieces.shape[2]
     ax, ay = seg_start[:, :, None, None, 0], seg_start[:, :, None, None, 1]  # (B,K,1,1)
     sx, sy = seg_end[:, :, None, None, 0] - ax, seg_end[:, :, None, None, 1] - ay
-    px, py = pieces[:, None, :, :, 0], pieces[:, None, :, :, 1]  # (B,1,S,V)
+    px, py = pieces[..., 0], pieces[..., 1]  # (B,K|1,S,V)
     ex, ey = np.roll(px, -1, axis=-1) - px, np.roll(py, -1, axis=-1) - py
     ee = np.maximum(ex * ex + ey * ey, _EPS)
     ss = np.maximum(sx * sx + sy * sy, _EPS)
@@ -201,17 +210,17 @@ def _axis_hyperplanes(
     """The best of the closest-point direction, the piece's edge normals and the segment's
     normal, both signs: the least-penetrating axis where a segment overlaps a piece."""
     B, K = seg_start.shape[:2]
-    edges = np.roll(pieces, -1, axis=2) - pieces  # (B,S,V,2)
+    pieces = np.broadcast_to(pieces, (B, K, *pieces.shape[2:]))  # (B,K,S,V,2)
+    edges = np.roll(pieces, -1, axis=3) - pieces
     en = np.stack([edges[..., 1], -edges[..., 0]], axis=-1)
     en = en / np.maximum(np.linalg.norm(en, axis=-1, keepdims=True), _EPS)
-    en = np.broadcast_to(en[:, None], (B, K, *en.shape[1:]))  # (B,K,S,V,2)
     sd = seg_end - seg_start
     sn = np.stack([sd[..., 1], -sd[..., 0]], axis=-1)
     sn = sn / np.maximum(np.linalg.norm(sn, axis=-1, keepdims=True), _EPS)
-    sn = np.broadcast_to(sn[:, :, None, None, :], (B, K, pieces.shape[1], 1, 2))
+    sn = np.broadcast_to(sn[:, :, None, None, :], (B, K, pieces.shape[2], 1, 2))
     cand = np.concatenate([n_closest[:, :, :, None, :], en, -en, sn, -sn], axis=3)  # (B,K,S,C,2)
     valid = np.linalg.norm(cand, axis=-1) > 0.5
-    support = np.einsum("bksci,bsvi->bkscv", cand, np.nan_to_num(pieces)).max(axis=-1)
+    support = np.einsum("bksci,bksvi->bkscv", cand, np.nan_to_num(pieces)).max(axis=-1)
     pa = np.einsum("bksci,bki->bksc", cand, seg_start)
     pb = np.einsum("bksci,bki->bksc", cand, seg_end)
     score = np.where(valid, np.minimum(pa, pb) - support, -np.inf)
@@ -295,7 +304,11 @@ def objective_line(
 
 
 def consistent_hyperplanes(
-    positions: np.ndarray, pieces: np.ndarray, segments: bool = True, r_hard: float = 0.0
+    positions: np.ndarray,
+    pieces: np.ndarray,
+    segments: bool = True,
+    r_hard: float = 0.0,
+    offsets: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Hyperplanes along a guessed path ``positions (N+1, 2)``, one per prediction segment.
 
@@ -306,29 +319,58 @@ def consistent_hyperplanes(
     not flip the side the agent must stay on between two consecutive steps (which would make
     the linearised problem infeasible).
 
+    ``offsets (N+1, S, 2)``: where each piece will have moved by the time of each position
+    (moving obstacles; 0 at position 0). A segment's hyperplane then supports the piece at
+    both of the segment's ends, so both ends are constrained against where the piece is then.
+
     Returns:
         ``(normal (N, S, 2), support (N, S))``.
     """
-    n, sup = consistent_hyperplanes_batch(positions[None], pieces[None], segments, r_hard)
+    off = None if offsets is None else offsets[None]
+    n, sup = consistent_hyperplanes_batch(positions[None], pieces[None], segments, r_hard, off)
     return n[0], sup[0]
 
 
 def consistent_hyperplanes_batch(
-    positions: np.ndarray, pieces: np.ndarray, segments: bool = True, r_hard: float = 0.0
+    positions: np.ndarray,
+    pieces: np.ndarray,
+    segments: bool = True,
+    r_hard: float = 0.0,
+    offsets: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`consistent_hyperplanes` for ``B`` agents at once: ``positions (B, N+1, 2)``,
-    ``pieces (B, S, V, 2)`` -> ``normal (B, N, S, 2)``, ``support (B, N, S)``."""
+    ``pieces (B, S, V, 2)``, ``offsets (B, N+1, S, 2)`` or None -> ``normal (B, N, S, 2)``,
+    ``support (B, N, S)``."""
+    if offsets is None:
+        seg_pieces, half = pieces[:, None], None  # (B,1,S,V,2)
+    else:
+        lo, hi = (offsets[:, :-1], offsets[:, 1:]) if segments else (offsets[:, 1:],) * 2
+        # The piece halfway between its poses at the segment's two ends; the support is then
+        # widened by half the displacement along the normal, to cover both poses.
+        seg_pieces = pieces[:, None] + (0.5 * (lo + hi))[:, :, :, None, :]  # (B,N,S,V,2)
+        half = 0.5 * (hi - lo)  # (B,N,S,2)
+
+    def widen(normal: np.ndarray, ks: slice) -> np.ndarray:
+        if half is None:
+            return np.zeros(normal.shape[:-1])
+        return np.abs(np.sum(normal * half[:, ks], axis=-1))
 
     def planes(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         start = pos[:, :-1] if segments else pos[:, 1:]
-        return separating_hyperplanes_batch(start, pos[:, 1:], pieces)
+        n, sup, sep = separating_hyperplanes_batch(start, pos[:, 1:], seg_pieces)
+        extra = widen(n, slice(None))
+        return n, sup + extra, sep - extra
 
     normal, support, sep = planes(positions)
     # Repair: after a reconfiguration the old plan may cross pieces it did not know about
     # (the semantic horizon moved on). From the first segment that comes closer than r_hard
     # to a piece, hold the guess at that segment's start (still clear), so every hyperplane
     # after it is taken from a point in the free space.
-    close = np.min(sep, axis=2) < r_hard  # (B,N)
+    # Not for moving pieces: a guess that one will come close to is no stale plan, and a guess
+    # held in front of it would keep the agent on that side after it has passed.
+    moving = None if offsets is None else np.any(offsets != 0.0, axis=(1, 3))  # (B,S)
+    near = sep if moving is None else np.where(moving[:, None, :], np.inf, sep)
+    close = np.min(near, axis=2) < r_hard  # (B,N)
     held = False
     for i in np.flatnonzero(close.any(axis=1)):
         k = int(np.argmax(close[i]))
@@ -340,16 +382,20 @@ def consistent_hyperplanes_batch(
         normal, support, sep = planes(positions)
     bad = sep < 0.0  # (B,N,S)
     if bad[:, 0].any():
-        n0, s0, _ = separating_hyperplanes_batch(positions[:, :1], positions[:, :1], pieces)
+        n0, s0, _ = separating_hyperplanes_batch(
+            positions[:, :1], positions[:, :1], seg_pieces[:, :1]
+        )
+        s0 = s0 + widen(n0, slice(0, 1))
         normal[:, 0] = np.where(bad[:, 0][..., None], n0[:, 0], normal[:, 0])
         support[:, 0] = np.where(bad[:, 0], s0[:, 0], support[:, 0])
-    verts = np.nan_to_num(pieces)
     for k in range(1, normal.shape[1]):
         # Penetrating, or on the far side of the piece (normal flipped): the guess crossed.
         flip = bad[:, k] | (np.sum(normal[:, k] * normal[:, k - 1], axis=-1) < 0.0)
         if flip.any():
             normal[:, k] = np.where(flip[..., None], normal[:, k - 1], normal[:, k])
-            sup = np.einsum("bsi,bsvi->bsv", normal[:, k], verts).max(axis=-1)
+            ks = slice(k, k + 1) if seg_pieces.shape[1] > 1 else slice(0, 1)
+            nk = normal[:, k : k + 1]
+            sup = (_support(nk, seg_pieces[:, ks]) + widen(nk, slice(k, k + 1)))[:, 0]
             support[:, k] = np.where(flip, sup, support[:, k])
     unused = np.isnan(pieces[:, :, 0, 0])[:, None, :]
     support = np.where(unused, -np.inf, support)
@@ -358,7 +404,7 @@ def consistent_hyperplanes_batch(
 
 def piece_distances(points: np.ndarray, pieces: np.ndarray) -> np.ndarray:
     """Euclidean distances ``(B, M, S)`` from points ``(B, M, 2)`` to convex pieces
-    ``(B, S, V, 2)`` (0 inside a polygon; NaN slots are +inf).
+    ``(B, S, V, 2)``, or ``(B, M, S, V, 2)`` per point (0 inside a polygon; NaN slots are +inf).
 
     Example:
         >>> box = np.array([[[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]]])
@@ -367,7 +413,9 @@ def piece_distances(points: np.ndarray, pieces: np.ndarray) -> np.ndarray:
         [[[0.0], [1.0]]]
     """
     # On x and y components, like _closest_directions.
-    px, py = pieces[:, None, :, :, 0], pieces[:, None, :, :, 1]  # (B,1,S,V)
+    if pieces.ndim == 4:
+        pieces = pieces[:, None]
+    px, py = pieces[..., 0], pieces[..., 1]  # (B,M|1,S,V)
     ex, ey = np.roll(px, -1, axis=-1) - px, np.roll(py, -1, axis=-1) - py
     wx = points[:, :, None, None, 0] - px  # (B,M,S,V)
     wy = points[:, :, None, None, 1] - py
@@ -385,20 +433,30 @@ def piece_distances(points: np.ndarray, pieces: np.ndarray) -> np.ndarray:
 
 
 def hard_radius_violation(
-    xy: np.ndarray, pieces: np.ndarray, r_hard: float, midpoints: bool = True
+    xy: np.ndarray,
+    pieces: np.ndarray,
+    r_hard: float,
+    midpoints: bool = True,
+    offsets: np.ndarray | None = None,
 ) -> float:
     """How far a joint plan comes inside the hard radius, metres (0 when clear).
 
     ``xy (A, N+1, 2)`` are the predicted positions from the initial one, ``pieces (A, S, V, 2)``
-    each agent's constrained pieces. Checked at the positions 1..N (and at the midpoints of the
-    prediction segments, where the formulation constrains the chords), against the pieces
-    (``r_hard``) and between agents (``2 r_hard``), on the true geometry: the linear constraints
-    of the fast formulation are conservative, so their slack can be positive where the plan is
-    in fact clear.
+    each agent's constrained pieces, ``offsets (A, N+1, S, 2)`` where they will have moved by
+    then (moving obstacles; None: static). Checked at the positions 1..N (and at the midpoints
+    of the prediction segments, where the formulation constrains the chords), against the
+    pieces (``r_hard``) and between agents (``2 r_hard``), on the true geometry: the linear
+    constraints of the fast formulation are conservative, so their slack can be positive where
+    the plan is in fact clear.
     """
     pts = xy[:, 1:]
     if midpoints:
         pts = np.concatenate([pts, 0.5 * (xy[:, 1:] + xy[:, :-1])], axis=1)
+    if offsets is not None:
+        at = offsets[:, 1:]
+        if midpoints:
+            at = np.concatenate([at, 0.5 * (offsets[:, 1:] + offsets[:, :-1])], axis=1)
+        pieces = pieces[:, None] + at[:, :, :, None, :]  # (A,M,S,V,2): each point's time
     worst = float(np.max(r_hard - piece_distances(pts, pieces), initial=0.0))
     for i in range(xy.shape[0]):
         for j in range(i + 1, xy.shape[0]):

@@ -135,6 +135,7 @@ class SemanticMPC:
         self._warm: dict[tuple[str, ProblemShape], SetSolution] = {}
         self._step = 0
         self._stop_lines: dict[str, np.ndarray] = {}
+        self._motion: dict[str, np.ndarray] = {}  # moving obstacles' displacements (predict)
         self._last_compile = 0.0
         if hasattr(self, "_arbiter"):
             self._arbiter.reset()
@@ -226,6 +227,7 @@ class SemanticMPC:
         agents = tuple(sorted(view.agents))
         config_time = self._maybe_reconfigure(view, agents)
         states = view.states()
+        self._motion = self._obstacle_motion(view)
         if self.config.junction_yield:
             self._stop_lines = self._arbiter.stop_lines(
                 view.world, view, states, self._sets, {a: self._setups[a].r_soft for a in agents}
@@ -262,6 +264,17 @@ class SemanticMPC:
         tel["solve_time_sum_s"] = float(sum(times))
         self._step += 1
         return actions, tel
+
+    def _obstacle_motion(self, view: Any) -> dict[str, np.ndarray]:
+        """Displacement ``(N+1, 2)`` of each moving obstacle at the prediction times, from
+        where the graph has it now (the world view gives their motion, the graph a snapshot)."""
+        moving = getattr(view, "moving_obstacles", None) or {}
+        if not moving:
+            return {}
+        cfg = self.config
+        now = view.step_count * self.control_period_s
+        times = now + cfg.step_s * np.arange(cfg.horizon_steps + 1)
+        return {name: ob.positions(times) - ob.positions([now]) for name, ob in moving.items()}
 
     # ------------------------------------------------------------------ configuration
     def _maybe_reconfigure(self, view: Any, agents: tuple[str, ...]) -> float | None:
@@ -462,8 +475,9 @@ class SemanticMPC:
         # Fast: one hyperplane per prediction segment (both ends constrained); paper: the warm
         # start of a, b at the sampled positions 1..N. One numpy pass for all agents.
         seg = cfg.segment_constraints and shape.formulation == "fast"
+        offsets = self._piece_offsets(names, S) if shape.formulation == "fast" else None
         wn, sup = consistent_hyperplanes_batch(
-            gx[:, :, :2], pieces, segments=seg, r_hard=robot.mpc_radius_m
+            gx[:, :, :2], pieces, segments=seg, r_hard=robot.mpc_radius_m, offsets=offsets
         )
         wo = sup + r_soft[:, None, None]
         pairs = [(i, j) for i in range(A) for j in range(i + 1, A)]
@@ -501,7 +515,24 @@ class SemanticMPC:
             wall_normal=wn,
             wall_offset=wo,
             pair_normal=pn,
+            piece_offsets=offsets,
         )
+
+    def _piece_offsets(self, names: Sequence[str], n_slots: int) -> np.ndarray | None:
+        """``(A, N+1, S, 2)``: where each constrained piece will have moved at the prediction
+        times (moving obstacles; the fast formulation constrains each step against that), or
+        None when nothing in the set's pieces moves."""
+        if not self._motion:
+            return None
+        out = np.zeros((len(names), self.config.horizon_steps + 1, n_slots, 2))
+        moves = False
+        for i, a in enumerate(names):
+            for s, src in enumerate(self._setups[a].piece_sources):
+                d = self._motion.get(src)
+                if d is not None:
+                    out[i, :, s] = d
+                    moves = True
+        return out if moves else None
 
     def _pieces_of(self, agent: str) -> list[np.ndarray]:
         stop = self._stop_lines.get(agent)
