@@ -151,10 +151,11 @@ def _support(normal: np.ndarray, pieces: np.ndarray) -> np.ndarray:
 def _closest_directions(
     seg_start: np.ndarray, seg_end: np.ndarray, pieces: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per segment ``(B, K)`` and piece ``(B, K|1, S, V, 2)``: the unit direction ``(B, K, S, 2)`` from the
-    piece's closest point towards the segment, their distance ``(B, K, S)`` (inf for NaN
-    slots), and whether they overlap ``(B, K, S)``: the segment crosses an edge, touches the
-    piece or starts inside a polygon (then the direction means nothing).
+    """Per segment ``(B, K)`` and piece ``(B, K|1, S, V, 2)``: the unit direction
+    ``(B, K, S, 2)`` from the piece's closest point towards the segment, their distance
+    ``(B, K, S)`` (inf for NaN slots), and whether they overlap ``(B, K, S)``: the segment
+    crosses an edge, touches the piece or starts inside a polygon (then the direction means
+    nothing).
 
     Written on x and y components: numpy's reductions over a last axis of 2 cost more than the
     arithmetic here.
