@@ -495,3 +495,29 @@ def test_env_scenario4_always_completes_without_collision(seed: int) -> None:
     )
     assert rec.completed, rec.completion_step
     assert not rec.collisions, rec.collisions[:3]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_robots_keep_right_in_corridors(tmp_path, seed: int) -> None:
+    # Eastbound through corridor H_0_0 (y from 0 to 2): the lane is 0.45 m right of the centre
+    # line, y = 0.55 (without the lane cost seed 1 drives at y = 0.88).
+    import semnav_env
+    from semnav_env.semantics import maps_dir
+
+    path = tmp_path / "lane.toml"
+    path.write_text(
+        f'name = "lane"\nmap = "{(maps_dir() / "warehouse.ttl").as_posix()}"\nmax_cycles = 120\n'
+        '[[agents]]\nname = "robot_0"\nroute = ["X_0_0", "H_0_0", "X_1_0"]\n',
+        encoding="utf-8",
+    )
+    env = semnav_env.parallel_env(str(path))
+    obs, _ = env.reset(seed=seed)
+    mpc = SemanticMPC(coordination="never")
+    mpc.reset(env.world_view)
+    ys = []
+    while env.agents:
+        actions, _ = mpc.predict(obs, env.world_view)
+        obs, *_ = env.step(actions)
+        if env.agents and 6.0 <= env.world_view.state("robot_0")[0] <= 9.0:
+            ys.append(env.world_view.state("robot_0")[1])
+    assert ys and np.allclose(ys, 0.55, atol=0.05)

@@ -74,7 +74,8 @@ class SetInputs:
     prediction segment, offset already includes ``r_soft``), ``pair_normal (P,N,2)``,
     ``objectives (A,n_obj,4)`` rows ``(n_x, n_y, c, w)``, ``v_max (A,N)``, ``r_soft (A,)``;
     ``piece_offsets (A,N+1,S,2)``: fast, where each piece will have moved at the prediction
-    times (moving obstacles; None: all static).
+    times (moving obstacles; None: all static); ``lanes (A,N,4)``: fast, rows
+    ``(r_x, r_y, c, w)`` of the keep-right cost ``w (r·p_k - c)²`` (None: none).
     """
 
     x0: np.ndarray
@@ -88,6 +89,7 @@ class SetInputs:
     wall_offset: np.ndarray | None = None
     pair_normal: np.ndarray | None = None
     piece_offsets: np.ndarray | None = None
+    lanes: np.ndarray | None = None
 
 
 @dataclass
@@ -354,12 +356,13 @@ class CompiledProblem:
         p_py = [ca.SX.sym(f"pny{j}", 1, N) for j in range(P)]
         p_pc = ca.SX.sym("pc", max(P, 1))
         p_ob = ca.SX.sym("ob", 4 * n_obj, A)
+        p_lane = [ca.SX.sym(f"lane{i}", 4, N) for i in range(A)]  # rows r_x, r_y, c, w
         params = [ca.vec(p_x0)]
         for i in range(A):
             params += [ca.vec(p_wx[i]), ca.vec(p_wy[i]), ca.vec(p_wc[i])]
         for j in range(P):
             params += [ca.vec(p_px[j]), ca.vec(p_py[j])]
-        params += [p_pc, ca.vec(p_ob)]
+        params += [p_pc, ca.vec(p_ob)] + [ca.vec(p) for p in p_lane]
         self._param_sizes = [int(p.numel()) for p in params]
 
         g_dyn, g_wall, g_pair = [], [], []
@@ -371,6 +374,8 @@ class CompiledProblem:
             gd, cu = self._dynamics_and_input_cost(p_x0[:, i], u, x)
             g_dyn.append(gd)
             cost += cu + self._progress_cost(x, p_ob[:, i])
+            lat = p_lane[i][0, :] * x[0, :] + p_lane[i][1, :] * x[1, :] - p_lane[i][2, :]
+            cost += ca.sum2(p_lane[i][3, :] * lat**2)  # keep right (MPCConfig.lane_weight)
             cost += self._slack_cost(sw, hard=False) + self._slack_cost(hw, hard=True)
             xs_all.append(x)
             slack = (sw + hw).T  # (1, N): slack of positions 1..N
@@ -480,7 +485,7 @@ class CompiledProblem:
 
     # ------------------------------------------------------------------ solve
     def _params(self, inp: SetInputs) -> np.ndarray:
-        sh, _N = self.shape, self.cfg.horizon_steps
+        sh, N = self.shape, self.cfg.horizon_steps
         A, n_obj = sh.n_agents, sh.n_objectives
         parts = [inp.x0.T.reshape(-1, order="F")]
         if sh.formulation == "fast":
@@ -508,6 +513,9 @@ class CompiledProblem:
                 ]
             parts += [mask.T.astype(float).reshape(-1, order="F"), inp.r_soft]
         parts.append(inp.objectives.reshape(A, 4 * n_obj).T.reshape(-1, order="F"))
+        if sh.formulation == "fast":
+            lanes = inp.lanes if inp.lanes is not None else np.zeros((A, N, 4))
+            parts += [lanes[i].reshape(-1) for i in range(A)]  # (N,4) row-major = vec of (4,N)
         p = np.concatenate(parts)
         assert p.size == sum(self._param_sizes)
         return p

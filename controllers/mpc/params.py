@@ -44,6 +44,15 @@ class MPCConfig:
     # so the terminal cost stays the dominant term and the scaling against the soft-constraint
     # penalties is unchanged. 0 gives the paper's cost exactly.
     progress_stage_weight: float = 1.0
+    # Not in the paper (fast formulation): keep right in corridors. Every predicted position
+    # k = 1..N in a corridor (an area with two interfaces) pays lane_weight * e², e its lateral
+    # offset from a lane lane_offset_m right of the corridor's centre line (less where the
+    # corridor is too narrow to keep r_soft from the wall). Two robots meeting head-on then
+    # pass on their right-hand sides, and one waiting at a junction's stop line waits on its
+    # side instead of in the middle (measured: the squeeze past a waiting robot was most of
+    # the infeasible runs of scenario 4). 0 disables it.
+    lane_weight: float = 1.0
+    lane_offset_m: float = 0.45
 
     # --- not in the paper: our choices, documented -------------------------------------------
     rk4_substeps: int = 2  # RK4 substeps per ΔT of the prediction model (error < 1e-4 m)
@@ -119,6 +128,8 @@ class MPCConfig:
             "r_input > 0": len(self.r_input) == 2 and min(self.r_input) > 0.0,
             "q_quadratic >= 0": self.q_quadratic >= 0.0,
             "progress_stage_weight >= 0": self.progress_stage_weight >= 0.0,
+            "lane_weight >= 0": self.lane_weight >= 0.0,
+            "lane_offset_m >= 0": self.lane_offset_m >= 0.0,
             "semantic_horizon >= 0": self.semantic_horizon >= 0,
             "coordination_horizon >= 0": self.coordination_horizon >= 0,
             "ipopt_max_iter >= 1": self.ipopt_max_iter >= 1,

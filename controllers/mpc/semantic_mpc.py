@@ -63,6 +63,7 @@ class AgentSetup:
     obj_area: list[np.ndarray]  # polygon of the area each objective leaves (weights rule)
     horizon_polys: list[np.ndarray]
     horizon_speed: list[float]
+    horizon_lanes: list[tuple[float, float, float] | None]  # keep-right lane (r_x, r_y, c)
     r_soft: float
 
 
@@ -327,16 +328,19 @@ class SemanticMPC:
         # Objectives in route order; objective t leaves horizon area t (Algorithm 1: O_{i,j}).
         active = [i.name for i in rel.active_interfaces]
         normals, offsets, areas = [], [], []
+        leaving: dict[str, np.ndarray] = {}  # horizon area -> direction of travel out of it
         for obj in rel.objectives:
             t = active.index(obj.interface) if obj.interface in active else 0
             from_area = rel.horizon_areas[min(t, len(rel.horizon_areas) - 1)]
             n, c = objective_line(obj, from_area, world)
+            leaving.setdefault(from_area, n)
             normals.append(n)
             offsets.append(c)
             areas.append(np.asarray(world.areas[from_area].polygon, dtype=float))
         robot = self._robot or RobotParams()
         cur = world.areas[rel.horizon_areas[0]]
         r_soft = cur.clearance_m if cur.clearance_m is not None else robot.soft_radius_m
+        r_soft = max(float(r_soft), robot.mpc_radius_m)
         setup = AgentSetup(
             agent=agent,
             mode=mode,
@@ -353,10 +357,29 @@ class SemanticMPC:
                 else robot.v_max_mps
                 for a in rel.horizon_areas
             ],
-            r_soft=max(float(r_soft), robot.mpc_radius_m),
+            horizon_lanes=[
+                self._lane(world.areas[a], leaving.get(a), r_soft) for a in rel.horizon_areas
+            ],
+            r_soft=r_soft,
         )
         self._setup_cache[ck] = setup
         return setup
+
+    def _lane(
+        self, area: Any, travel: np.ndarray | None, r_soft: float
+    ) -> tuple[float, float, float] | None:
+        """Keep-right lane of a corridor (two interfaces) travelled along ``travel`` (the unit
+        normal of the objective line it leaves through): ``(r, c)`` with ``r`` pointing to the
+        right, ``c`` the lane's lateral coordinate ``r·p``; None elsewhere."""
+        if travel is None or len(area.interfaces) != 2 or self.config.lane_weight == 0.0:
+            return None
+        right = np.array([travel[1], -travel[0]])
+        across = np.asarray(area.polygon, dtype=float) @ right
+        half = 0.5 * float(across.max() - across.min())
+        offset = min(self.config.lane_offset_m, half - r_soft)
+        if offset <= 0.0:
+            return None
+        return float(right[0]), float(right[1]), 0.5 * float(across.max() + across.min()) + offset
 
     def _shape(self, names: Sequence[str]) -> ProblemShape:
         cfg = self.config
@@ -491,6 +514,7 @@ class SemanticMPC:
         # objective always counts.
         ob = np.zeros((A, n_obj, 4))
         vmax = np.empty((A, N))
+        lanes = np.zeros((A, N, 4))
         for i, a in enumerate(names):
             su = self._setups[a]
             for t in range(len(su.obj_offset)):
@@ -498,9 +522,14 @@ class SemanticMPC:
                 ob[i, t] = (*su.obj_normal[t], su.obj_offset[t], 1.0 if reached else 0.0)
             # Speed limit of the area each guessed position lies in (semantic label).
             lim = np.full(N, su.horizon_speed[0] if su.horizon_speed else robot.v_max_mps)
-            for poly, spd in zip(su.horizon_polys[::-1], su.horizon_speed[::-1], strict=True):
+            for poly, spd, lane in zip(
+                su.horizon_polys[::-1], su.horizon_speed[::-1], su.horizon_lanes[::-1],
+                strict=True,
+            ):
                 inside = points_in_polygon(gx[i, 1:, :2], poly)
                 lim[inside] = spd
+                # Keep right where the guess is in a corridor (and only there).
+                lanes[i, inside] = (*lane, cfg.lane_weight) if lane is not None else 0.0
             reach = x0[i, 3] + robot.a_min_mps2 * cfg.step_s * np.arange(1, N + 1)
             vmax[i] = np.minimum(np.maximum(lim, reach), robot.v_max_mps)
             vmax[i] = np.maximum(vmax[i], robot.v_min_mps)
@@ -516,6 +545,7 @@ class SemanticMPC:
             wall_offset=wo,
             pair_normal=pn,
             piece_offsets=offsets,
+            lanes=lanes if shape.formulation == "fast" else None,
         )
 
     def _piece_offsets(self, names: Sequence[str], n_slots: int) -> np.ndarray | None:
