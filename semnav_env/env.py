@@ -31,7 +31,7 @@ Decisions (also in the README of the env contract):
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, ClassVar, Literal
@@ -41,7 +41,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from semnav_env.moving import MovingObstacle
-from semnav_env.observations import ObservationConfig, ObservationLayout, build_observations
+from semnav_env.observations import ObservationConfig, ObservationLayout, _observation_rows
 from semnav_env.physics import PhysicsWorld, point_segment_distance
 from semnav_env.rewards import REWARD_TERMS, RewardWeights
 from semnav_env.robot import RobotParams, Timing
@@ -260,20 +260,24 @@ class SemnavParallelEnv(ParallelEnv):
         self._act_hi = np.array(self.robot.action_high, dtype=float)
         # lo_a, lo_w, hi_a, hi_w
         self._act_bounds = (*self._act_lo.tolist(), *self._act_hi.tolist())
-        self._all_rows = np.arange(len(self.possible_agents))
-        self._modes = np.zeros(len(self.possible_agents), dtype=int)
-        self._togo = np.zeros(len(self.possible_agents))
+        # Per-agent step state as Python lists: a handful of agents, read and written one
+        # scalar at a time, where numpy's scalar indexing costs more than the arithmetic.
+        self._modes = [0] * len(self.possible_agents)
+        self._togo = [0.0] * len(self.possible_agents)
         self._rng = np.random.default_rng()
         self._has_reset = False
         self.step_count = 0
         self._graph_changed = False
         self._speed_limits = self._area_speed_limits(world)
         # Per agent and mode, everything the step needs that only changes with the mode (or a
-        # graph edit): cached as arrays so a step gathers them with one fancy index.
+        # graph edit): cached as nested lists, indexed ``[agent][mode]``.
         self._legs_of = [self._legs[a] for a in self.possible_agents]
         self._n_legs = [len(legs) for legs in self._legs_of]
         self._geom = self._leg_table()
         self._caps = self._cap_table()
+        # The observation box's bounds in float64 (exact), for clipping without casts.
+        self._obs_low = self._obs_space.low.astype(float)
+        self._obs_high = self._obs_space.high.astype(float)
         self._weights = tuple(getattr(self.config.reward_weights, t) for t in REWARD_TERMS)
         self._effort_scale = (
             max(abs(self.robot.a_min_mps2), abs(self.robot.a_max_mps2)),
@@ -452,9 +456,9 @@ class SemnavParallelEnv(ParallelEnv):
 
     # -- cached geometry ------------------------------------------------------------------------
 
-    def _leg_table(self) -> np.ndarray:
-        """``(agents, max legs + 1, 12)``: per mode the route_progress slice (distance to go
-        left 0), the active interface's endpoints, the next one's and its exists flag."""
+    def _leg_table(self) -> list[list[list[float]]]:
+        """``[agent][mode]`` -> 12 floats: the route_progress slice (distance to go left 0), the
+        active interface's endpoints, the next one's and its exists flag."""
         table = np.zeros((len(self.possible_agents), max(self._n_legs) + 1, 12))
         for i, legs in enumerate(self._legs_of):
             n = len(legs)
@@ -464,17 +468,17 @@ class SemnavParallelEnv(ParallelEnv):
                 if m + 1 < n:
                     nl = legs[m + 1]
                     table[i, m, 7:12] = (*nl.p0, *nl.p1, 1.0)
-        return table
+        return table.tolist()
 
-    def _cap_table(self) -> np.ndarray:
-        """``(agents, max legs + 1)``: the speed cap in force in each mode's area [m/s]."""
+    def _cap_table(self) -> list[list[float]]:
+        """``[agent][mode]``: the speed cap in force in each mode's area [m/s]."""
         caps = np.full((len(self.possible_agents), max(self._n_legs) + 1), self.robot.v_max_mps)
         for i, a in enumerate(self.possible_agents):
             for m, area in enumerate(self._routes[a]):
                 lim = self._speed_limits.get(area)
                 if lim is not None:
                     caps[i, m] = min(caps[i, m], lim)
-        return caps
+        return caps.tolist()
 
     @staticmethod
     def _area_speed_limits(world: WorldModel) -> dict[str, float]:
@@ -523,7 +527,7 @@ class SemnavParallelEnv(ParallelEnv):
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         self.agents = list(self.possible_agents)
-        self._modes[:] = 0
+        self._modes = [0] * len(self.possible_agents)
         self.step_count = 0
         if self._moving:
             # Every moving obstacle starts over at its first waypoint (the episode's t = 0).
@@ -534,11 +538,10 @@ class SemnavParallelEnv(ParallelEnv):
             self._sync_moving_to_graph()
         self._graph_changed = False
         self.physics.reset(self._sample_starts())
-        rows = np.arange(len(self.agents))
         for i, (x, y, _, _) in enumerate(self.physics.states.tolist()):
             self._togo[i] = self._distance_to_go(i, x, y)
         self._has_reset = True
-        obs = self._observe(rows)
+        obs = self._observe(list(range(len(self.agents))))
         infos = {
             a: {
                 "mode": 0,
@@ -610,22 +613,23 @@ class SemnavParallelEnv(ParallelEnv):
             ValueError: an action of the wrong shape, or NaN/inf.
         """
         names = self.possible_agents
-        live = [self._index[a] for a in self.agents]
+        index = self._index
+        live = [index[a] for a in self.agents]
         act, clipped = self._stage_actions(actions, live)
-        rows = np.array(live, dtype=int)
         phys = self.physics
-        prev_pos = phys.states[rows, 0:2].tolist()
+        prev_pos = phys.states.tolist()  # by agent index
         self._stage_moving_paths()
-        contacts = phys.step(act, self._v_caps(self._all_rows))
+        contacts = phys.step(act, np.array(self._v_caps(range(len(names)))))
         self.step_count += 1
         self._sync_moving_to_graph()  # the world model follows the obstacles (one edit)
         events = self._stage_events(live, prev_pos)
         collisions: dict[int, list[dict]] = {i: [] for i in live}
         for c in contacts:
             collisions[c.agent].append({"with": c.other, "kind": c.kind, "depth_m": c.depth_m})
-        modes = self._modes.tolist()
-        reached = {i: modes[i] == self._n_legs[i] for i in live}
-        obs = self._observe(rows)
+        modes = self._modes
+        n_legs = self._n_legs
+        reached = {i: modes[i] == n_legs[i] for i in live}
+        obs = self._observe(live)
         rewards, terms = self._stage_rewards(live, act, collisions, reached)
         terminations, truncations, infos = {}, {}, {}
         truncate = self.step_count >= self.max_cycles
@@ -653,7 +657,7 @@ class SemnavParallelEnv(ParallelEnv):
             if term or trunc:
                 done.append(a)
         for a in done:
-            phys.remove_agent(self._index[a])
+            phys.remove_agent(index[a])
         if done:
             self.agents = [a for a in self.agents if a not in done]
         if self.render_mode == "human":
@@ -669,26 +673,27 @@ class SemnavParallelEnv(ParallelEnv):
             raise TypeError(f"actions must be a mapping agent -> [a, omega], got {actions!r}")
         agents = self.agents
         lo_a, lo_w, hi_a, hi_w = self._act_bounds
-        # Fast path: exactly the live agents, each action a numeric ndarray of shape (2,)
-        # (what policies return), in plain Python; anything else goes through numpy and the
-        # per-agent checks, which name the culprit.
-        if len(actions) == len(agents) and all(
-            type(u := actions.get(a)) is np.ndarray and u.shape == (2,) and u.dtype.kind in "fiub"
-            for a in agents
-        ):
+        # Fast path: exactly the live agents, each action a finite numeric ndarray of shape (2,)
+        # (what policies return), in plain Python; at the first action that is anything else
+        # the whole mapping goes through numpy and the per-agent checks, which name the
+        # culprit (the same error, in the same agent order, as checking everything first).
+        if len(actions) == len(agents):
             full = [[0.0, 0.0] for _ in self.possible_agents]
             clipped = {}
             for agent, i in zip(agents, rows, strict=True):
-                u = actions[agent]
+                u = actions.get(agent)
+                if type(u) is not np.ndarray or u.shape != (2,) or u.dtype.kind not in "fiub":
+                    break
                 a, w = u.tolist()  # Python floats already for float arrays
                 if u.dtype.kind != "f":
                     a, w = float(a), float(w)
                 if not (math.isfinite(a) and math.isfinite(w)):
-                    raise ValueError(f"action of agent {agent!r} is not finite: {[a, w]}")
+                    break
                 ca, cw = min(max(a, lo_a), hi_a), min(max(w, lo_w), hi_w)
                 full[i] = [ca, cw]
                 clipped[i] = ca != a or cw != w
-            return np.array(full), clipped
+            else:
+                return np.array(full), clipped
         u = None
         if len(actions) == len(agents) and all(a in actions for a in agents):
             try:
@@ -735,21 +740,24 @@ class SemnavParallelEnv(ParallelEnv):
             out[k] = u
         return out
 
-    def _v_caps(self, rows: np.ndarray) -> np.ndarray:
+    def _v_caps(self, rows: Iterable[int]) -> list[float]:
         """The speed caps of agents ``rows`` in their current modes (``v_max`` or the area's
         speed limit)."""
-        return self._caps[rows, self._modes[rows]]
+        caps, modes = self._caps, self._modes
+        return [caps[i][modes[i]] for i in rows]
 
     def _stage_events(self, live: list[int], prev_pos: list[list[float]]
                       ) -> dict[int, list[dict]]:
+        """Mode increments of the live agents; ``prev_pos[i]`` starts with agent i's x, y
+        at the start of the step."""
         events: dict[int, list[dict]] = {}
-        pos = self.physics.states[:, 0:2].tolist()
+        pos = self.physics.states.tolist()
         modes = self._modes
-        for k, i in enumerate(live):
+        for i in live:
             legs = self._legs_of[i]
-            p, q = prev_pos[k], pos[i]
+            p, q = prev_pos[i], pos[i]
             ev = []
-            m = int(modes[i])
+            m = modes[i]
             while m < len(legs):
                 leg = legs[m]
                 if not _crosses(p, q, leg):
@@ -761,7 +769,7 @@ class SemnavParallelEnv(ParallelEnv):
         return events
 
     def _distance_to_go(self, i: int, x: float, y: float) -> float:
-        m = int(self._modes[i])
+        m = self._modes[i]
         legs = self._legs_of[i]
         if m >= len(legs):
             return 0.0
@@ -785,14 +793,13 @@ class SemnavParallelEnv(ParallelEnv):
         states = self.physics.states.tolist()
         acts = act.tolist()
         togo_now = self._togo
-        togo_before = togo_now.tolist()
         names = self.possible_agents
         rewards, terms = {}, {}
         for i in live:
             x, y = states[i][0], states[i][1]
             togo = self._distance_to_go(i, x, y)
             a, om = acts[i]
-            prog = togo_before[i] - togo
+            prog = togo_now[i] - togo
             goal = 1.0 if reached[i] else 0.0
             coll = -1.0 if collisions[i] else 0.0
             effort = -((a / a_b) ** 2 + (om / w_b) ** 2)
@@ -804,15 +811,16 @@ class SemnavParallelEnv(ParallelEnv):
                                            w_eff * effort, w_time * -1.0)))
         return rewards, terms
 
-    def _observe(self, rows: np.ndarray) -> dict[str, np.ndarray]:
-        geom = self._geom[rows, self._modes[rows]]  # a copy: fill in the distance to go
-        geom[:, 2] = self._togo[rows]
-        out = build_observations(
-            self._layout, self.physics, rows, self._v_caps(rows), geom[:, 0:3],
-            geom[:, 3:7], geom[:, 7:12], self._obs_space,
+    def _observe(self, rows: list[int]) -> dict[str, np.ndarray]:
+        geom, modes, togo = self._geom, self._modes, self._togo
+        rows_geom = [geom[i][modes[i]] for i in rows]
+        out = _observation_rows(
+            self._layout, self.physics, rows, self._v_caps(rows),
+            [(g[0], g[1], togo[i]) for g, i in zip(rows_geom, rows, strict=True)],
+            [g[3:12] for g in rows_geom], self._obs_low, self._obs_high,
         )
         names = self.possible_agents
-        return {names[i]: out[k] for k, i in enumerate(rows.tolist())}
+        return {names[i]: out[k] for k, i in enumerate(rows)}
 
     # -- rendering ------------------------------------------------------------------------------
 

@@ -32,6 +32,8 @@ Example:
 from __future__ import annotations
 
 import math
+import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -101,7 +103,7 @@ class ObservationLayout:
             self.slices[name] = slice(start, start + sizes[name])
             start += sizes[name]
         self.size = start
-        assert self.slices["ranges"].start == 18  # build_observations writes the head as one
+        assert self.slices["ranges"].start == 18  # _observation_rows writes rows in this order
         # World-frame ray angles are heading + these offsets (evenly spaced, first ahead).
         self.ray_offsets = np.arange(config.n_rays) * (2.0 * math.pi / config.n_rays)
 
@@ -149,9 +151,9 @@ def build_observations(
 ) -> np.ndarray:
     """Observations of the agents ``rows`` (indices into the physics' agents).
 
-    Array work (frames, ranges) is vectorised over the agents; the neighbour table, a few
-    dozen scalars for a handful of agents, is plain Python, which beats numpy's per-call
-    overhead there (same IEEE operations, so the same values).
+    The ranges (and cos/sin of the headings) are vectorised over the agents; the rest, a few
+    dozen scalars per agent for a handful of agents, is plain Python, which beats numpy's
+    per-call overhead there (same IEEE operations, so the same values).
 
     Args:
         layout: The layout.
@@ -177,67 +179,100 @@ def build_observations(
         >>> obs.shape, obs.dtype.name
         ((2, 49), 'float32')
     """
+    if rows.size == 0:
+        return np.zeros((0, layout.size), dtype=np.float32)
+    interfaces = np.hstack((active_if, next_if)).tolist()
+    return _observation_rows(
+        layout, physics, rows.tolist(), v_cap.tolist(), progress.tolist(), interfaces,
+        box.low.astype(float), box.high.astype(float),
+    )
+
+
+def _observation_rows(
+    layout: ObservationLayout,
+    physics: PhysicsWorld,
+    rows: list[int],
+    v_cap: list[float],
+    progress: list[Sequence[float]],
+    interfaces: list[Sequence[float]],
+    low: np.ndarray,
+    high: np.ndarray,
+) -> np.ndarray:
+    """:func:`build_observations` on Python lists (the env's step calls it directly).
+
+    ``interfaces`` are the active interface's 4 values then the next one's 5; ``low`` and
+    ``high`` are the box's bounds as float64 (float32 -> float64 is exact, so clipping against
+    them equals clipping against the box, without a mixed-dtype ufunc loop).
+
+    Every agent's row is assembled as one Python list and converted once: a handful of agents,
+    where numpy's per-call and per-assignment costs dominate the arithmetic.
+    """
     cfg = layout.config
-    n = rows.size
+    n = len(rows)
     if n == 0:
         return np.zeros((0, layout.size), dtype=np.float32)
-    st = physics.states[rows]
+    # All agents live (most steps): the states array itself, no gather.
+    st = physics.states if n == physics.states.shape[0] else physics.states[rows]
     th = st[:, 2]
-    c, s = np.cos(th), np.sin(th)
-    pos = st[:, 0:2]
-    pos_l, v_l, c_l, s_l = pos.tolist(), st[:, 3].tolist(), c.tolist(), s.tolist()
-    out = np.empty((n, layout.size))
-    # own_state .. next_interface are contiguous: one row of 18 scalars per agent.
-    head = []
-    for (x, y), ci, si, v, cap, prog, ai, ni in zip(
-        pos_l, c_l, s_l, v_l, v_cap.tolist(), progress.tolist(), active_if.tolist(),
-        next_if.tolist(), strict=True,
+    st_l, c_l, s_l = st.tolist(), np.cos(th).tolist(), np.sin(th).tolist()
+    if cfg.n_rays:
+        ranges = physics.ranges(st[:, 0:2], th[:, None] + layout.ray_offsets,
+                                cfg.ray_range_m).tolist()
+    else:
+        ranges = [[]] * n
+    k = cfg.n_neighbours
+    m = min(k, n - 1)
+    neighbours = _neighbours(st_l, c_l, s_l, m, cfg.neighbour_range_m) if m else [[]] * n
+    pad = [0.0] * (5 * (k - m))  # padding rows are all 0
+    out: list[float] = []
+    for (x, y, _, v), ci, si, cap, prog, g, rng, nb in zip(
+        st_l, c_l, s_l, v_cap, progress, interfaces, ranges, neighbours, strict=True,
     ):
         # Interface endpoints into the agent's frame: x ahead, y left.
-        ax0, ay0, ax1, ay1 = ai[0] - x, ai[1] - y, ai[2] - x, ai[3] - y
-        nx0, ny0, nx1, ny1 = ni[0] - x, ni[1] - y, ni[2] - x, ni[3] - y
-        flag = ni[4]
-        head.append([
+        ax0, ay0, ax1, ay1 = g[0] - x, g[1] - y, g[2] - x, g[3] - y
+        nx0, ny0, nx1, ny1 = g[4] - x, g[5] - y, g[6] - x, g[7] - y
+        flag = g[8]
+        out += (
             x, y, ci, si, v, cap, *prog,
             ci * ax0 + si * ay0, -si * ax0 + ci * ay0, ci * ax1 + si * ay1, -si * ax1 + ci * ay1,
             (ci * nx0 + si * ny0) * flag, (-si * nx0 + ci * ny0) * flag,
             (ci * nx1 + si * ny1) * flag, (-si * nx1 + ci * ny1) * flag, flag,
-        ])
-    out[:, : layout.slices["ranges"].start] = head
-    if cfg.n_rays:
-        angles = th[:, None] + layout.ray_offsets
-        out[:, layout.slices["ranges"]] = physics.ranges(pos, angles, cfg.ray_range_m)
-    k = cfg.n_neighbours
-    if k:
-        nb = layout.slices["neighbours"].start
-        m = min(k, n - 1)
-        if m:
-            out[:, nb : nb + 5 * m] = _neighbours(pos_l, v_l, c_l, s_l, m, cfg.neighbour_range_m)
-        out[:, nb + 5 * m :] = 0.0  # padding rows are all 0
+            *rng, *nb, *pad,
+        )
+    # Packed as doubles (exact) in one go: far cheaper than numpy's per-element conversion.
+    obs = np.frombuffer(struct.pack(f"{len(out)}d", *out)).reshape(n, layout.size)
     # Clip in float64, then round once into the float32 result.
     res = np.empty((n, layout.size), dtype=np.float32)
-    return np.minimum(np.maximum(out, box.low, out=out), box.high, out=res)
+    return np.minimum(np.maximum(obs, low), high, out=res)
 
 
 def _neighbours(
-    pos: list[list[float]], v: list[float], c: list[float], s: list[float], m: int,
-    max_range: float,
+    states: list[list[float]], c: list[float], s: list[float], m: int, max_range: float,
 ) -> list[list[float]]:
     """The neighbours slice (first ``5 m`` values) of each agent: the ``m`` nearest others,
-    relative position and velocity in the agent's frame and 1.0, zeroed beyond ``max_range``."""
-    n = len(pos)
-    vel = [(v[j] * c[j], v[j] * s[j]) for j in range(n)]
+    relative position and velocity in the agent's frame and 1.0, zeroed beyond ``max_range``.
+
+    ``states`` are the agents' ``x, y, theta, v`` rows; ``c``, ``s`` their cos/sin of theta.
+    """
+    n = len(states)
+    vel = [(st[3] * cj, st[3] * sj) for st, cj, sj in zip(states, c, s, strict=True)]
+    # Each pair's distance once: the reverse offsets square to the same values, so the same
+    # sqrt; the offsets themselves are computed in each direction (exact signs of zero).
+    near: list[list[tuple[float, int, float, float]]] = [[] for _ in range(n)]
+    for i in range(n):
+        xi, yi = states[i][0], states[i][1]
+        for j in range(i + 1, n):
+            xj, yj = states[j][0], states[j][1]
+            dx, dy = xj - xi, yj - yi
+            d = math.sqrt(dx * dx + dy * dy)
+            near[i].append((d, j, dx, dy))
+            near[j].append((d, i, xi - xj, yi - yj))
     rows = []
     for i in range(n):
-        xi, yi = pos[i]
         ci, si = c[i], s[i]
         vxi, vyi = vel[i]
-        dist = []
-        for j in range(n):
-            if j != i:
-                dx, dy = pos[j][0] - xi, pos[j][1] - yi
-                dist.append((math.sqrt(dx * dx + dy * dy), j, dx, dy))
-        dist.sort()  # by distance; ties keep agent order (j is unique)
+        dist = near[i]
+        dist.sort()  # by distance; ties by agent index (unique)
         row: list[float] = []
         for d, j, dx, dy in dist[:m]:
             dvx, dvy = vel[j][0] - vxi, vel[j][1] - vyi

@@ -147,11 +147,12 @@ def _substep_velocities(
     if a != 0.0 and abs(a) * (k * dt) < room - 1e-9:
         # v cannot saturate within the hold (the margin covers the rounding of the running
         # sum), so the general loop's saturation tests would all fail: skip them.
-        ab = a * b_dt
+        ab, a_step = a * b_dt, a * dt
+        append = out.append
         for _ in range(k):
             d = z * (v * a_dt + ab)
-            v += a * dt
-            out.append((d.real / dt, d.imag / dt))
+            v += a_step
+            append((d.real / dt, d.imag / dt))
             z *= rot
         return out, v
     for _ in range(k):
@@ -343,13 +344,20 @@ def _cast(origins: np.ndarray, angles: np.ndarray, seg: np.ndarray, max_range: f
     np.subtract(q[0] * q[3], q[1] * q[2], out=q[4])  # does not depend on the ray
     qx, qy, ex, ey, tn = np.repeat(q, k, axis=2)  # each agent's column once per ray
     dx, dy = np.cos(angles).ravel(), np.sin(angles).ravel()
+    # In place where an operand is dead (the same operations, fewer temporaries).
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / (dx * ey - dy * ex)
-        t = tn * inv  # along the ray
-        u = (qx * dy - qy * dx) * inv  # along the segment
+        inv = dx * ey
+        inv -= dy * ex
+        np.divide(1.0, inv, out=inv)
+        t = np.multiply(tn, inv, out=tn)  # along the ray
+        u = qx * dy
+        u -= np.multiply(qy, dx, out=qy)
+        u *= inv  # along the segment
     # t >= 0 and 0 <= u <= 1 (min() keeps a NaN, so NaN rows and parallel rays never hit).
-    hit = (np.minimum(t, u) >= 0.0) & (u <= 1.0)
-    return np.minimum(np.where(hit, t, max_range).min(axis=0), max_range).reshape(n, k)
+    hit = np.minimum(t, u, out=qx) >= 0.0
+    hit &= u <= 1.0
+    np.putmask(t, ~hit, max_range)
+    return np.minimum(t.min(axis=0), max_range).reshape(n, k)
 
 
 def point_segment_distance(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
@@ -721,17 +729,19 @@ class PhysicsWorld:
                 if old is None or dist < old:
                     nearest[key] = dist
         who = self._who
-        out = []
+        rows = []
         for (id_a, id_b), dist in nearest.items():
             depth = max(0.0, -dist)
             ia, name_a, kind_a = who[id_a]
             ib, name_b, kind_b = who[id_b]
             if ia >= 0:
-                out.append(Contact(agent=ia, other=name_b, kind=kind_b, depth_m=depth))
+                rows.append((ia, name_b, kind_b, depth))
             if ib >= 0:
-                out.append(Contact(agent=ib, other=name_a, kind=kind_a, depth_m=depth))
-        out.sort(key=lambda c: (c.agent, c.other))
-        return out
+                rows.append((ib, name_a, kind_a, depth))
+        # By (agent, other): one body per name, so no two rows share both and sorting the
+        # plain tuples gives that order without a key function.
+        rows.sort()
+        return [Contact(*row) for row in rows]
 
     def step(self, actions: np.ndarray, v_cap: np.ndarray) -> list[Contact]:
         """Advance one control period with ``actions`` (``(n, 2)``, within bounds) held.

@@ -231,7 +231,11 @@ def _substep_velocities_reference(v0, th0, a, om, dt, k, v_min, cap):
 
 @settings(max_examples=300, deadline=None)
 @given(
-    v0=st.sampled_from([0.0, 1.0, 0.875, 0.125, 0.875 + 1e-10, 0.5]) | st.floats(-0.2, 1.2),
+    # + 0.0: the env's speeds are never -0.0 (they start at 0.0, and 0.0 + -0.0 is 0.0), where
+    # the shortcut and the plain loop differ only in the sign of a zero.
+    v0=(st.sampled_from([0.0, 1.0, 0.875, 0.125, 0.875 + 1e-10, 0.5]) | st.floats(-0.2, 1.2)).map(
+        lambda v: v + 0.0
+    ),
     th0=st.floats(-4.0, 4.0),
     a=st.sampled_from([0.0, -0.0, 0.5, -0.5, 1e-12, -1e-12]) | st.floats(-0.5, 0.5),
     om=st.sampled_from([0.0, 1e-5]) | st.floats(-0.5, 0.5),
