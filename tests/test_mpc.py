@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import shapely
 
-from controllers.mpc.formulations import CompiledProblem, ProblemShape
+from controllers.mpc.formulations import CompiledProblem, ProblemShape, SetInputs
 from controllers.mpc.geometry import (
     consistent_hyperplanes,
     element_pieces,
@@ -521,3 +521,34 @@ def test_robots_keep_right_in_corridors(tmp_path, seed: int) -> None:
         if env.agents and 6.0 <= env.world_view.state("robot_0")[0] <= 9.0:
             ys.append(env.world_view.state("robot_0")[1])
     assert ys and np.allclose(ys, 0.55, atol=0.05)
+
+
+def test_an_unconverged_iterate_is_applied_as_its_rolled_out_inputs() -> None:
+    # One QP from a straight guess towards a line to the left: the iterate still has a large
+    # dynamics defect; its inputs rolled out through the model are a consistent plan, clear
+    # of everything (free space), so the solve is usable ("inexact") and returns that plan.
+    N = 25
+    prob = CompiledProblem(
+        ProblemShape("fast", 1, 2, 4),
+        MPCConfig(sqp_iter_per_call=1, fast_continuations=0),
+        RobotParams(),
+    )
+    x0 = np.array([[0.0, 0.0, 0.0, 0.8]])
+    gu = np.zeros((1, N, 2))
+    gx = np.zeros((1, N + 1, 4))
+    gx[:, 0] = x0
+    for k in range(N):
+        gx[:, k + 1] = rk4_numpy(gx[:, k], gu[:, k], 0.5, 2)
+    objectives = np.zeros((1, 4, 4))
+    objectives[0, 0] = (0.0, 1.0, 3.0, 1.0)  # the line y = 3
+    inp = SetInputs(
+        x0=x0, guess_x=gx, guess_u=gu, pieces=np.full((1, 2, 2, 2), np.nan),
+        objectives=objectives, v_max=np.ones((1, N)), r_soft=np.array([0.45]),
+        wall_normal=np.zeros((1, N, 2, 2)), wall_offset=np.full((1, N, 2), -np.inf),
+        pair_normal=np.zeros((0, N, 2)),
+    )
+    sol = prob.solve(inp)
+    assert sol.constraint_violation > MPCConfig().inexact_tol  # the iterate itself: unusable
+    assert sol.status == "inexact" and "rolled out" in sol.solver_status
+    assert prob.dynamics_defect(sol) < 1e-9
+    assert sol.x[0, -1, 1] > 1.0  # and it turns towards the line

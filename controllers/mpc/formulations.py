@@ -42,7 +42,7 @@ import casadi as ca
 import numpy as np
 
 from controllers.mpc.geometry import hard_radius_violation
-from controllers.mpc.model import rk4_step
+from controllers.mpc.model import rk4_numpy, rk4_step
 from controllers.mpc.params import MPCConfig
 from semnav_env.robot import RobotParams
 
@@ -638,7 +638,6 @@ class CompiledProblem:
             if finite
             else _INF
         )
-        dt = time.perf_counter() - t0
         # A converged solve is "ok"; a non-converged iterate that satisfies the constraints
         # (dynamics defect, walls, agents) to MPCConfig.inexact_tol is "inexact" and still
         # applied; the rest goes to the caller's fallback.
@@ -652,6 +651,23 @@ class CompiledProblem:
             status = "inexact"
         else:
             status = "solver_failed"
+            if sh.formulation == "fast":
+                # Out of iterations with a dynamics defect or a linearised constraint still
+                # violated: the iterate's inputs, rolled out through the model, give a plan
+                # that is consistent by construction; usable ("inexact") if that plan keeps
+                # the hard radius on the true geometry.
+                rolled = self._rollout(inp, us)
+                hard_r = hard_radius_violation(
+                    rolled[:, :, :2],
+                    inp.pieces,
+                    self.robot.mpc_radius_m,
+                    midpoints=self.cfg.segment_constraints,
+                    offsets=inp.piece_offsets,
+                )
+                if hard_r <= self.cfg.hard_violation_tol_m:
+                    xs, hard, status = rolled, hard_r, "inexact"
+                    solver_status += " (inputs rolled out)"
+        dt = time.perf_counter() - t0
         return SetSolution(
             x=xs,
             u=us,
@@ -666,10 +682,19 @@ class CompiledProblem:
             w=w,
         )
 
+    def _rollout(self, inp: SetInputs, us: np.ndarray) -> np.ndarray:
+        """States ``(A, N+1, 4)`` of inputs ``us (A, N, 2)`` from ``inp.x0``, with ``v`` held in
+        its bounds as the physics does."""
+        cfg, N = self.cfg, self.cfg.horizon_steps
+        xs = np.empty((us.shape[0], N + 1, 4))
+        xs[:, 0] = inp.x0
+        for k in range(N):
+            xs[:, k + 1] = rk4_numpy(xs[:, k], us[:, k], cfg.step_s, cfg.rk4_substeps)
+            xs[:, k + 1, 3] = np.clip(xs[:, k + 1, 3], self.robot.v_min_mps, inp.v_max[:, k])
+        return xs
+
     def dynamics_defect(self, sol: SetSolution) -> float:
         """Max |x_{k+1} - f(x_k, u_k)| of a solution (0 for a converged solve)."""
-        from controllers.mpc.model import rk4_numpy
-
         err = 0.0
         for k in range(self.cfg.horizon_steps):
             nxt = rk4_numpy(sol.x[:, k], sol.u[:, k], self.cfg.step_s, self.cfg.rk4_substeps)
