@@ -88,11 +88,13 @@ class MPCConfig:
     # Real-time budget (fast/sqp): SQP iterations (= QP solves) per solver call, and the cap on
     # QP solves per coordinating set and control step over continuations and repair rounds (a
     # usable first result is applied at once; the best usable one otherwise; see
-    # SemanticMPC._solve_set). Measured: 2 per call / 4 per step (true RTI) leaves too many
-    # steps unusable after 2 QPs at junctions (scenario 3 dynamic: 2/4 agents, contacts), so
-    # the cap bounds the worst case only (the old code used up to 38 QPs in a step).
-    sqp_iter_per_call: int = 6
-    qp_budget: int = 12
+    # SemanticMPC._solve_set). Measured over 25 runs of scenarios 3-4 x always/dynamic, with
+    # unconverged iterates applied as their rolled-out inputs: 3 / 9 against 6 / 12 changes no
+    # completion or collision, QPs per step 3.6 -> 2.7, worst step after the cold start about
+    # 25% lower, runs with a failed solve 0,1,0,0 -> 1,1,0,0; 2 / 6 fails more (scenario 3
+    # dynamic, 4 runs: 2 runs with a failed solve against 0).
+    sqp_iter_per_call: int = 3
+    qp_budget: int = 9
     qp_budget_cold: int = 18  # the first step (cold start, first_solve_rounds re-linearisations)
     # A non-converged iterate is applied ("inexact") when its constraint violation (dynamics
     # defect, walls, agents) is below this [m]: small against r_v - footprint = 0.1 m.
