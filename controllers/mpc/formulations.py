@@ -21,7 +21,11 @@ Two formulations, both for one coordinating set of ``A`` agents solved jointly (
     another agent, measured on the true geometry at the samples and the segment midpoints
     (:func:`controllers.mpc.geometry.hard_radius_violation`), is reported as ``infeasible``; a
     positive hard slack alone is not, since the linearisation is conservative.
-    Solved by CasADi's SQP over a sparse QP solver (or IPOPT) warm-started from the shift.
+    Solved by CasADi's SQP over a sparse QP solver (or IPOPT) warm-started from the shift. An
+    iterate that runs out of iterations still violating the constraints is replaced by its
+    inputs rolled out through the model, and applied if that plan keeps the hard radius.
+    Moving obstacles enter at their predicted pose per step (``SetInputs.piece_offsets``), and
+    positions in corridors pay a keep-right lane cost (``MPCConfig.lane_weight``).
 
 Terminal cost (eq. (9)): ``Σ_o w_o [Q d_o² + q d_o]`` at the last predicted position, with
 ``d_o = c_o - n_o·p_N`` *positive while the objective line is still ahead* (see
