@@ -389,15 +389,18 @@ def consistent_hyperplanes_batch(
         s0 = s0 + widen(n0, slice(0, 1))
         normal[:, 0] = np.where(bad[:, 0][..., None], n0[:, 0], normal[:, 0])
         support[:, 0] = np.where(bad[:, 0], s0[:, 0], support[:, 0])
-    for k in range(1, normal.shape[1]):
-        # Penetrating, or on the far side of the piece (normal flipped): the guess crossed.
-        flip = bad[:, k] | (np.sum(normal[:, k] * normal[:, k - 1], axis=-1) < 0.0)
-        if flip.any():
-            normal[:, k] = np.where(flip[..., None], normal[:, k - 1], normal[:, k])
-            ks = slice(k, k + 1) if seg_pieces.shape[1] > 1 else slice(0, 1)
-            nk = normal[:, k : k + 1]
-            sup = (_support(nk, seg_pieces[:, ks]) + widen(nk, slice(k, k + 1)))[:, 0]
-            support[:, k] = np.where(flip, sup, support[:, k])
+    # Penetrating, or on the far side of the piece (normal flipped): the guess crossed. Rare;
+    # where no segment does it on the normals as found, the sequential pass changes nothing.
+    turned = np.sum(normal[:, 1:] * normal[:, :-1], axis=-1) < 0.0
+    if bad[:, 1:].any() or turned.any():
+        for k in range(1, normal.shape[1]):
+            flip = bad[:, k] | (np.sum(normal[:, k] * normal[:, k - 1], axis=-1) < 0.0)
+            if flip.any():
+                normal[:, k] = np.where(flip[..., None], normal[:, k - 1], normal[:, k])
+                ks = slice(k, k + 1) if seg_pieces.shape[1] > 1 else slice(0, 1)
+                nk = normal[:, k : k + 1]
+                sup = (_support(nk, seg_pieces[:, ks]) + widen(nk, slice(k, k + 1)))[:, 0]
+                support[:, k] = np.where(flip, sup, support[:, k])
     unused = np.isnan(pieces[:, :, 0, 0])[:, None, :]
     support = np.where(unused, -np.inf, support)
     return normal, support
