@@ -283,6 +283,22 @@ def test_forced_infeasible_start_takes_fallback_without_crash() -> None:
         actions, tel = mpc.predict({}, view)
 
 
+def test_an_agent_pushed_inside_the_hard_radius_drives_out() -> None:
+    # Standing 0.2 m from the south wall (0.2 m inside r_v), parallel to it: no plan can start
+    # clear, but one that gets no deeper is applied (braking would keep it there for good).
+    view = corridor_case()
+    view._states["robot_0"] = np.array([1.0, 0.2, 0.0, 0.0])
+    mpc = SemanticMPC(coordination="never")
+    mpc.reset(view)
+    fell = []
+    for _ in range(12):
+        actions, tel = mpc.predict({}, view)
+        fell.append(tel["fallback"]["robot_0"])
+        view.step(actions)
+    assert not all(fell)
+    assert view.state("robot_0")[1] > 0.4  # out of the hard radius
+
+
 def test_solver_exception_is_a_status() -> None:
     view = corridor_case()
     mpc = SemanticMPC(coordination="never")

@@ -108,6 +108,7 @@ class SetSolution:
     solve_time_s: float
     hard_violation_m: float
     constraint_violation: float = 0.0
+    start_violation_m: float = 0.0  # the same measure at the initial positions (pushed in)
     lam_x: np.ndarray | None = None
     lam_g: np.ndarray | None = None
     w: np.ndarray | None = None
@@ -671,6 +672,13 @@ class CompiledProblem:
                 if hard_r <= self.cfg.hard_violation_tol_m:
                     xs, hard, status = rolled, hard_r, "inexact"
                     solver_status += " (inputs rolled out)"
+        here = np.repeat(inp.x0[:, None, :2], 2, axis=1)  # x0 as "position 1" (and midpoint)
+        start = hard_radius_violation(
+            here,
+            inp.pieces,
+            self.robot.mpc_radius_m,
+            offsets=None if inp.piece_offsets is None else inp.piece_offsets[:, [0, 0]],
+        )
         dt = time.perf_counter() - t0
         return SetSolution(
             x=xs,
@@ -681,6 +689,7 @@ class CompiledProblem:
             solve_time_s=dt,
             hard_violation_m=hard,
             constraint_violation=viol,
+            start_violation_m=start,
             lam_x=lam_x,
             lam_g=lam_g,
             w=w,

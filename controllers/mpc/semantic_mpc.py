@@ -665,13 +665,15 @@ class SemanticMPC:
         """Can ``sol`` be applied? Converged or inexact; or a relaxed ("infeasible") solution
         whose hard-radius violation stays inside the margin r_v - footprint (still
         collision-free, and it moves the agent out of the violation, typically a start inside
-        the margin)."""
+        the margin) or is no deeper than where the agents are now (pushed inside r_v, e.g.
+        onto a virtual line, braking would keep them there for good)."""
         if sol is None:
             return False
         margin = self._robot.mpc_radius_m - self._robot.footprint_radius_m
+        allowed = max(margin, sol.start_violation_m + self.config.hard_violation_tol_m)
         return status in ("ok", "inexact") or (
             status == "infeasible"
-            and sol.hard_violation_m < margin
+            and sol.hard_violation_m < allowed
             and sol.constraint_violation <= self.config.inexact_tol
         )
 
