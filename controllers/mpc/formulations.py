@@ -672,13 +672,14 @@ class CompiledProblem:
                 if hard_r <= self.cfg.hard_violation_tol_m:
                     xs, hard, status = rolled, hard_r, "inexact"
                     solver_status += " (inputs rolled out)"
-        here = np.repeat(inp.x0[:, None, :2], 2, axis=1)  # x0 as "position 1" (and midpoint)
-        start = hard_radius_violation(
-            here,
-            inp.pieces,
-            self.robot.mpc_radius_m,
-            offsets=None if inp.piece_offsets is None else inp.piece_offsets[:, [0, 0]],
-        )
+        start = 0.0
+        if status == "infeasible":  # how far inside the agents are already (x0 as position 1)
+            start = hard_radius_violation(
+                np.repeat(inp.x0[:, None, :2], 2, axis=1),
+                inp.pieces,
+                self.robot.mpc_radius_m,
+                offsets=None if inp.piece_offsets is None else inp.piece_offsets[:, [0, 0]],
+            )
         dt = time.perf_counter() - t0
         return SetSolution(
             x=xs,

@@ -369,8 +369,8 @@ class SemanticMPC:
         self, area: Any, travel: np.ndarray | None, r_soft: float
     ) -> tuple[float, float, float] | None:
         """Keep-right lane of a corridor (two interfaces) travelled along ``travel`` (the unit
-        normal of the objective line it leaves through): ``(r, c)`` with ``r`` pointing to the
-        right, ``c`` the lane's lateral coordinate ``r·p``; None elsewhere."""
+        normal of the objective line it leaves through): ``(r_x, r_y, c)``, ``r`` pointing to
+        the right and ``c`` the lane's lateral coordinate ``r·p``; None elsewhere."""
         if travel is None or len(area.interfaces) != 2 or self.config.lane_weight == 0.0:
             return None
         right = np.array([travel[1], -travel[0]])
