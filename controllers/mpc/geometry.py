@@ -24,6 +24,13 @@ from semnav_env.semantics.model import Boundary, Interface, Objective, WorldMode
 _EPS = 1e-9
 
 
+def _next(a: np.ndarray, axis: int = -1) -> np.ndarray:
+    """``np.roll(a, -1, axis)`` (each vertex's successor) without its per-call overhead, which
+    shows at the dozens of calls per control step."""
+    n = a.shape[axis]
+    return np.concatenate((a.take(range(1, n), axis), a.take([0], axis)), axis)
+
+
 def _is_convex(ring: np.ndarray) -> bool:
     n = len(ring)
     if n <= 3:
@@ -164,7 +171,7 @@ def _closest_directions(
     ax, ay = seg_start[:, :, None, None, 0], seg_start[:, :, None, None, 1]  # (B,K,1,1)
     sx, sy = seg_end[:, :, None, None, 0] - ax, seg_end[:, :, None, None, 1] - ay
     px, py = pieces[..., 0], pieces[..., 1]  # (B,K|1,S,V)
-    ex, ey = np.roll(px, -1, axis=-1) - px, np.roll(py, -1, axis=-1) - py
+    ex, ey = _next(px) - px, _next(py) - py
     ee = np.maximum(ex * ex + ey * ey, _EPS)
     ss = np.maximum(sx * sx + sy * sy, _EPS)
     wx, wy = ax - px, ay - py  # segment start relative to each vertex, (B,K,S,V)
@@ -212,7 +219,7 @@ def _axis_hyperplanes(
     normal, both signs: the least-penetrating axis where a segment overlaps a piece."""
     B, K = seg_start.shape[:2]
     pieces = np.broadcast_to(pieces, (B, K, *pieces.shape[2:]))  # (B,K,S,V,2)
-    edges = np.roll(pieces, -1, axis=3) - pieces
+    edges = _next(pieces, axis=3) - pieces
     en = np.stack([edges[..., 1], -edges[..., 0]], axis=-1)
     en = en / np.maximum(np.linalg.norm(en, axis=-1, keepdims=True), _EPS)
     sd = seg_end - seg_start
@@ -273,7 +280,7 @@ def points_in_polygon(points: np.ndarray, ring: np.ndarray) -> np.ndarray:
     """Even-odd point-in-polygon test: ``points (M, 2)``, ``ring (V, 2)`` -> ``(M,)`` bool."""
     x, y = points[:, 0:1], points[:, 1:2]
     x0, y0 = ring[:, 0][None], ring[:, 1][None]
-    x1, y1 = np.roll(ring[:, 0], -1)[None], np.roll(ring[:, 1], -1)[None]
+    x1, y1 = _next(ring[:, 0])[None], _next(ring[:, 1])[None]
     crosses = (y0 > y) != (y1 > y)
     with np.errstate(divide="ignore", invalid="ignore"):
         xint = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
@@ -420,7 +427,7 @@ def piece_distances(points: np.ndarray, pieces: np.ndarray) -> np.ndarray:
     if pieces.ndim == 4:
         pieces = pieces[:, None]
     px, py = pieces[..., 0], pieces[..., 1]  # (B,M|1,S,V)
-    ex, ey = np.roll(px, -1, axis=-1) - px, np.roll(py, -1, axis=-1) - py
+    ex, ey = _next(px) - px, _next(py) - py
     wx = points[:, :, None, None, 0] - px  # (B,M,S,V)
     wy = points[:, :, None, None, 1] - py
     with np.errstate(invalid="ignore"):
