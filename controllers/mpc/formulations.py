@@ -46,7 +46,7 @@ import casadi as ca
 import numpy as np
 
 from controllers.mpc.geometry import hard_radius_violation
-from controllers.mpc.model import rk4_numpy, rk4_step
+from controllers.mpc.model import rk4_numpy, rk4_rollout, rk4_step
 from controllers.mpc.params import MPCConfig
 from semnav_env.robot import RobotParams
 
@@ -699,13 +699,10 @@ class CompiledProblem:
     def _rollout(self, inp: SetInputs, us: np.ndarray) -> np.ndarray:
         """States ``(A, N+1, 4)`` of inputs ``us (A, N, 2)`` from ``inp.x0``, with ``v`` held in
         its bounds as the physics does."""
-        cfg, N = self.cfg, self.cfg.horizon_steps
-        xs = np.empty((us.shape[0], N + 1, 4))
-        xs[:, 0] = inp.x0
-        for k in range(N):
-            xs[:, k + 1] = rk4_numpy(xs[:, k], us[:, k], cfg.step_s, cfg.rk4_substeps)
-            xs[:, k + 1, 3] = np.clip(xs[:, k + 1, 3], self.robot.v_min_mps, inp.v_max[:, k])
-        return xs
+        cfg = self.cfg
+        return rk4_rollout(
+            inp.x0, us, cfg.step_s, cfg.rk4_substeps, self.robot.v_min_mps, inp.v_max
+        )
 
     def dynamics_defect(self, sol: SetSolution) -> float:
         """Max |x_{k+1} - f(x_k, u_k)| of a solution (0 for a converged solve)."""

@@ -358,9 +358,9 @@ def consistent_hyperplanes_batch(
         seg_pieces = pieces[:, None] + (0.5 * (lo + hi))[:, :, :, None, :]  # (B,N,S,V,2)
         half = 0.5 * (hi - lo)  # (B,N,S,2)
 
-    def widen(normal: np.ndarray, ks: slice) -> np.ndarray:
+    def widen(normal: np.ndarray, ks: slice) -> np.ndarray | float:
         if half is None:
-            return np.zeros(normal.shape[:-1])
+            return 0.0  # static pieces: nothing to widen
         return np.abs(np.sum(normal * half[:, ks], axis=-1))
 
     def planes(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -56,6 +56,25 @@ def rk4_numpy(x: np.ndarray, u: np.ndarray, dt: float, substeps: int) -> np.ndar
     return x
 
 
+def rk4_rollout(
+    x0: np.ndarray,
+    u: np.ndarray,
+    dt: float,
+    substeps: int,
+    v_min: float | None = None,
+    v_max: np.ndarray | None = None,
+) -> np.ndarray:
+    """States ``(A, N+1, 4)`` of inputs ``u (A, N, 2)`` from ``x0 (A, 4)`` by :func:`rk4_numpy`;
+    with ``v_max (A, N)`` (and ``v_min``) the speed is held in its bounds after each step."""
+    xs = np.empty((u.shape[0], u.shape[1] + 1, 4))
+    xs[:, 0] = x0
+    for k in range(u.shape[1]):
+        xs[:, k + 1] = rk4_numpy(xs[:, k], u[:, k], dt, substeps)
+        if v_max is not None:
+            xs[:, k + 1, 3] = np.clip(xs[:, k + 1, 3], v_min, v_max[:, k])
+    return xs
+
+
 def _exact_no_clip(s: np.ndarray, a: float, w: float, t: float) -> np.ndarray:
     x, y, th, v = s
     v1, th1 = v + a * t, th + w * t

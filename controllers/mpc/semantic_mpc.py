@@ -42,7 +42,7 @@ from controllers.mpc.geometry import (
     pair_hyperplanes,
     points_in_polygon,
 )
-from controllers.mpc.model import rk4_numpy, wrap_angle
+from controllers.mpc.model import rk4_numpy, rk4_rollout, wrap_angle
 from controllers.mpc.params import FORMULATIONS, MPCConfig
 from controllers.mpc.traffic import JunctionArbiter
 from semnav_env.robot import RobotParams
@@ -414,13 +414,9 @@ class SemanticMPC:
         it = self._iterates.get(agent)
         if it is not None and (plan is None or it.step > plan.step):
             plan = it
-        xs = np.empty((N + 1, 4))
-        xs[0] = x0
         if plan is None:
             u = np.zeros((N, 2))
-            for k in range(N):
-                xs[k + 1] = rk4_numpy(xs[k : k + 1], u[k : k + 1], cfg.step_s, cfg.rk4_substeps)[0]
-            return xs, u, True
+            return rk4_rollout(x0[None], u[None], cfg.step_s, cfg.rk4_substeps)[0], u, True
         shift = (self._step - plan.step) * self.control_period_s / cfg.step_s
         ext_x = np.vstack(
             [plan.x, rk4_numpy(plan.x[-1:], plan.u[-1:], cfg.step_s, cfg.rk4_substeps)]
@@ -465,12 +461,9 @@ class SemanticMPC:
             if abs(left) < cfg.stall_heading_rad:  # roughly facing it: creep forward
                 u[k, 0] = np.clip((cfg.stall_creep_mps - v) / cfg.step_s, 0.0, robot.action_high[0])
                 v += u[k, 0] * cfg.step_s
-        xs = np.empty((N + 1, 4))
-        xs[0] = x0
-        xs[0, 3] = max(x0[3], robot.v_min_mps)
-        for k in range(N):
-            xs[k + 1] = rk4_numpy(xs[k : k + 1], u[k : k + 1], cfg.step_s, cfg.rk4_substeps)[0]
-        return xs, u
+        start = np.array(x0, dtype=float)
+        start[3] = max(x0[3], robot.v_min_mps)
+        return rk4_rollout(start[None], u[None], cfg.step_s, cfg.rk4_substeps)[0], u
 
     def _inputs(
         self,
