@@ -32,10 +32,10 @@ Example:
 from __future__ import annotations
 
 import math
-import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from gymnasium import spaces
 
@@ -103,7 +103,7 @@ class ObservationLayout:
             self.slices[name] = slice(start, start + sizes[name])
             start += sizes[name]
         self.size = start
-        assert self.slices["ranges"].start == 18  # _observation_rows writes rows in this order
+        assert self.slices["ranges"].start == 18  # _assemble writes rows in this order
         # World-frame ray angles are heading + these offsets (evenly spaced, first ahead).
         self.ray_offsets = np.arange(config.n_rays) * (2.0 * math.pi / config.n_rays)
 
@@ -151,9 +151,9 @@ def build_observations(
 ) -> np.ndarray:
     """Observations of the agents ``rows`` (indices into the physics' agents).
 
-    The ranges (and cos/sin of the headings) are vectorised over the agents; the rest, a few
-    dozen scalars per agent for a handful of agents, is plain Python, which beats numpy's
-    per-call overhead there (same IEEE operations, so the same values).
+    The ray casting and the assembly of the rows are compiled kernels (numba): a few dozen
+    scalars per agent for a handful of agents, where numpy's per-call overhead and plain
+    Python's per-value cost dominated the arithmetic.
 
     Args:
         layout: The layout.
@@ -202,10 +202,7 @@ def _observation_rows(
 
     ``interfaces`` are the active interface's 4 values then the next one's 5; ``low`` and
     ``high`` are the box's bounds as float64 (float32 -> float64 is exact, so clipping against
-    them equals clipping against the box, without a mixed-dtype ufunc loop).
-
-    Every agent's row is assembled as one Python list and converted once: a handful of agents,
-    where numpy's per-call and per-assignment costs dominate the arithmetic.
+    them equals clipping against the box).
     """
     cfg = layout.config
     n = len(rows)
@@ -213,71 +210,93 @@ def _observation_rows(
         return np.zeros((0, layout.size), dtype=np.float32)
     # All agents live (most steps): the states array itself, no gather.
     st = physics.states if n == physics.states.shape[0] else physics.states[rows]
-    th = st[:, 2]
-    st_l, c_l, s_l = st.tolist(), np.cos(th).tolist(), np.sin(th).tolist()
     if cfg.n_rays:
-        ranges = physics.ranges(st[:, 0:2], th[:, None] + layout.ray_offsets,
-                                cfg.ray_range_m).tolist()
+        ranges = physics.ranges(st[:, 0:2], st[:, 2:3] + layout.ray_offsets, cfg.ray_range_m)
     else:
-        ranges = [[]] * n
-    k = cfg.n_neighbours
+        ranges = np.zeros((n, 0))
+    return _assemble(st, np.array(v_cap, dtype=float), np.array(progress, dtype=float),
+                     np.array(interfaces, dtype=float), ranges, cfg.n_neighbours,
+                     float(cfg.neighbour_range_m), low, high)
+
+
+# Compiled (numba, cached on disk; see semnav_env.physics): a few dozen scalars per agent, where
+# plain Python's per-value cost dominated the step. No fastmath, so the values are the same IEEE
+# operations as plain Python's, bit for bit (a test checks it against a plain-Python reference).
+@numba.njit(cache=True)
+def _assemble(st: np.ndarray, v_cap: np.ndarray, progress: np.ndarray, interfaces: np.ndarray,
+              ranges: np.ndarray, k: int, max_range: float, low: np.ndarray, high: np.ndarray
+              ) -> np.ndarray:
+    """The observation rows ``(n, size)`` float32 of agents with states ``st`` (``x, y, theta,
+    v`` rows), clipped into ``[low, high]``.
+
+    Neighbours: the ``min(k, n - 1)`` nearest others (ties by index), relative position and
+    velocity in the agent's frame and 1.0, multiplied by 0.0 beyond ``max_range`` (signed zeros
+    kept); the remaining rows of the slice are all 0.
+    """
+    n, size = st.shape[0], low.shape[0]
+    n_rays = ranges.shape[1]
     m = min(k, n - 1)
-    neighbours = _neighbours(st_l, c_l, s_l, m, cfg.neighbour_range_m) if m else [[]] * n
-    pad = [0.0] * (5 * (k - m))  # padding rows are all 0
-    out: list[float] = []
-    for (x, y, _, v), ci, si, cap, prog, g, rng, nb in zip(
-        st_l, c_l, s_l, v_cap, progress, interfaces, ranges, neighbours, strict=True,
-    ):
+    c, s, vx, vy = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):
+        c[i], s[i] = math.cos(st[i, 2]), math.sin(st[i, 2])
+        vx[i], vy[i] = st[i, 3] * c[i], st[i, 3] * s[i]
+    out = np.empty((n, size), dtype=np.float32)
+    row = np.zeros(size)  # entries past the neighbours written are the all-0 padding rows
+    order = np.empty(max(n - 1, 0), dtype=np.int64)
+    dist = np.empty(n)
+    # Element by element (no tuples or slice assignments): numba compiles those much slower.
+    for i in range(n):
+        x, y, ci, si = st[i, 0], st[i, 1], c[i], s[i]
+        g = interfaces[i]
+        row[0], row[1], row[2], row[3], row[4], row[5] = x, y, ci, si, st[i, 3], v_cap[i]
+        row[6], row[7], row[8] = progress[i, 0], progress[i, 1], progress[i, 2]
         # Interface endpoints into the agent's frame: x ahead, y left.
         ax0, ay0, ax1, ay1 = g[0] - x, g[1] - y, g[2] - x, g[3] - y
-        nx0, ny0, nx1, ny1 = g[4] - x, g[5] - y, g[6] - x, g[7] - y
-        flag = g[8]
-        out += (
-            x, y, ci, si, v, cap, *prog,
-            ci * ax0 + si * ay0, -si * ax0 + ci * ay0, ci * ax1 + si * ay1, -si * ax1 + ci * ay1,
-            (ci * nx0 + si * ny0) * flag, (-si * nx0 + ci * ny0) * flag,
-            (ci * nx1 + si * ny1) * flag, (-si * nx1 + ci * ny1) * flag, flag,
-            *rng, *nb, *pad,
-        )
-    # Packed as doubles (exact) in one go: far cheaper than numpy's per-element conversion.
-    obs = np.frombuffer(struct.pack(f"{len(out)}d", *out)).reshape(n, layout.size)
-    # Clip in float64, then round once into the float32 result.
-    res = np.empty((n, layout.size), dtype=np.float32)
-    return np.minimum(np.maximum(obs, low), high, out=res)
-
-
-def _neighbours(
-    states: list[list[float]], c: list[float], s: list[float], m: int, max_range: float,
-) -> list[list[float]]:
-    """The neighbours slice (first ``5 m`` values) of each agent: the ``m`` nearest others,
-    relative position and velocity in the agent's frame and 1.0, zeroed beyond ``max_range``.
-
-    ``states`` are the agents' ``x, y, theta, v`` rows; ``c``, ``s`` their cos/sin of theta.
-    """
-    n = len(states)
-    vel = [(st[3] * cj, st[3] * sj) for st, cj, sj in zip(states, c, s, strict=True)]
-    # Each pair's distance once: the reverse offsets square to the same values, so the same
-    # sqrt; the offsets themselves are computed in each direction (exact signs of zero).
-    near: list[list[tuple[float, int, float, float]]] = [[] for _ in range(n)]
-    for i in range(n):
-        xi, yi = states[i][0], states[i][1]
-        for j in range(i + 1, n):
-            xj, yj = states[j][0], states[j][1]
-            dx, dy = xj - xi, yj - yi
-            d = math.sqrt(dx * dx + dy * dy)
-            near[i].append((d, j, dx, dy))
-            near[j].append((d, i, xi - xj, yi - yj))
-    rows = []
-    for i in range(n):
-        ci, si = c[i], s[i]
-        vxi, vyi = vel[i]
-        dist = near[i]
-        dist.sort()  # by distance; ties by agent index (unique)
-        row: list[float] = []
-        for d, j, dx, dy in dist[:m]:
-            dvx, dvy = vel[j][0] - vxi, vel[j][1] - vyi
-            vals = (ci * dx + si * dy, -si * dx + ci * dy,
-                    ci * dvx + si * dvy, -si * dvx + ci * dvy, 1.0)
-            row.extend(vals if d <= max_range else [x * 0.0 for x in vals])
-        rows.append(row)
-    return rows
+        row[9] = ci * ax0 + si * ay0
+        row[10] = -si * ax0 + ci * ay0
+        row[11] = ci * ax1 + si * ay1
+        row[12] = -si * ax1 + ci * ay1
+        nx0, ny0, nx1, ny1, flag = g[4] - x, g[5] - y, g[6] - x, g[7] - y, g[8]
+        row[13] = (ci * nx0 + si * ny0) * flag
+        row[14] = (-si * nx0 + ci * ny0) * flag
+        row[15] = (ci * nx1 + si * ny1) * flag
+        row[16] = (-si * nx1 + ci * ny1) * flag
+        row[17] = flag
+        for e in range(n_rays):
+            row[18 + e] = ranges[i, e]
+        # The others by distance, ties by index (insertion sort: a handful of agents).
+        q = 0
+        for j in range(n):
+            if j == i:
+                continue
+            dx, dy = st[j, 0] - x, st[j, 1] - y
+            dist[j] = math.sqrt(dx * dx + dy * dy)
+            p = q
+            while p > 0 and dist[order[p - 1]] > dist[j]:
+                order[p] = order[p - 1]
+                p -= 1
+            order[p] = j
+            q += 1
+        b = 18 + n_rays
+        for r in range(m):
+            j = order[r]
+            dx, dy = st[j, 0] - x, st[j, 1] - y
+            dvx, dvy = vx[j] - vx[i], vy[j] - vy[i]
+            row[b] = ci * dx + si * dy
+            row[b + 1] = -si * dx + ci * dy
+            row[b + 2] = ci * dvx + si * dvy
+            row[b + 3] = -si * dvx + ci * dvy
+            row[b + 4] = 1.0
+            if not dist[j] <= max_range:  # beyond the range (or NaN): each value * 0.0
+                for e in range(b, b + 5):
+                    row[e] *= 0.0
+            b += 5
+        # Clip as np.minimum(np.maximum(row, low), high) (NaN kept), then round to float32.
+        for e in range(size):
+            val = row[e]
+            if not (val >= low[e] or val != val):
+                val = low[e]
+            if not (val <= high[e] or val != val):
+                val = high[e]
+            out[i, e] = val
+    return out

@@ -18,11 +18,16 @@ Method (DESIGN.md section 4):
   solver removed (``(v_solved - v_commanded) * dt``) is taken back from the position: pymunk
   integrates positions before it solves contacts, and without this correction a robot driving
   into a wall would sink in by one substep's travel every substep.
-* Speed: the substep loop calls chipmunk through cffi directly (``pymunk._chipmunk``; pymunk's
-  property setters and ``Space.step`` wrapper cost about 3x the C call). Ray casting tests each
-  agent only against its grid cell's candidate segments (:class:`_StaticGrid`), which gives the
-  same numbers as casting against every segment. Agents get fresh bodies at each reset, so no
-  chipmunk state (bias velocity, cached contacts) leaks from one episode into the next.
+* Speed: the per-step numeric work is compiled with numba (cached on disk; no fastmath, so the
+  same IEEE operations as plain Python and the same numbers, bit for bit): the closed-form
+  substep velocities, ray casting, the observation rows, and the whole substep loop, which
+  calls chipmunk's C functions by address (:func:`_c_call`): ``cpSpaceStep`` and
+  ``pymunk.batch``'s per-body record functions, which set or read a body's velocity and
+  position through a buffer. So a substep costs no Python work, and static bodies are never
+  visited. Ray casting tests each agent only against its grid cell's candidate segments
+  (:class:`_StaticGrid`), which gives the same numbers as casting against every segment.
+  Agents get fresh bodies at each reset, so no chipmunk state (bias velocity, cached contacts)
+  leaks from one episode into the next.
 * Moving obstacles (issue 7) are *kinematic* bodies (:meth:`PhysicsWorld.add_kinematic`): their
   outline is a set of segments in the body frame; the owner gives each control step's path
   (positions at the substep boundaries, :meth:`PhysicsWorld.set_kinematic_path`) and every
@@ -46,14 +51,17 @@ Example:
 from __future__ import annotations
 
 import cmath
-import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import pymunk
 import pymunk.batch
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 
 # The hot loop calls chipmunk through cffi directly: pymunk's property setters and Space.step
 # wrapper cost 3x the C call, and the loop makes ~50 such calls per control step.
@@ -80,6 +88,10 @@ _ARB_B = _ARB_LAYOUT[_AF.BODY_B_ID][0]
 _ARB_N = _ARB_LAYOUT[_AF.CONTACT_COUNT][0]
 _ARB_D1 = _ARB_LAYOUT[_AF.DISTANCE_1][0]
 _ARB_D2 = _ARB_LAYOUT[_AF.DISTANCE_2][0]
+_BF = pymunk.batch.BodyFields
+# The state records the substep loop reads and writes back are x, y, vx, vy.
+assert pymunk.batch.get_body_layout(_BF.POSITION | _BF.VELOCITY).fields == {
+    _BF.POSITION: (0, 2), _BF.VELOCITY: (2, 2)}
 _RAY_CELL_M = 0.5  # cell of the ray-casting candidate lists [m]
 _PARK = (1.0e6, 1.0e6)  # where finished agents' bodies go (they are also removed from the space)
 
@@ -115,8 +127,16 @@ def _ab(om: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.where(small, a_se, a_ex), np.where(small, b_se, b_ex)
 
 
+# The per-step numeric kernels are compiled (numba; cached on disk, so only the first run of a
+# fresh checkout pays the compile). No fastmath: the IEEE operations are the ones plain Python
+# and numpy do, so results are the same bit for bit. error_model="numpy": a float division by
+# zero gives inf/NaN as in numpy (ray casting relies on it) instead of raising.
+_jit = numba.njit(cache=True, error_model="numpy")
+
+
+@_jit
 def _ab_scalar(om: float, t: float) -> tuple[complex, complex]:
-    """Scalar :func:`_ab` (cmath): per-substep constants without numpy's per-call overhead."""
+    """Scalar :func:`_ab` (the same complex operations as CPython's cmath)."""
     wt = 1j * om * t
     if abs(om * t) < _SMALL_OMEGA_T:
         return (
@@ -129,32 +149,36 @@ def _ab_scalar(om: float, t: float) -> tuple[complex, complex]:
     return a_ex, (t * e - a_ex) / iw
 
 
+@_jit
 def _substep_velocities(
-    v0: float, th0: float, a: float, om: float, dt: float, k: int, v_min: float, cap: float
-) -> tuple[list[tuple[float, float]], float]:
-    """Closed-form displacement of each of ``k`` substeps divided by ``dt``, and the final v.
+    v0: float, th0: float, a: float, om: float, dt: float, k: int, v_min: float, cap: float,
+    out: np.ndarray,
+) -> float:
+    """Closed-form displacement of each of ``k`` substeps divided by ``dt`` into ``out``
+    (``(k, 2)``); returns the final v.
 
     Same model as :func:`unicycle_rollout` (tests check they agree), written as a complex
-    recurrence ``d_k = e^{i theta_k} (v_k A + a B)`` because for a handful of agents plain
-    Python beats numpy's per-call overhead.
+    recurrence ``d_k = e^{i theta_k} (v_k A + a B)``.
     """
-    v = min(max(v0, v_min), cap)
+    # min(max(v0, v_min), cap) as Python evaluates it (keeps the first of equal values).
+    v = v_min if v_min > v0 else v0
+    v = cap if cap < v else v
     a_dt, b_dt = _ab_scalar(om, dt)
     z = cmath.exp(1j * th0)
     rot = cmath.exp(1j * om * dt)
-    out: list[tuple[float, float]] = []
     room = cap - v if a > 0.0 else v - v_min
     if a != 0.0 and abs(a) * (k * dt) < room - 1e-9:
         # v cannot saturate within the hold (the margin covers the rounding of the running
         # sum), so the general loop's saturation tests would all fail: skip them.
         ab, a_step = a * b_dt, a * dt
-        append = out.append
-        for _ in range(k):
+        for s in range(k):
             d = z * (v * a_dt + ab)
             v += a_step
-            append((d.real / dt, d.imag / dt))
+            out[s, 0] = d.real / dt
+            out[s, 1] = d.imag / dt
             z *= rot
-        return out, v
+        return v
+    done = 0
     for _ in range(k):
         if (a > 0.0 and v >= cap) or (a < 0.0 and v <= v_min):
             a = 0.0  # saturated for the rest of the hold
@@ -171,17 +195,154 @@ def _substep_velocities(
             a_r, _ = _ab_scalar(om, dt - ts)
             d = z * (v * a_s + a * b_s + bound * cmath.exp(1j * om * ts) * a_r)
             v = bound
-        out.append((d.real / dt, d.imag / dt))
+        out[done, 0] = d.real / dt
+        out[done, 1] = d.imag / dt
+        done += 1
         z *= rot
-    else:
-        return out, v
     # Constant speed for the remaining substeps: the same displacement, turned each time.
     c = v * a_dt + a * b_dt
-    for _ in range(k - len(out)):
+    for s in range(done, k):
         d = z * c
-        out.append((d.real / dt, d.imag / dt))
+        out[s, 0] = d.real / dt
+        out[s, 1] = d.imag / dt
         z *= rot
-    return out, v
+    return v
+
+
+@_jit
+def _all_substep_velocities(
+    states: np.ndarray, actions: np.ndarray, caps: np.ndarray, rows: np.ndarray, dt: float,
+    k: int, v_min: float, out: np.ndarray,
+) -> np.ndarray:
+    """:func:`_substep_velocities` of the agents ``rows`` into ``out[:, r]`` (``out`` is
+    ``(k, movers, 2)``, the batched velocity buffer); returns their final v's."""
+    v_end = np.empty(rows.shape[0])
+    vel = np.empty((k, 2))
+    for r in range(rows.shape[0]):
+        i = rows[r]
+        v_end[r] = _substep_velocities(states[i, 3], states[i, 2], actions[i, 0], actions[i, 1],
+                                       dt, k, v_min, caps[i], vel)
+        # Element loops, not slice assignments: numba compiles those many times slower.
+        for j in range(k):
+            out[j, r, 0] = vel[j, 0]
+            out[j, r, 1] = vel[j, 1]
+    return v_end
+
+
+def _address(cdata: ffi.CData) -> int:
+    """A C pointer as a Python int (what the compiled loop is given)."""
+    return int(ffi.cast("intptr_t", cdata))
+
+
+# _c_call passes pointers as 64-bit integers (numba's type of a Python int).
+assert ffi.sizeof("void *") == 8, "semnav_env.physics needs a 64-bit platform"
+
+
+# The C functions the substep loop calls, by address: cpSpaceStep(space, dt),
+# cpSpaceEachCachedArbiter(space, func, data), and pymunk.batch's per-body functions
+# func(body, data), which read (set) or append (get) one float record of the requested fields
+# at the request's count. Passed as arguments (not globals), so that the compiled loop stays
+# cacheable.
+_C_FUNCS = tuple(_address(ffi.addressof(lib, name)) for name in (
+    "cpSpaceStep", "cpSpaceEachCachedArbiter", "pmSpaceArbiterIteratorFuncBatched",
+    "pmSpaceBodySetIteratorFuncBatched", "pmSpaceBodyGetIteratorFuncBatched",
+))
+
+
+@intrinsic
+def _c_call(typingctx, fn, args):
+    """``fn(*args)`` for the C function at address ``fn`` returning void; the ``args`` tuple
+    holds pointers as integers (passed alike on 64-bit ABIs) and doubles."""
+    if not isinstance(fn, types.Integer) or not isinstance(args, types.BaseTuple):
+        return None
+
+    def codegen(context, builder, signature, llargs):
+        vals = [builder.extract_value(llargs[1], i) for i in range(len(args))]
+        fnty = ir.FunctionType(ir.VoidType(), [v.type for v in vals])
+        builder.call(builder.inttoptr(llargs[0], fnty.as_pointer()), vals)
+        return context.get_dummy_value()
+
+    return types.void(fn, args), codegen
+
+
+@_jit
+def _run_substeps(
+    funcs: tuple, reqs: tuple, movers: np.ndarray, dt: float, vel: np.ndarray,
+    vel_count: np.ndarray, bodies: np.ndarray, body_count: np.ndarray, touching: np.ndarray,
+    states: np.ndarray, actions: np.ndarray, rows: np.ndarray, v_end: np.ndarray, period: float,
+) -> None:
+    """The substeps of one control step, then the agents' new states.
+
+    ``movers`` are the chipmunk bodies (addresses) that move: the agents ``rows``, then the
+    moving obstacles. Each substep they get their commanded velocities ``vel[k]`` and chipmunk
+    steps; if some pair touches (``touching[0]``, counted by the begin/separate handlers, so
+    free space costs nothing), the substep's arbiters go into the arbiter buffer, and an agent
+    whose solved velocity is not the commanded one (for an agent without contact it is, exactly:
+    no damping, gravity or forces) gets back the motion the contact solver removed,
+    ``(v_solved - v_commanded) * dt`` (see the module docstring). ``bodies`` receives agents'
+    ``x, y, vx, vy`` records; ``vel_count``/``body_count`` view the batch arrays' record
+    counters. Then the agents get ``x, y`` from their bodies, the heading turned by the
+    commanded omega (wrapped into [-pi, pi) with Python's float %) and ``v_end``.
+    """
+    step, each_arbiter, arb_iter, set_body, get_body = funcs
+    space, vel_req, body_req, arb_req = reqs
+    n, m = rows.shape[0], movers.shape[0]
+    for k in range(vel.shape[0]):
+        vel_count[0] = k * m * 2  # the setter reads on from here: vel[k]
+        for b in range(m):
+            _c_call(set_body, (movers[b], vel_req))
+        _c_call(step, (space, dt))
+        if touching[0] > 0:
+            _c_call(each_arbiter, (space, arb_iter, arb_req))
+            body_count[0] = 0
+            for r in range(n):
+                _c_call(get_body, (movers[r], body_req))
+            for r in range(n):
+                vx, vy = bodies[r, 2], bodies[r, 3]
+                cx, cy = vel[k, r, 0], vel[k, r, 1]
+                if vx != cx or vy != cy:
+                    bodies[r, 0] += (vx - cx) * dt
+                    bodies[r, 1] += (vy - cy) * dt
+                    body_count[0] = 4 * r  # its record back: the new position, the same v
+                    _c_call(set_body, (movers[r], body_req))
+    body_count[0] = 0
+    for r in range(n):
+        _c_call(get_body, (movers[r], body_req))
+        i = rows[r]
+        th = states[i, 2] + actions[i, 1] * period
+        states[i, 0] = bodies[r, 0]
+        states[i, 1] = bodies[r, 1]
+        states[i, 2] = (th + math.pi) % (2.0 * math.pi) - math.pi
+        states[i, 3] = v_end[r]
+
+
+@_jit
+def _nearest_pairs(ints: np.ndarray, flts: np.ndarray, si: int, sf: int, o_a: int, o_b: int,
+                   o_n: int, o_d1: int, o_d2: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each touching body pair of the buffered arbiter records (``si``/``sf`` values a record,
+    fields at the ``o_*`` offsets) with its smallest contact distance, in order of first
+    appearance: ``(id_lo, id_hi, distance)``."""
+    n = ints.shape[0] // si
+    lo, hi, dist = np.empty(n, ints.dtype), np.empty(n, ints.dtype), np.empty(n)
+    q = 0
+    for r in range(n):
+        count = ints[r * si + o_n]
+        if count == 0:  # cached arbiters of pairs that separated have no contact points
+            continue
+        id_a, id_b = ints[r * si + o_a], ints[r * si + o_b]
+        d1, d2 = flts[r * sf + o_d1], flts[r * sf + o_d2]
+        d = d2 if count != 1 and d2 < d1 else d1  # min(d1, d2) of the points
+        if id_b < id_a:
+            id_a, id_b = id_b, id_a
+        for p in range(q):
+            if lo[p] == id_a and hi[p] == id_b:
+                if d < dist[p]:
+                    dist[p] = d
+                break
+        else:
+            lo[q], hi[q], dist[q] = id_a, id_b, d
+            q += 1
+    return lo[:q], hi[:q], dist[:q]
 
 
 def unicycle_rollout(
@@ -281,12 +442,11 @@ def boundary_segments(boundary: Boundary) -> list[tuple[float, float, float, flo
 def ray_cast(
     origins: np.ndarray, angles: np.ndarray, segments: np.ndarray, max_range: float
 ) -> np.ndarray:
-    """Vectorised ray casting of ``(n, k)`` rays against ``(m, 4)`` segments.
+    """Ray casting of ``(n, k)`` rays against ``(m, 4)`` segments.
 
     Gives the same distances as pymunk's ``segment_query_first`` on zero-radius segments
-    (tests check it) without ``n * k`` Python-level queries. Each agent only tests the segments
-    whose bounding box lies within ``max_range`` of it (padded to the largest such count).
-    :meth:`PhysicsWorld.ranges` gets the same numbers faster from a precomputed grid.
+    (tests check it) without ``n * k`` Python-level queries. :meth:`PhysicsWorld.ranges` gets
+    the same numbers faster from a precomputed grid of candidate segments.
 
     Args:
         origins: ``(n, 2)`` ray origins.
@@ -303,61 +463,62 @@ def ray_cast(
         ...          np.array([[2.0, -1.0, 2.0, 1.0]]), 4.0).tolist()
         [[2.0, 4.0]]
     """
-    n, k = angles.shape
-    if segments.shape[0] == 0 or n == 0:
-        return np.full((n, k), max_range)
-    lo = np.minimum(segments[:, 0:2], segments[:, 2:4])
-    hi = np.maximum(segments[:, 0:2], segments[:, 2:4])
-    gap = np.maximum(np.maximum(lo[None] - origins[:, None], origins[:, None] - hi[None]), 0.0)
-    near = (gap * gap).sum(-1) <= max_range * max_range  # (n, m)
-    m_near = int(near.sum(axis=1).max())
-    if m_near == 0:
-        return np.full((n, k), max_range)
-    order = np.argsort(~near, axis=1, kind="stable")[:, :m_near]  # near segments first
-    cols = _edge_columns(segments)
-    # Rows past an agent's own count point at the NaN column, which never hits.
-    order = np.where(np.take_along_axis(near, order, axis=1), order, segments.shape[0])
-    return _cast(origins, angles, cols[:, order.T], max_range)
+    m = segments.shape[0]
+    # One "cell" whose candidates are all the segments, and every origin in it.
+    cand = np.arange(m).reshape(m, 1)
+    return _cast(np.asarray(origins, float), np.asarray(angles, float), _edge_columns(segments),
+                 cand, np.array([m]), np.zeros(len(origins), dtype=np.int64), float(max_range))
 
 
 def _edge_columns(segments: np.ndarray) -> np.ndarray:
-    """``(4, m + 1)`` rows ``x0, y0, x1 - x0, y1 - y0`` of the segments (edge form, computed
-    once), plus a NaN column that stands for "no candidate" and never hits."""
-    out = np.vstack((segments, np.full((1, 4), np.nan))).T.copy()
+    """``(4, m)`` rows ``x0, y0, x1 - x0, y1 - y0`` of the segments (edge form, computed
+    once)."""
+    out = np.array(segments, dtype=float).reshape(-1, 4).T.copy()
     out[2:4] -= out[0:2]
     return out
 
 
-def _cast(origins: np.ndarray, angles: np.ndarray, seg: np.ndarray, max_range: float
-          ) -> np.ndarray:
-    """Distances ``(n, k)`` of rays ``angles`` from ``origins`` to per-origin candidate
-    segments ``seg`` ``(4, M, n)`` in edge form (:func:`_edge_columns`); NaN ones never hit.
+@_jit
+def _cast(origins: np.ndarray, angles: np.ndarray, edges: np.ndarray, cand: np.ndarray,
+          counts: np.ndarray, cells: np.ndarray, max_range: float) -> np.ndarray:
+    """Distances ``(n, k)`` of rays ``angles`` from ``origins``; origin ``i`` tests the
+    segments ``cand[:counts[c], c]`` (columns of ``edges``, :func:`_edge_columns`) of its cell
+    ``c = cells[i]``.
 
-    Laid out ``(M, n * k)``, candidates by agent-ray, with every operand materialised
-    contiguous: at a few thousand elements numpy's cost is per call and per broadcast inner
-    loop, and the reduction over the candidates is then element-wise.
+    A hit needs ``t >= 0`` along the ray and ``0 <= u <= 1`` along the segment; NaN (parallel
+    rays, 0/0) fails every comparison, so it never hits.
     """
     n, k = angles.shape
-    q = np.empty((5, *seg.shape[1:]))  # qx, qy, ex, ey, q x e for each candidate and origin
-    np.subtract(seg[0:2], origins.T[:, None, :], out=q[0:2])
-    q[2:4] = seg[2:4]
-    np.subtract(q[0] * q[3], q[1] * q[2], out=q[4])  # does not depend on the ray
-    qx, qy, ex, ey, tn = np.repeat(q, k, axis=2)  # each agent's column once per ray
-    dx, dy = np.cos(angles).ravel(), np.sin(angles).ravel()
-    # In place where an operand is dead (the same operations, fewer temporaries).
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = dx * ey
-        inv -= dy * ex
-        np.divide(1.0, inv, out=inv)
-        t = np.multiply(tn, inv, out=tn)  # along the ray
-        u = qx * dy
-        u -= np.multiply(qy, dx, out=qy)
-        u *= inv  # along the segment
-    # t >= 0 and 0 <= u <= 1 (min() keeps a NaN, so NaN rows and parallel rays never hit).
-    hit = np.minimum(t, u, out=qx) >= 0.0
-    hit &= u <= 1.0
-    np.putmask(t, ~hit, max_range)
-    return np.minimum(t.min(axis=0), max_range).reshape(n, k)
+    out = np.empty((n, k))
+    for i in range(n):
+        ox, oy = origins[i, 0], origins[i, 1]
+        c = cells[i]
+        for r in range(k):
+            dx, dy = math.cos(angles[i, r]), math.sin(angles[i, r])
+            best = max_range
+            for j in range(counts[c]):
+                s = cand[j, c]
+                qx, qy = edges[0, s] - ox, edges[1, s] - oy
+                ex, ey = edges[2, s], edges[3, s]
+                inv = 1.0 / (dx * ey - dy * ex)
+                t = (qx * ey - qy * ex) * inv  # along the ray
+                u = (qx * dy - qy * dx) * inv  # along the segment
+                if t >= 0.0 and u >= 0.0 and u <= 1.0 and t < best:
+                    best = t
+            out[i, r] = best
+    return out
+
+
+@_jit
+def _grid_cells(origins: np.ndarray, x0: float, y0: float, h: float, nx: int, ny: int
+                ) -> np.ndarray:
+    """The grid cell of each origin; ``nx * ny`` (an empty cell) outside the grid."""
+    cells = np.empty(origins.shape[0], dtype=np.int64)
+    for i in range(origins.shape[0]):
+        fx, fy = (origins[i, 0] - x0) / h, (origins[i, 1] - y0) / h
+        inside = 0.0 <= fx < nx and 0.0 <= fy < ny
+        cells[i] = int(fx) * ny + int(fy) if inside else nx * ny
+    return cells
 
 
 def point_segment_distance(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
@@ -401,6 +562,7 @@ class _StaticGrid:
             return
         xs, ys = segments[:, 0::2], segments[:, 1::2]
         self._bbox = (float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max()))
+
     def _cells(self, h: float, pad: float) -> tuple[float, float, int, int, np.ndarray]:
         xmin, ymin, xmax, ymax = self._bbox
         x0, y0 = xmin - pad, ymin - pad
@@ -419,16 +581,14 @@ class _StaticGrid:
             reach = max_range + h * math.sqrt(0.5) + 1e-9
             near = _grid_distances(centres, self.segments) <= reach
             counts = near.sum(axis=1)
-            m = self.segments.shape[0]
-            # Candidates first (in segment order), then the NaN column; one extra empty cell
-            # stands for every origin outside the grid (nothing within range there).
+            # Candidates first, in segment order (the rest of a row is never read); one extra
+            # empty cell stands for every origin outside the grid (nothing within range there).
             order = np.argsort(~near, axis=1, kind="stable")[:, : max(1, int(counts.max()))]
-            cols = np.arange(order.shape[1])[None, :]
-            order = np.where(cols < counts[:, None], order, m)
-            # Stored (candidate, cell): a query gathers the (M, n) block _cast works on.
-            order = np.vstack((order, np.full((1, order.shape[1]), m))).T.copy()
-            counts = np.append(counts, 0)
-            table = (x0, y0, nx, ny, order, counts.tolist())
+            # Stored (candidate, cell), the layout _cast reads.
+            order = np.vstack((order, np.zeros((1, order.shape[1]), dtype=order.dtype)))
+            order = np.ascontiguousarray(order.T, dtype=np.int64)
+            counts = np.append(counts, 0).astype(np.int64)
+            table = (x0, y0, nx, ny, order, counts)
             self._rays[max_range] = table
         return table
 
@@ -438,16 +598,8 @@ class _StaticGrid:
         if self._bbox is None or n == 0:
             return np.full((n, k), max_range)
         x0, y0, nx, ny, order, counts = self._ray_table(max_range)
-        h = _RAY_CELL_M
-        cells = []
-        for x, y in origins.tolist():
-            fx, fy = (x - x0) / h, (y - y0) / h
-            inside = 0.0 <= fx < nx and 0.0 <= fy < ny
-            cells.append(int(fx) * ny + int(fy) if inside else nx * ny)
-        m = max(counts[c] for c in cells)
-        if m == 0:
-            return np.full((n, k), max_range)
-        return _cast(origins, angles, self._edges[:, order[:m, cells]], max_range)
+        cells = _grid_cells(origins, x0, y0, _RAY_CELL_M, nx, ny)
+        return _cast(origins, angles, self._edges, order, counts, cells, float(max_range))
 
 
 def _boundary_shapes(body: pymunk.Body, segments, collision_type: int) -> list[pymunk.Segment]:
@@ -506,14 +658,15 @@ class PhysicsWorld:
         self._make_agents()
         self._kinematic: dict[str, list] = {}  # name -> [kinematic body, *segments]
         self._kinematic_local: dict[str, np.ndarray] = {}  # name -> (m, 4) body-frame segments
-        self._kinematic_paths: dict[str, list[tuple[float, float]]] = {}
+        self._kinematic_paths: dict[str, np.ndarray] = {}  # name -> (substeps + 1, 2)
         self._static: dict[str, list] = {}  # name -> [static body, *segments]
         self._static_vertices: dict[str, tuple] = {}
         self.static_segments = np.zeros((0, 4))
         self._grid = _StaticGrid(self.static_segments)
-        self._n_touching = 0
+        # Touching pairs (begin/separate handlers), read by the compiled substep loop.
+        self._touching = np.zeros(1, dtype=np.int64)
         # chipmunk handles of the hot loop, and the arbiter buffer with its request prebuilt.
-        self._space_ptr = self.space._space
+        self._space_addr = _address(self.space._space)
         self._arb_buf = pymunk.batch.Buffer()
         self._arb_ints = self._arb_buf._int_arr
         self._arb_floats = self._arb_buf._float_arr
@@ -521,8 +674,9 @@ class PhysicsWorld:
         self._arb_req.fields = _ARB_FIELDS.value
         self._arb_req.floatArray = self._arb_floats
         self._arb_req.intArray = self._arb_ints
-        self._arb_iter = ffi.addressof(lib, "pmSpaceArbiterIteratorFuncBatched")
+        self._arb_addr = _address(self._arb_req)
         self._active_list: list[int] = []
+        self._io: dict[int, tuple] = {}  # _batched_io(movers), by number of moving bodies
         for ct in (CT_AGENT, CT_WALL, CT_OBSTACLE):
             self.space.on_collision(
                 CT_AGENT, ct, begin=self._on_begin, separate=self._on_separate
@@ -618,13 +772,13 @@ class PhysicsWorld:
         ``path`` is ``(physics_substeps + 1, 2)``; row 0 should be its current position (the
         body is put there first). Without a path the body stays where it is.
         """
-        path = np.asarray(path, dtype=float)
+        path = np.array(path, dtype=float)
         if path.shape != (self.timing.physics_substeps + 1, 2):
             raise ValueError(f"path of {name!r} must have shape "
                              f"({self.timing.physics_substeps + 1}, 2), got {path.shape}")
         body = self._kinematic[name][0]
         body.position = tuple(path[0])
-        self._kinematic_paths[name] = [tuple(p) for p in path.tolist()]
+        self._kinematic_paths[name] = path
 
     def kinematic_position(self, name: str) -> tuple[float, float]:
         """The current position of a moving obstacle's body frame."""
@@ -670,7 +824,7 @@ class PhysicsWorld:
             self._agent_shapes.append(shape)
             self._owner[shape] = ("agent", name, i)
             self._who[body.id] = (i, name, "agent")
-        self._body_ptrs = [b._body for b in self._bodies]
+        self._agent_addr = np.array([_address(b._body) for b in self._bodies], dtype=np.int64)
 
     def reset(self, states: np.ndarray) -> None:
         """Place every agent at ``states`` (``(n, 4)``) and make all of them active.
@@ -688,7 +842,7 @@ class PhysicsWorld:
             body.velocity = (0.0, 0.0)
             self.space.add(body, self._agent_shapes[i])
             self.active[i] = True
-        self._n_touching = 0
+        self._touching[0] = 0
         self._active_list = list(range(len(self._bodies)))
 
     def remove_agent(self, i: int) -> None:
@@ -701,36 +855,58 @@ class PhysicsWorld:
 
     # -- stepping -------------------------------------------------------------------------------
 
+    def _batched_io(self, movers: int) -> tuple:
+        """Buffers of the batched per-body calls for ``movers`` moving bodies: ``(velocities,
+        velocity_count, velocity_request, states, state_count, state_request)``, requests as
+        addresses, and the C objects they need alive.
+
+        ``velocities`` ``(substeps, movers, 2)`` is read one record per call; ``states``
+        ``(agents, 4)`` receives ``x, y, vx, vy`` records and is written back from. Both are
+        numpy views of chipmunk arrays; the counts are views of their ``num, max`` fields.
+        """
+        keep = []  # the C objects must live as long as the views
+
+        def c_array(fields: pymunk.batch.BodyFields, size: int) -> tuple:
+            # chipmunk's own storage (the getter appends, and would realloc a borrowed numpy
+            # buffer), with room to spare so that it never grows.
+            arr = ffi.gc(lib.pmFloatArrayNew(size + 8), lib.pmFloatArrayFree)
+            req = ffi.new("pmBatchedData *")
+            req.fields = fields.value
+            req.floatArray = arr
+            req.intArray = self._arb_ints  # unused by these fields
+            keep.extend((arr, req))
+            data = np.frombuffer(ffi.buffer(arr.arr, size * ffi.sizeof("cpFloat")))
+            count = np.frombuffer(ffi.buffer(arr, 2 * ffi.sizeof("int")), dtype=np.intc)
+            return data, count, _address(req)
+
+        k, n = self.timing.physics_substeps, len(self._bodies)
+        vel, vel_count, vel_req = c_array(_BF.VELOCITY, k * movers * 2)
+        states, state_count, state_req = c_array(_BF.POSITION | _BF.VELOCITY, n * 4)
+        return (vel.reshape(k, movers, 2), vel_count, vel_req, states.reshape(n, 4),
+                state_count, state_req, keep)
+
     def _on_begin(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
-        self._n_touching += 1
+        self._touching[0] += 1
 
     def _on_separate(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
-        self._n_touching -= 1
+        self._touching[0] -= 1
 
     def _contacts_from_buffer(self) -> list[Contact]:
         """The deepest contact of each touching pair over the buffered substeps."""
         ints_arr, flts_arr = self._arb_ints, self._arb_floats
         if ints_arr.num == 0:
             return []
-        ints = ffi.unpack(ints_arr.arr, ints_arr.num)
-        flts = ffi.unpack(flts_arr.arr, flts_arr.num)
+        ints = np.frombuffer(ffi.buffer(ints_arr.arr, ints_arr.num * ffi.sizeof("uintptr_t")),
+                             dtype=np.uintp)
+        flts = np.frombuffer(ffi.buffer(flts_arr.arr, flts_arr.num * ffi.sizeof("cpFloat")))
+        pairs = _nearest_pairs(ints, flts, _ARB_INT_STRIDE, _ARB_FLOAT_STRIDE, _ARB_A, _ARB_B,
+                               _ARB_N, _ARB_D1, _ARB_D2)
         ints_arr.num = 0
         flts_arr.num = 0
-        si, sf = _ARB_INT_STRIDE, _ARB_FLOAT_STRIDE
-        nearest: dict[tuple[int, int], float] = {}  # body-id pair -> smallest distance
-        for id_a, id_b, count, d1, d2 in zip(
-            ints[_ARB_A::si], ints[_ARB_B::si], ints[_ARB_N::si], flts[_ARB_D1::sf],
-            flts[_ARB_D2::sf], strict=True,
-        ):
-            if count:  # cached arbiters of pairs that separated have no contact points
-                dist = d2 if count != 1 and d2 < d1 else d1  # min(d1, d2) of the points
-                key = (id_a, id_b) if id_a < id_b else (id_b, id_a)
-                old = nearest.get(key)
-                if old is None or dist < old:
-                    nearest[key] = dist
+        nearest = zip(*(x.tolist() for x in pairs), strict=True)
         who = self._who
         rows = []
-        for (id_a, id_b), dist in nearest.items():
+        for id_a, id_b, dist in nearest:
             depth = max(0.0, -dist)
             ia, name_a, kind_a = who[id_a]
             ib, name_b, kind_b = who[id_b]
@@ -754,71 +930,39 @@ class PhysicsWorld:
             return []
         timing = self.timing
         dt = timing.substep_s
-        k_sub = timing.physics_substeps
-        period = timing.control_period_s
-        v_min = self.robot.v_min_mps
-        rows = self.states.tolist()
-        act = actions.tolist()
-        caps = v_cap.tolist()
-        ptrs = self._body_ptrs
-        moving = []
-        v_end = []
-        for i in active:
-            _, _, th, v = rows[i]
-            a, om = act[i]
-            vel, ve = _substep_velocities(v, th, a, om, dt, k_sub, v_min, caps[i])
-            moving.append((ptrs[i], vel))
-            v_end.append(ve)
-        set_vel, get_vel = lib.cpBodySetVelocity, lib.cpBodyGetVelocity
-        set_pos, get_pos = lib.cpBodySetPosition, lib.cpBodyGetPosition
-        space_ptr = self._space_ptr
-        space_step = lib.cpSpaceStep
-        collect, arb_iter, arb_req = lib.cpSpaceEachCachedArbiter, self._arb_iter, self._arb_req
+        rows = np.array(active)
+        movers = self._agent_addr[rows]
+        if self._kinematic:
+            movers = np.append(movers, [_address(shapes[0]._body)
+                                        for shapes in self._kinematic.values()])
+        io = self._io.get(len(movers))
+        if io is None:
+            io = self._io[len(movers)] = self._batched_io(len(movers))
+        vel, vel_count, vel_req, bodies, body_count, body_req, _ = io
+        v_end = _all_substep_velocities(self.states, actions, v_cap, rows, dt,
+                                        timing.physics_substeps, self.robot.v_min_mps, vel)
+        # Moving obstacles: per-substep velocity = displacement along the given path over dt
+        # (none without a path: they stand still).
+        for j, name in enumerate(self._kinematic, start=len(rows)):
+            path = self._kinematic_paths.get(name)
+            vel[:, j] = 0.0 if path is None else np.diff(path, axis=0) / dt
         self._arb_ints.num = 0
         self._arb_floats.num = 0
-        # Moving obstacles: per-substep velocity = displacement along the given path over dt.
-        kin = []
-        for name, path in self._kinematic_paths.items():
-            vel = [((x1 - x0) / dt, (y1 - y0) / dt)
-                   for (x0, y0), (x1, y1) in itertools.pairwise(path)]
-            kin.append((self._kinematic[name][0]._body, vel))
-        moving_all = moving + kin
-        for k in range(k_sub):
-            for ptr, vel in moving_all:
-                set_vel(ptr, vel[k])
-            space_step(space_ptr, dt)
-            # begin/separate keep a count of touching pairs, so free space costs no Python work.
-            if self._n_touching > 0:
-                # This substep's arbiters into the buffer (one C call; parsed once per step).
-                collect(space_ptr, arb_iter, arb_req)
-                # Take back the motion the contact solver removed (see module docstring). For
-                # an agent without contact the solved velocity is the commanded one exactly
-                # (no damping, gravity or forces), so this finds the touched ones.
-                for ptr, vel in moving:
-                    cvx, cvy = vel[k]
-                    bv = get_vel(ptr)
-                    if bv.x != cvx or bv.y != cvy:
-                        bp = get_pos(ptr)
-                        set_pos(ptr, (bp.x + (bv.x - cvx) * dt, bp.y + (bv.y - cvy) * dt))
+        _run_substeps(_C_FUNCS, (self._space_addr, vel_req, body_req, self._arb_addr), movers,
+                      dt, vel, vel_count, bodies, body_count, self._touching, self.states,
+                      actions, rows, v_end, timing.control_period_s)
         for name, path in self._kinematic_paths.items():
             body = self._kinematic[name][0]
-            body.position = path[-1]  # exactly on the path (no float drift over an episode)
+            body.position = tuple(path[-1])  # exactly on the path (no drift over an episode)
             body.velocity = (0.0, 0.0)
         self._kinematic_paths = {}
-        # New states in plain Python (Python's float % is numpy's mod: the same wrapped theta).
-        new = []
-        for i, (ptr, _), ve in zip(active, moving, v_end, strict=True):
-            p = get_pos(ptr)
-            th = rows[i][2] + act[i][1] * period
-            new.append((p.x, p.y, (th + math.pi) % (2.0 * math.pi) - math.pi, ve))
-        self.states[active] = new
         return self._contacts_from_buffer()
 
     # -- queries --------------------------------------------------------------------------------
 
     def ranges(self, origins: np.ndarray, angles: np.ndarray, max_range: float) -> np.ndarray:
-        """Range readings ``(n, k)`` to walls and obstacles (numpy, over each origin's cell's
-        candidate segments; equal to :func:`ray_cast` over all of them)."""
+        """Range readings ``(n, k)`` to walls and obstacles (over each origin's cell's candidate
+        segments; equal to :func:`ray_cast` over all of them)."""
         out = self._grid.ranges(origins, angles, max_range)
         if self._kinematic:
             out = np.minimum(out, ray_cast(origins, angles, self.kinematic_segments(), max_range))

@@ -238,6 +238,64 @@ def test_observation_slices():
         assert parts["route_progress"][0] == 0.0
 
 
+def _observation_rows_reference(st, v_cap, progress, interfaces, ranges, k, max_range, low,
+                                high):
+    """The observation rows in plain Python and numpy, as the env assembled them before the
+    compiled kernel (``observations._assemble``)."""
+    n = len(st)
+    m = min(k, n - 1)
+    c, s = np.cos(st[:, 2]).tolist(), np.sin(st[:, 2]).tolist()
+    rows = []
+    for i, (x, y, _, v) in enumerate(st.tolist()):
+        ci, si = c[i], s[i]
+        g = interfaces[i].tolist()
+        ax0, ay0, ax1, ay1 = g[0] - x, g[1] - y, g[2] - x, g[3] - y
+        nx0, ny0, nx1, ny1 = g[4] - x, g[5] - y, g[6] - x, g[7] - y
+        flag = g[8]
+        near = []
+        for j, (xj, yj, _, _) in enumerate(st.tolist()):
+            if j != i:
+                near.append((math.sqrt((xj - x) ** 2 + (yj - y) ** 2), j, xj - x, yj - y))
+        near.sort()
+        nb = []
+        for d, j, dx, dy in near[:m]:
+            dvx = st[j, 3] * c[j] - v * ci
+            dvy = st[j, 3] * s[j] - v * si
+            vals = [ci * dx + si * dy, -si * dx + ci * dy, ci * dvx + si * dvy,
+                    -si * dvx + ci * dvy, 1.0]
+            nb += vals if d <= max_range else [u * 0.0 for u in vals]
+        rows.append([
+            x, y, ci, si, v, v_cap[i], *progress[i].tolist(),
+            ci * ax0 + si * ay0, -si * ax0 + ci * ay0, ci * ax1 + si * ay1, -si * ax1 + ci * ay1,
+            (ci * nx0 + si * ny0) * flag, (-si * nx0 + ci * ny0) * flag,
+            (ci * nx1 + si * ny1) * flag, (-si * nx1 + ci * ny1) * flag, flag,
+            *ranges[i].tolist(), *nb, *[0.0] * (5 * (k - m)),
+        ])
+    out = np.empty((n, len(low)), dtype=np.float32)
+    return np.minimum(np.maximum(np.array(rows), low), high, out=out)
+
+
+@pytest.mark.parametrize(("n", "k", "n_rays"), [(1, 3, 16), (2, 3, 0), (4, 3, 16), (6, 2, 8),
+                                                (3, 5, 4)])
+def test_compiled_observation_rows_equal_the_plain_assembly_bit_for_bit(n, k, n_rays):
+    from semnav_env.observations import _assemble
+
+    rng = np.random.default_rng(n * 100 + k)
+    size = 18 + n_rays + 5 * k
+    low, high = np.full(size, -12.0), np.full(size, 12.0)
+    low[4:9] = 0.0  # some bounds bind (v, caps and progress are >= 0; coordinates beyond 12 m)
+    for _ in range(50):
+        st = np.column_stack((rng.uniform(-15, 15, (n, 2)), rng.uniform(-4, 4, n),
+                              rng.uniform(-0.2, 1.0, n)))
+        st[rng.random(n) < 0.2, 3] = 0.0
+        args = (st, rng.uniform(0.3, 1.0, n), rng.uniform(-1, 5, (n, 3)),
+                np.column_stack((rng.uniform(-15, 15, (n, 8)), rng.integers(0, 2, n))),
+                rng.uniform(0, 4, (n, n_rays)), k, 6.0, low, high)
+        got = _assemble(*args)
+        ref = _observation_rows_reference(*args)
+        assert got.dtype == ref.dtype and got.tobytes() == ref.tobytes()
+
+
 def test_rgb_render_with_overlay_and_video(tmp_path):
     env = semnav_env.parallel_env("scenario3", render_mode="rgb_array", render_size_px=320)
     env.reset(seed=0)

@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from semnav_env.physics import (
+    _SMALL_OMEGA_T,
     PhysicsWorld,
-    _ab_scalar,
     _substep_velocities,
     ray_cast,
     unicycle_rollout,
@@ -200,13 +200,30 @@ def test_grid_ranges_equal_full_ray_cast_on_the_warehouse_and_follow_edits():
     assert after.min() < before.min()
 
 
+def _ab_scalar_reference(om, t):
+    """Plain-Python (cmath) ``A`` and ``B`` integrals, as the compiled ``_ab_scalar``."""
+    import cmath
+
+    wt = 1j * om * t
+    if abs(om * t) < _SMALL_OMEGA_T:
+        return (
+            t * (1.0 + wt / 2.0 + wt * wt / 6.0 + wt * wt * wt / 24.0),
+            t * t * (0.5 + wt / 3.0 + wt * wt / 8.0 + wt * wt * wt / 30.0),
+        )
+    iw = 1j * om
+    e = cmath.exp(wt)
+    a_ex = (e - 1.0) / iw
+    return a_ex, (t * e - a_ex) / iw
+
+
 def _substep_velocities_reference(v0, th0, a, om, dt, k, v_min, cap):
-    """The plain per-substep loop (saturation tested every substep), which
-    :func:`_substep_velocities` shortcuts when v cannot saturate or stays constant."""
+    """The plain per-substep loop in plain Python (saturation tested every substep), which
+    the compiled :func:`_substep_velocities` shortcuts when v cannot saturate or stays
+    constant."""
     import cmath
 
     v = min(max(v0, v_min), cap)
-    a_dt, b_dt = _ab_scalar(om, dt)
+    a_dt, b_dt = _ab_scalar_reference(om, dt)
     z = cmath.exp(1j * th0)
     rot = cmath.exp(1j * om * dt)
     out = []
@@ -220,11 +237,11 @@ def _substep_velocities_reference(v0, th0, a, om, dt, k, v_min, cap):
         else:
             bound = cap if a > 0.0 else v_min
             ts = (bound - v) / a
-            a_s, b_s = _ab_scalar(om, ts)
-            a_r, _ = _ab_scalar(om, dt - ts)
+            a_s, b_s = _ab_scalar_reference(om, ts)
+            a_r, _ = _ab_scalar_reference(om, dt - ts)
             d = z * (v * a_s + a * b_s + bound * cmath.exp(1j * om * ts) * a_r)
             v = bound
-        out.append((d.real / dt, d.imag / dt))
+        out.append([d.real / dt, d.imag / dt])
         z *= rot
     return out, v
 
@@ -244,6 +261,9 @@ def _substep_velocities_reference(v0, th0, a, om, dt, k, v_min, cap):
 )
 def test_substep_velocities_equal_the_plain_loop_bit_for_bit(v0, th0, a, om, k, cap):
     dt = 0.25 / k
-    assert repr(_substep_velocities(v0, th0, a, om, dt, k, 0.0, cap)) == repr(
+    out = np.empty((k, 2))
+    v = _substep_velocities(v0, th0, a, om, dt, k, 0.0, cap, out)
+    # repr shows every bit, including the sign of zeros.
+    assert repr((out.tolist(), v)) == repr(
         _substep_velocities_reference(v0, th0, a, om, dt, k, 0.0, cap)
     )
