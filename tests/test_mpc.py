@@ -539,10 +539,9 @@ def test_robots_keep_right_in_corridors(tmp_path, seed: int) -> None:
     assert ys and np.allclose(ys, 0.55, atol=0.05)
 
 
-def test_an_unconverged_iterate_is_applied_as_its_rolled_out_inputs() -> None:
-    # One QP from a straight guess towards a line to the left: the iterate still has a large
-    # dynamics defect; its inputs rolled out through the model are a consistent plan, clear
-    # of everything (free space), so the solve is usable ("inexact") and returns that plan.
+def _one_qp_towards_a_line(pieces: np.ndarray):
+    """One QP from a straight guess at 0.8 m/s towards the line y = 3 (the walls' rows are
+    inert: only the true-geometry check sees ``pieces``); the problem and its solution."""
     N = 25
     prob = CompiledProblem(
         ProblemShape("fast", 1, 2, 4),
@@ -558,13 +557,33 @@ def test_an_unconverged_iterate_is_applied_as_its_rolled_out_inputs() -> None:
     objectives = np.zeros((1, 4, 4))
     objectives[0, 0] = (0.0, 1.0, 3.0, 1.0)  # the line y = 3
     inp = SetInputs(
-        x0=x0, guess_x=gx, guess_u=gu, pieces=np.full((1, 2, 2, 2), np.nan),
+        x0=x0, guess_x=gx, guess_u=gu, pieces=pieces,
         objectives=objectives, v_max=np.ones((1, N)), r_soft=np.array([0.45]),
         wall_normal=np.zeros((1, N, 2, 2)), wall_offset=np.full((1, N, 2), -np.inf),
         pair_normal=np.zeros((0, N, 2)),
     )
-    sol = prob.solve(inp)
+    return prob, prob.solve(inp)
+
+
+def test_an_unconverged_iterate_is_applied_as_its_rolled_out_inputs() -> None:
+    # The iterate still has a large dynamics defect; its inputs rolled out through the model
+    # are a consistent plan, clear of everything (free space), so the solve is usable
+    # ("inexact") and returns that plan.
+    prob, sol = _one_qp_towards_a_line(np.full((1, 2, 2, 2), np.nan))
     assert sol.constraint_violation > MPCConfig().inexact_tol  # the iterate itself: unusable
     assert sol.status == "inexact" and "rolled out" in sol.solver_status
     assert prob.dynamics_defect(sol) < 1e-9
     assert sol.x[0, -1, 1] > 1.0  # and it turns towards the line
+
+
+def test_an_iterate_whose_rollout_is_not_clear_returns_the_rollout_to_relinearise_at() -> None:
+    # A box that the iterate passes clear of but its rolled-out inputs (a tighter turn) run
+    # into: the solve is not usable; it still returns that consistent plan, which the repair
+    # round re-linearises at.
+    box = np.array([[[2.3, 2.8], [3.0, 2.8], [3.0, 3.8], [2.3, 3.8]]])
+    pieces = np.full((1, 2, 4, 2), np.nan)
+    pieces[0, 0] = box[0]
+    prob, sol = _one_qp_towards_a_line(pieces)
+    assert sol.status == "solver_failed" and "not clear" in sol.solver_status
+    assert sol.hard_violation_m > 0.1
+    assert prob.dynamics_defect(sol) < 1e-9

@@ -315,10 +315,9 @@ class CompiledProblem:
             if cfg.fast_hessian == "gauss-newton"
             else cfg.fast_hessian,
             "convexify_margin": 1e-6,
-            # Primal 0.1 mm; dual relative to a cost gradient of ~10-30 per metre. Tighter dual
-            # tolerances only chase the flat direction of a terminal-only cost (timing).
-            "tol_pr": 1e-4,
-            "tol_du": 1e-2,
+            "tol_pr": cfg.sqp_tol_pr,
+            "tol_du": cfg.sqp_tol_du,
+            "min_iter": 1,  # a warm start that is already feasible still takes one QP step
             "min_step_size": 1e-6,
             "max_iter_ls": cfg.fast_max_iter_ls,
         }
@@ -672,6 +671,9 @@ class CompiledProblem:
                 if hard_r <= self.cfg.hard_violation_tol_m:
                     xs, hard, status = rolled, hard_r, "inexact"
                     solver_status += " (inputs rolled out)"
+                else:  # still the better point to re-linearise around (a repair round)
+                    xs, hard = rolled, hard_r
+                    solver_status += " (rolled-out inputs not clear)"
         start = 0.0
         if status == "infeasible":  # how far inside the agents are already (x0 as position 1)
             start = hard_radius_violation(

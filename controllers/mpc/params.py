@@ -7,6 +7,8 @@ holds what belongs to the controller only: horizon, step, weights, solver settin
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 
 FORMULATIONS = ("fast", "paper")
@@ -94,6 +96,14 @@ class MPCConfig:
     # 25% lower, runs with a failed solve 0,1,0,0 -> 1,1,0,0; 2 / 6 fails more (scenario 3
     # dynamic, 4 runs: 2 runs with a failed solve against 0).
     sqp_iter_per_call: int = 3
+    # SQP stopping rule (fast/sqp): stop at the first iterate after at least one QP whose
+    # constraint violation (dynamics defect, linearised walls and agents) is below sqp_tol_pr
+    # [m] and whose dual infeasibility is below sqp_tol_du. The default does not wait for
+    # optimality: a real-time iteration, the next steps refine the shifted plan. Measured over
+    # 25 runs each of scenarios 2-4 x always/dynamic against a dual tolerance of 1e-2: QP
+    # solves per step 2.6 -> 2.3 (always, scenario 4), the same completions, no collision.
+    sqp_tol_pr: float = 1.0e-4
+    sqp_tol_du: float = math.inf
     qp_budget: int = 9
     qp_budget_cold: int = 18  # the first step (cold start, first_solve_rounds re-linearisations)
     # A non-converged iterate is applied ("inexact") when its constraint violation (dynamics
@@ -140,6 +150,8 @@ class MPCConfig:
             "first_solve_rounds >= 1": self.first_solve_rounds >= 1,
             "sqp_iter_per_call >= 1": self.sqp_iter_per_call >= 1,
             "qp_budget >= sqp_iter_per_call": self.qp_budget >= self.sqp_iter_per_call,
+            "sqp_tol_pr > 0": self.sqp_tol_pr > 0.0,
+            "sqp_tol_du > 0": self.sqp_tol_du > 0.0,
             "progress_cost_stages in (terminal, all)": self.progress_cost_stages
             in ("terminal", "all"),
             "fast_hessian is a known strategy": self.fast_hessian
