@@ -8,7 +8,6 @@ holds what belongs to the controller only: horizon, step, weights, solver settin
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass, field
 
 FORMULATIONS = ("fast", "paper")
