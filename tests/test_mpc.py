@@ -587,25 +587,3 @@ def test_an_iterate_whose_rollout_is_not_clear_returns_the_rollout_to_relinearis
     assert sol.status == "solver_failed" and "not clear" in sol.solver_status
     assert sol.hard_violation_m > 0.1
     assert prob.dynamics_defect(sol) < 1e-9
-
-
-def test_a_plan_through_a_new_stop_line_is_replaced_by_braking_before_it() -> None:
-    """An agent that has to yield (here: told so after planning alone) does not start its SQP
-    from the old plan through the junction but from braking to stand r_soft before the line."""
-    from controllers.mpc.geometry import piece_distances
-    from controllers.mpc.sandbox import _view
-
-    view = _view({"robot_0": ("H_0_1", "X_1_1", "H_1_1")}, {"robot_0": (6.0, 7.9, 0.0, 1.0)})
-    mpc = SemanticMPC(coordination="never", config=MPCConfig(junction_yield=False))
-    mpc.reset(view)
-    mpc.predict({}, view)
-    state = np.asarray(view.state("robot_0"), dtype=float)
-    line = np.asarray(view.world.interface_between("H_0_1", "X_1_1").line, dtype=float)
-    old, _, _ = mpc._guess("robot_0", state)
-    assert old[-1, 0] > line[0, 0] + 1.0  # the plan made alone drives through the junction
-    mpc._stop_lines = {"robot_0": line}
-    xs, u, cold = mpc._guess("robot_0", state)
-    gap = piece_distances(xs[None, :, :2], line[None, None])[0, :, 0]
-    r_soft = mpc.setup("robot_0").r_soft
-    assert not cold and gap.min() > r_soft - 0.02 and xs[-1, 0] < line[0, 0]
-    assert xs[-1, 3] < 1e-6 and u[:, 0].min() >= RobotParams().a_min_mps2 - 1e-12  # stops

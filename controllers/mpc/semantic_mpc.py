@@ -40,7 +40,6 @@ from controllers.mpc.geometry import (
     objective_line,
     pad_pieces,
     pair_hyperplanes,
-    piece_distances,
     points_in_polygon,
 )
 from controllers.mpc.model import rk4_numpy, rk4_rollout, wrap_angle
@@ -438,40 +437,7 @@ class SemanticMPC:
             turned = self._turn_guess(agent, x0)
             if turned is not None:
                 return (*turned, False)
-        braked = self._stop_guess(agent, x0, xs, u)
-        if braked is not None:
-            return (*braked, False)
         return xs, u, False
-
-    def _stop_guess(
-        self, agent: str, x0: np.ndarray, xs: np.ndarray, u: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray] | None:
-        """Guess for an agent told to yield whose shifted plan comes inside r_v of its stop
-        line: brake to stand r_soft before the line (as hard as the bounds allow), turning as
-        planned.
-
-        The plan was made before the agent had to yield (typically it just joined a set whose
-        other agent holds the junction): an SQP started there begins on the wrong side of the
-        line, and its pair linearisation from the conflict the two plans had."""
-        line = self._stop_lines.get(agent)
-        if line is None:
-            return None
-        cfg, robot = self.config, self._robot
-        r_soft = self._setups[agent].r_soft
-        near = piece_distances(xs[None, :, :2], line[None, None])[0, :, 0]
-        if float(near.min()) >= robot.mpc_radius_m:  # a plan made with the line keeps r_v
-            return None
-        room = float(piece_distances(x0[None, None, :2], line[None, None])[0, 0, 0]) - r_soft
-        v = max(float(x0[3]), robot.v_min_mps)
-        brake = min(-robot.a_min_mps2, v * v / (2.0 * max(room, 1e-3)))
-        ub = np.zeros_like(u)
-        for k in range(len(ub)):
-            ub[k, 0] = -min(brake, (v - robot.v_min_mps) / cfg.step_s)
-            v += ub[k, 0] * cfg.step_s
-            ub[k, 1] = u[k, 1] if v > robot.v_min_mps else 0.0
-        start = np.array(x0, dtype=float)
-        start[2] = xs[0, 2]  # the plan's heading branch (see _inputs)
-        return rk4_rollout(start[None], ub[None], cfg.step_s, cfg.rk4_substeps)[0], ub
 
     def _turn_guess(self, agent: str, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """Guess for an agent standing still (not held by a stop line): turn towards its
