@@ -608,8 +608,9 @@ class SemanticMPC:
                 return None, f"solver_failed: {exc}", iters + solo_qps
             iters += max(sol.iterations, 0)
             r += 1
-            if not (np.all(np.isfinite(sol.x)) and np.all(np.isfinite(sol.u))):
-                break  # nothing to re-linearise around
+            finite = np.all(np.isfinite(sol.x)) and np.all(np.isfinite(sol.u))
+            if sol.iterations < 0 or not finite:
+                break  # the solver raised, or nothing to re-linearise around
             rank = self._rank(sol)
             if (rank, -sol.hard_violation_m) >= best_rank:  # the better, then the clearer
                 best, best_rank = sol, (rank, -sol.hard_violation_m)
