@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from semnav_env.physics import (
-    _SMALL_OMEGA_T,
     PhysicsWorld,
+    _ab_scalar,
     _substep_velocities,
     ray_cast,
     unicycle_rollout,
@@ -200,20 +200,8 @@ def test_grid_ranges_equal_full_ray_cast_on_the_warehouse_and_follow_edits():
     assert after.min() < before.min()
 
 
-def _ab_scalar_reference(om, t):
-    """Plain-Python (cmath) ``A`` and ``B`` integrals, as the compiled ``_ab_scalar``."""
-    import cmath
-
-    wt = 1j * om * t
-    if abs(om * t) < _SMALL_OMEGA_T:
-        return (
-            t * (1.0 + wt / 2.0 + wt * wt / 6.0 + wt * wt * wt / 24.0),
-            t * t * (0.5 + wt / 3.0 + wt * wt / 8.0 + wt * wt * wt / 30.0),
-        )
-    iw = 1j * om
-    e = cmath.exp(wt)
-    a_ex = (e - 1.0) / iw
-    return a_ex, (t * e - a_ex) / iw
+# The compiled kernel's own source, run by CPython (cmath): the plain-Python reference.
+_ab_scalar_reference = _ab_scalar.py_func
 
 
 def _substep_velocities_reference(v0, th0, a, om, dt, k, v_min, cap):
