@@ -237,6 +237,24 @@ def test_constrained_elements_are_algorithm1s() -> None:
     assert len(su.obj_offset) == len(rel.objectives)
 
 
+def test_an_agent_pushed_back_into_its_previous_area_is_configured_there() -> None:
+    """The env's mode only advances; an agent back in the previous area of its route (pushed
+    out of a junction by its set's joint problem) plans at that area, with its walls."""
+    view = corner_case()  # H_0_0 -> X_1_0 (x 9..11) -> V_1_0
+    mpc = SemanticMPC(coordination="never")
+    mpc.reset(view)
+    view.modes["robot_0"] = 1  # it had entered X_1_0 ...
+    view._states["robot_0"] = np.array([8.5, 1.0, np.pi, 0.3])  # ... and is back in H_0_0
+    mpc.predict({}, view)
+    su = mpc.setup("robot_0")
+    assert su.relevant.horizon_areas[0] == "H_0_0" and su.mode == 0
+    walls = set(view.world.areas["H_0_0"].boundaries)
+    assert walls and walls <= set(su.piece_sources)
+    view._states["robot_0"] = np.array([9.5, 1.0, 0.0, 0.3])  # inside X_1_0 again
+    mpc.predict({}, view)
+    assert mpc.setup("robot_0").relevant.horizon_areas[0] == "X_1_0"
+
+
 def test_problem_shapes_are_cached_and_reconfiguration_reuses_them() -> None:
     view = corridor_case()
     mpc = SemanticMPC(coordination="never")
@@ -467,6 +485,39 @@ def test_junction_committed_agent_does_not_jump_the_queue() -> None:
     assert set(lines) == {"robot_2"} and arb.queues["X_1_1"] == ["robot_0"]
 
 
+def test_agents_waiting_at_one_entry_queue_one_behind_the_other() -> None:
+    """robot_0 holds the junction X_1_1 (from the west); robot_3 and robot_4 wait at its north
+    entry (y = 9). robot_3, in front, gets the entry line; robot_4's line is 2 r_soft behind
+    it, so robot_4 stops r_soft + r_soft behind robot_3 instead of drawing up beside it (two
+    abreast block the holder's way out), and not nearer than robot_4 can still stop."""
+    from controllers.mpc.sandbox import _view
+    from controllers.mpc.traffic import JunctionArbiter
+
+    north = ("V_1_1", "X_1_1", "V_1_0", "X_1_0")
+    view = _view(
+        {"robot_0": ("H_0_1", "X_1_1", "H_1_1", "X_2_1"), "robot_3": north, "robot_4": north},
+        {
+            "robot_0": (9.5, 7.9, 0.0, 0.5),
+            "robot_3": (9.55, 9.5, -np.pi / 2, 0.0),
+            "robot_4": (9.55, 11.5, -np.pi / 2, 0.0),
+        },
+    )
+    r_soft = {a: 0.45 for a in view.agents}
+    arb = JunctionArbiter(min_interfaces=3, a_brake=0.5, margin=0.3)
+    lines = arb.stop_lines(view.world, view, view.states(), (frozenset(view.agents),), r_soft)
+    assert set(lines) == {"robot_3", "robot_4"}
+    entry = np.asarray(view.world.interfaces[arb.entry[("robot_3", "X_1_1")]].line)
+    np.testing.assert_allclose(lines["robot_3"], entry)
+    np.testing.assert_allclose(lines["robot_4"][:, 1], 9.0 + 2 * 0.45)  # behind where robot_3 stops
+    np.testing.assert_allclose(lines["robot_4"][:, 0], entry[:, 0])
+    # robot_4 at speed 1 m/s needs 1 m to stop: the line stays that far (and r_soft) ahead
+    states = dict(view.states(), robot_4=np.array([9.55, 11.0, -np.pi / 2, 1.0]))
+    lines = JunctionArbiter(3, 0.5, 0.3).stop_lines(
+        view.world, view, states, (frozenset(view.agents),), r_soft
+    )
+    np.testing.assert_allclose(lines["robot_4"][:, 1], 11.0 - 1.0 - 0.45)
+
+
 def test_two_fast_arrivals_pass_the_junction_without_collision() -> None:
     res = run_closed_loop(SemanticMPC(coordination="always"), _fast_arrivals_case(), max_steps=120)
     assert set(res["done"]) == {"robot_0", "robot_2"}, res["steps"]
@@ -587,3 +638,25 @@ def test_an_iterate_whose_rollout_is_not_clear_returns_the_rollout_to_relinearis
     assert sol.status == "solver_failed" and "not clear" in sol.solver_status
     assert sol.hard_violation_m > 0.1
     assert prob.dynamics_defect(sol) < 1e-9
+
+
+def test_a_plan_through_a_new_stop_line_is_replaced_by_braking_before_it() -> None:
+    """An agent that has to yield (here: told so after planning alone) does not start its SQP
+    from the old plan through the junction but from braking to stand r_soft before the line."""
+    from controllers.mpc.geometry import piece_distances
+    from controllers.mpc.sandbox import _view
+
+    view = _view({"robot_0": ("H_0_1", "X_1_1", "H_1_1")}, {"robot_0": (6.0, 7.9, 0.0, 1.0)})
+    mpc = SemanticMPC(coordination="never", config=MPCConfig(junction_yield=False))
+    mpc.reset(view)
+    mpc.predict({}, view)
+    state = np.asarray(view.state("robot_0"), dtype=float)
+    line = np.asarray(view.world.interface_between("H_0_1", "X_1_1").line, dtype=float)
+    old, _, _ = mpc._guess("robot_0", state)
+    assert old[-1, 0] > line[0, 0] + 1.0  # the plan made alone drives through the junction
+    mpc._stop_lines = {"robot_0": line}
+    xs, u, cold = mpc._guess("robot_0", state)
+    gap = piece_distances(xs[None, :, :2], line[None, None])[0, :, 0]
+    r_soft = mpc.setup("robot_0").r_soft
+    assert not cold and gap.min() > r_soft - 0.02 and xs[-1, 0] < line[0, 0]
+    assert xs[-1, 3] < 1e-6 and u[:, 0].min() >= RobotParams().a_min_mps2 - 1e-12  # stops

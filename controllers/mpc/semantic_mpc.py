@@ -40,6 +40,7 @@ from controllers.mpc.geometry import (
     objective_line,
     pad_pieces,
     pair_hyperplanes,
+    piece_distances,
     points_in_polygon,
 )
 from controllers.mpc.model import rk4_numpy, rk4_rollout, wrap_angle
@@ -279,7 +280,7 @@ class SemanticMPC:
 
     # ------------------------------------------------------------------ configuration
     def _maybe_reconfigure(self, view: Any, agents: tuple[str, ...]) -> float | None:
-        key = (int(view.graph_version), tuple((a, int(view.mode(a))) for a in agents))
+        key = (int(view.graph_version), tuple((a, self._planning_mode(view, a)) for a in agents))
         per_step = getattr(self.strategy, "per_step", False)
         if key == self._key and not per_step:
             return None
@@ -307,8 +308,26 @@ class SemanticMPC:
         self._last_builds = self.cache.builds - builds0
         return time.perf_counter() - t0
 
+    @staticmethod
+    def _planning_mode(view: Any, agent: str) -> int:
+        """The route index the agent's problem is configured at: its mode, or the one before
+        while it is back in the previous area. The env's mode only advances, and Algorithm 1 at
+        a mode leaves the way back unconstrained (the interface to the previous area is neither
+        active nor inactive) and that area's walls out: an agent pushed back out of its area
+        (by the joint problem of its set) would plan blind to them -- measured once, in a
+        32-robot fleet: a robot pushed out of a junction drove into a corridor wall for good."""
+        m = int(view.mode(agent))
+        if m == 0:
+            return m
+        route, areas = view.route(agent), view.world.areas
+        p = np.asarray(view.state(agent)[:2], dtype=float)[None]
+        if points_in_polygon(p, np.asarray(areas[route[m]].polygon, dtype=float))[0]:
+            return m
+        back = points_in_polygon(p, np.asarray(areas[route[m - 1]].polygon, dtype=float))[0]
+        return m - 1 if back else m
+
     def _agent_setup(self, agent: str, view: Any, world: WorldModel) -> AgentSetup:
-        mode, version = int(view.mode(agent)), int(view.graph_version)
+        mode, version = self._planning_mode(view, agent), int(view.graph_version)
         if version != self._setup_version:
             # Entries of older graph versions are never hit again (moving obstacles make a new
             # version every step): drop them instead of letting the cache grow.
@@ -318,7 +337,9 @@ class SemanticMPC:
         hit = self._setup_cache.get(ck)
         if hit is not None:
             return hit
-        rel: RelevantElements = view.relevant_elements(agent, horizon=self.config.semantic_horizon)
+        rel = self._relevant_at(view, world, agent, tuple(view.route(agent)), mode)
+        if rel is None:  # the view's own answer raises the clear error
+            rel = view.relevant_elements(agent, horizon=self.config.semantic_horizon)
         pieces: list[np.ndarray] = []
         sources: list[str] = []
         for el in rel.constraints:  # W_i = B_i ∪ V_i (Algorithm 1)
@@ -437,7 +458,40 @@ class SemanticMPC:
             turned = self._turn_guess(agent, x0)
             if turned is not None:
                 return (*turned, False)
+        braked = self._stop_guess(agent, x0, xs, u)
+        if braked is not None:
+            return (*braked, False)
         return xs, u, False
+
+    def _stop_guess(
+        self, agent: str, x0: np.ndarray, xs: np.ndarray, u: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """Guess for an agent told to yield whose shifted plan comes inside r_v of its stop
+        line: brake to stand r_soft before the line (as hard as the bounds allow), turning as
+        planned.
+
+        The plan was made before the agent had to yield (typically it just joined a set whose
+        other agent holds the junction): an SQP started there begins on the wrong side of the
+        line, and its pair linearisation from the conflict the two plans had."""
+        line = self._stop_lines.get(agent)
+        if line is None:
+            return None
+        cfg, robot = self.config, self._robot
+        r_soft = self._setups[agent].r_soft
+        near = piece_distances(xs[None, :, :2], line[None, None])[0, :, 0]
+        if float(near.min()) >= robot.mpc_radius_m:  # a plan made with the line keeps r_v
+            return None
+        room = float(piece_distances(x0[None, None, :2], line[None, None])[0, 0, 0]) - r_soft
+        v = max(float(x0[3]), robot.v_min_mps)
+        brake = min(-robot.a_min_mps2, v * v / (2.0 * max(room, 1e-3)))
+        ub = np.zeros_like(u)
+        for k in range(len(ub)):
+            ub[k, 0] = -min(brake, (v - robot.v_min_mps) / cfg.step_s)
+            v += ub[k, 0] * cfg.step_s
+            ub[k, 1] = u[k, 1] if v > robot.v_min_mps else 0.0
+        start = np.array(x0, dtype=float)
+        start[2] = xs[0, 2]  # the plan's heading branch (see _inputs)
+        return rk4_rollout(start[None], ub[None], cfg.step_s, cfg.rk4_substeps)[0], ub
 
     def _turn_guess(self, agent: str, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """Guess for an agent standing still (not held by a stop line): turn towards its

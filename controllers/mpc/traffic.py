@@ -19,7 +19,10 @@ mutually exclusive resource, granted in arrival order), stated on the semantic m
   first come, first served): one that cannot stop before the line any more still gets the stop
   line and brakes -- letting it in whenever it was committed jammed scenario 4 (seed 7);
 * an approaching agent without the grant gets its entry line as an extra virtual boundary (a
-  stop line) in its MPC problem, until it holds the grant.
+  stop line) in its MPC problem, until it holds the grant. Agents of one set waiting at the
+  same entry queue up: each one's line lies behind where the one in front of it stops, so
+  they wait one behind the other in their lane, never abreast across the corridor that the
+  junction's holders leave by (that gridlocked a 32-robot fleet).
 
 Because the grant order is a queue (a total order, never revised while an agent holds it)
 there is no cycle of agents waiting for each other at a junction. Only agents in the same
@@ -112,21 +115,41 @@ class JunctionArbiter:
             # from another side -- it gets the stop line and brakes (the hard radius then yields
             # to the relaxed solution / fallback braking); letting it in jammed scenario 4.
             waiting = sorted(approach.get(x, []))
-            for _d, a, _c in waiting:
+            # Agents waiting at one entry queue up, r_soft + r_soft apart. With one line for
+            # all, the joint problem pushes the front one aside to bring the next one nearer
+            # the line, and two abreast block the corridor that the holders leave by.
+            ahead: dict[str, list[tuple[float, str]]] = {}  # side -> (line shift, agent)
+            for d, a, _c in waiting:
                 if a in q:
                     continue
                 side = self.entry.get((a, x))
                 conflict = any(b in set_of.get(a, ()) and self.entry.get((b, x)) != side for b in q)
-                if conflict:
-                    itf = world.interfaces[side]
-                    lines[a] = np.asarray(itf.line, dtype=float)
-                else:
+                if not conflict:
                     q.append(a)
+                    continue
+                line = np.asarray(world.interfaces[side].line, dtype=float)
+                queue = [(sb, b) for sb, b in ahead.get(side, []) if b in set_of.get(a, ())]
+                shift = 0.0
+                if queue:  # stop behind the one in front (where it stops), not beside it
+                    s_ahead, b = queue[-1]
+                    v = max(float(states[a][3]), 0.0)
+                    room = d - v * v / (2 * self.a_brake) - r_soft[a]  # where it can stop
+                    shift = max(min(s_ahead + 2.0 * r_soft[b], room), 0.0)
+                    line = line + shift * self._away(line, states[a])
+                lines[a] = line
+                ahead.setdefault(side, []).append((shift, a))
             if q:
                 self.queues[x] = q
             else:
                 self.queues.pop(x, None)
         return lines
+
+    @staticmethod
+    def _away(line: np.ndarray, state: np.ndarray) -> np.ndarray:
+        """Unit normal of ``line`` on the side of ``state``."""
+        t = line[1] - line[0]
+        n = np.array([-t[1], t[0]]) / max(float(np.linalg.norm(t)), 1e-12)
+        return n if float(np.dot(np.asarray(state[:2], dtype=float) - line[0], n)) >= 0.0 else -n
 
     def _is_junction(self, world: WorldModel, area: str) -> bool:
         return len(world.areas[area].interfaces) >= self.min_interfaces
