@@ -237,9 +237,10 @@ def test_constrained_elements_are_algorithm1s() -> None:
     assert len(su.obj_offset) == len(rel.objectives)
 
 
-def test_an_agent_pushed_back_into_its_previous_area_is_configured_there() -> None:
-    """The env's mode only advances; an agent back in the previous area of its route (pushed
-    out of a junction by its set's joint problem) plans at that area, with its walls."""
+def test_an_agent_pushed_out_of_its_area_is_configured_where_it_is() -> None:
+    """The env's mode only advances. An agent back in the previous area of its route (pushed
+    out of a junction by its set's joint problem) plans at that area, with its walls; one
+    pushed into an area off its route plans a detour from there back to its current area."""
     view = corner_case()  # H_0_0 -> X_1_0 (x 9..11) -> V_1_0
     mpc = SemanticMPC(coordination="never")
     mpc.reset(view)
@@ -253,6 +254,23 @@ def test_an_agent_pushed_back_into_its_previous_area_is_configured_there() -> No
     view._states["robot_0"] = np.array([9.5, 1.0, 0.0, 0.3])  # inside X_1_0 again
     mpc.predict({}, view)
     assert mpc.setup("robot_0").relevant.horizon_areas[0] == "X_1_0"
+
+    # robot_3 of the intersection case (V_1_1 -> X_1_1 -> V_1_0) pushed west out of the
+    # junction into H_0_1, facing away from it: it turns back and completes its route.
+    from controllers.mpc.sandbox import _view
+
+    route = intersection_case().routes["robot_3"]
+    view = _view({"robot_3": route}, {"robot_3": (8.3, 7.6, np.pi, 0.5)})
+    view.modes["robot_3"] = 1
+    mpc = SemanticMPC(coordination="never")
+    mpc.reset(view)
+    mpc.predict({}, view)
+    su = mpc.setup("robot_3")
+    assert su.relevant.horizon_areas[:2] == ("H_0_1", "X_1_1")
+    assert set(view.world.areas["H_0_1"].boundaries) <= set(su.piece_sources)
+    res = run_closed_loop(mpc, view, max_steps=120)
+    assert set(res["done"]) == {"robot_3"}, res["steps"]
+    _assert_clean(res)
 
 
 def test_problem_shapes_are_cached_and_reconfiguration_reuses_them() -> None:

@@ -201,12 +201,12 @@ class SemanticMPC:
     def _relevant_at(
         self, view: Any, world: WorldModel, agent: str, route: tuple[str, ...], mode: int
     ) -> RelevantElements | None:
-        """Algorithm 1 at any mode (the view only answers for the current one)."""
+        """Algorithm 1 anywhere on a route (the view only answers for the agent's mode)."""
         h = self.config.semantic_horizon
         smap = getattr(view, "semantic_map", None)
         if smap is not None and hasattr(smap, "relevant_elements"):
             return smap.relevant_elements(agent, route, mode, h)
-        if mode == int(view.mode(agent)):
+        if route == tuple(view.route(agent)) and mode == int(view.mode(agent)):
             return view.relevant_elements(agent, horizon=h)
         from controllers.mpc.sandbox import relevant_elements
 
@@ -280,7 +280,7 @@ class SemanticMPC:
 
     # ------------------------------------------------------------------ configuration
     def _maybe_reconfigure(self, view: Any, agents: tuple[str, ...]) -> float | None:
-        key = (int(view.graph_version), tuple((a, self._planning_mode(view, a)) for a in agents))
+        key = (int(view.graph_version), tuple((a, self._planning_route(view, a)) for a in agents))
         per_step = getattr(self.strategy, "per_step", False)
         if key == self._key and not per_step:
             return None
@@ -309,35 +309,45 @@ class SemanticMPC:
         return time.perf_counter() - t0
 
     @staticmethod
-    def _planning_mode(view: Any, agent: str) -> int:
-        """The route index the agent's problem is configured at: its mode, or the one before
-        while it is back in the previous area. The env's mode only advances, and Algorithm 1 at
-        a mode leaves the way back unconstrained (the interface to the previous area is neither
-        active nor inactive) and that area's walls out: an agent pushed back out of its area
-        (by the joint problem of its set) would plan blind to them -- measured once, in a
-        32-robot fleet: a robot pushed out of a junction drove into a corridor wall for good."""
-        m = int(view.mode(agent))
-        if m == 0:
-            return m
-        route, areas = view.route(agent), view.world.areas
+    def _planning_route(view: Any, agent: str) -> tuple[tuple[str, ...], int]:
+        """Route and mode the agent's problem is configured at: its own, unless it is outside
+        its current area (the env's mode only advances). Back in the previous area: the mode
+        before. Pushed through an interface into an area off its route (by a collision, or by
+        the fallback of a failed step): a detour from there back to its current area.
+        Algorithm 1 at the env's mode leaves the way back unconstrained and the walls of the
+        area the agent is in out of the problem, so it would plan blind to them. Measured
+        twice: a robot pushed out of a junction drove into a corridor wall for the rest of the
+        episode (a 32-robot fleet; scenario 4 with ``learned`` coordination)."""
+        route, m = tuple(view.route(agent)), int(view.mode(agent))
+        world = view.world
         p = np.asarray(view.state(agent)[:2], dtype=float)[None]
-        if points_in_polygon(p, np.asarray(areas[route[m]].polygon, dtype=float))[0]:
-            return m
-        back = points_in_polygon(p, np.asarray(areas[route[m - 1]].polygon, dtype=float))[0]
-        return m - 1 if back else m
+
+        def inside(area: str) -> bool:
+            return bool(points_in_polygon(p, np.asarray(world.areas[area].polygon, float))[0])
+
+        cur = route[m]
+        if inside(cur):
+            return route, m
+        for name in world.areas[cur].interfaces:
+            other = world.interfaces[name].other_area(cur)
+            if inside(other):
+                if m > 0 and other == route[m - 1]:
+                    return route, m - 1
+                return (other, *route[m:]), 0
+        return route, m
 
     def _agent_setup(self, agent: str, view: Any, world: WorldModel) -> AgentSetup:
-        mode, version = self._planning_mode(view, agent), int(view.graph_version)
+        (route, mode), version = self._planning_route(view, agent), int(view.graph_version)
         if version != self._setup_version:
             # Entries of older graph versions are never hit again (moving obstacles make a new
             # version every step): drop them instead of letting the cache grow.
             self._setup_cache.clear()
             self._setup_version = version
-        ck = (agent, mode, version)
+        ck = (agent, route, mode, version)
         hit = self._setup_cache.get(ck)
         if hit is not None:
             return hit
-        rel = self._relevant_at(view, world, agent, tuple(view.route(agent)), mode)
+        rel = self._relevant_at(view, world, agent, route, mode)
         if rel is None:  # the view's own answer raises the clear error
             rel = view.relevant_elements(agent, horizon=self.config.semantic_horizon)
         pieces: list[np.ndarray] = []
