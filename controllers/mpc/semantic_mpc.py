@@ -348,7 +348,7 @@ class SemanticMPC:
         if hit is not None:
             return hit
         rel = self._relevant_at(view, world, agent, route, mode)
-        if rel is None:  # the view's own answer raises the clear error
+        if rel is None:  # no map to ask off the view's mode: the view's own answer
             rel = view.relevant_elements(agent, horizon=self.config.semantic_horizon)
         pieces: list[np.ndarray] = []
         sources: list[str] = []
