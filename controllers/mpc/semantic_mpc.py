@@ -280,7 +280,8 @@ class SemanticMPC:
 
     # ------------------------------------------------------------------ configuration
     def _maybe_reconfigure(self, view: Any, agents: tuple[str, ...]) -> float | None:
-        key = (int(view.graph_version), tuple((a, self._planning_route(view, a)) for a in agents))
+        where = {a: self._planning_route(view, a) for a in agents}
+        key = (int(view.graph_version), tuple(where.items()))
         per_step = getattr(self.strategy, "per_step", False)
         if key == self._key and not per_step:
             return None
@@ -289,7 +290,7 @@ class SemanticMPC:
         changed = key != self._key
         if changed:
             world: WorldModel = view.world
-            self._setups = {a: self._agent_setup(a, view, world) for a in agents}
+            self._setups = {a: self._agent_setup(a, *where[a], view, world) for a in agents}
         sets = self.strategy(view)
         if not changed and sets == self._sets:
             return None
@@ -336,8 +337,10 @@ class SemanticMPC:
                 return (other, *route[m:]), 0
         return route, m
 
-    def _agent_setup(self, agent: str, view: Any, world: WorldModel) -> AgentSetup:
-        (route, mode), version = self._planning_route(view, agent), int(view.graph_version)
+    def _agent_setup(
+        self, agent: str, route: tuple[str, ...], mode: int, view: Any, world: WorldModel
+    ) -> AgentSetup:
+        version = int(view.graph_version)
         if version != self._setup_version:
             # Entries of older graph versions are never hit again (moving obstacles make a new
             # version every step): drop them instead of letting the cache grow.
