@@ -100,8 +100,7 @@ class JunctionArbiter:
                 p0, p1 = (np.asarray(p, dtype=float) for p in itf.line)
                 s = np.asarray(states[a], dtype=float)
                 d = _seg_distance(s[:2], p0, p1)
-                v = max(float(s[3]), 0.0)
-                committed = d < v * v / (2 * self.a_brake) + r_soft[a] + self.margin
+                committed = d < self._braking_m(s) + r_soft[a] + self.margin
                 approach.setdefault(x, []).append((d, a, committed))
         lines: dict[str, np.ndarray] = {}
         for x in set(self.queues) | set(inside) | set(approach):
@@ -118,7 +117,8 @@ class JunctionArbiter:
             # Agents waiting at one entry queue up, r_soft + r_soft apart. With one line for
             # all, the joint problem pushes the front one aside to bring the next one nearer
             # the line, and two abreast block the corridor that the holders leave by.
-            ahead: dict[str, list[tuple[float, str]]] = {}  # side -> (line shift, agent)
+            # (side, set) -> (line shift, agent) of the last one queued there
+            last: dict[tuple[str, frozenset], tuple[float, str]] = {}
             for d, a, _c in waiting:
                 if a in q:
                     continue
@@ -128,21 +128,25 @@ class JunctionArbiter:
                     q.append(a)
                     continue
                 line = np.asarray(world.interfaces[side].line, dtype=float)
-                queue = [(sb, b) for sb, b in ahead.get(side, []) if b in set_of.get(a, ())]
+                key = (side, set_of[a])  # a conflict needs a set: a holder of it
                 shift = 0.0
-                if queue:  # stop behind the one in front (where it stops), not beside it
-                    s_ahead, b = queue[-1]
-                    v = max(float(states[a][3]), 0.0)
-                    room = d - v * v / (2 * self.a_brake) - r_soft[a]  # where it can stop
+                if key in last:  # stop behind the one in front (where it stops), not beside it
+                    s_ahead, b = last[key]
+                    room = d - self._braking_m(states[a]) - r_soft[a]  # where it can stop
                     shift = max(min(s_ahead + 2.0 * r_soft[b], room), 0.0)
                     line = line + shift * self._away(line, states[a])
                 lines[a] = line
-                ahead.setdefault(side, []).append((shift, a))
+                last[key] = (shift, a)
             if q:
                 self.queues[x] = q
             else:
                 self.queues.pop(x, None)
         return lines
+
+    def _braking_m(self, state: np.ndarray) -> float:
+        """Distance to stop from the state's speed at ``a_brake``."""
+        v = max(float(state[3]), 0.0)
+        return v * v / (2 * self.a_brake)
 
     @staticmethod
     def _away(line: np.ndarray, state: np.ndarray) -> np.ndarray:
