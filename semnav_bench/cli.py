@@ -77,36 +77,69 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+# Options of one suite that the other does not take (argparse defaults are None to tell).
+_SUITE_ONLY = {"paper": ("scenarios", "runs", "seed"), "layouts": ("families", "seeds", "robots")}
+
+
 def _bench(args: argparse.Namespace) -> int:
     import time
 
     from tqdm import tqdm
 
-    from semnav_bench.report import write_report
-    from semnav_bench.sweep import plan, run_sweep
+    from semnav_bench import layouts
+    from semnav_bench.report import write_layouts_report, write_report
+    from semnav_bench.sweep import PAPER_CONFIGURATIONS, PAPER_SCENARIOS, plan, run_sweep
 
-    jobs = plan(args.scenarios, args.configurations, args.runs, base_seed=args.seed)
-    results = Path(args.results)
+    other = "layouts" if args.suite == "paper" else "paper"
+    given = [f"--{name}" for name in _SUITE_ONLY[other] if getattr(args, name) is not None]
+    if given:
+        raise ValueError(f"{', '.join(given)}: not an option of --suite {args.suite}")
+    command = "semnav " + " ".join(args.argv)
+    if args.suite == "layouts":
+        results = Path(args.results or layouts.DEFAULT_RESULTS)
+        manifest = layouts.prepare(
+            results, family_names=args.families, seeds=10 if args.seeds is None else args.seeds,
+            configurations=args.configurations or layouts.LAYOUT_CONFIGURATIONS,
+            robots=args.robots)
+        jobs = manifest.jobs(results)
+        for skipped in manifest.skipped():
+            print(f"skipping {skipped.configuration} on {skipped.family} seed {skipped.seed} "
+                  f"({skipped.reason})", file=sys.stderr)
+    else:
+        results = Path(args.results or "results/bench")
+        jobs = plan(args.scenarios or PAPER_SCENARIOS,
+                    args.configurations or PAPER_CONFIGURATIONS,
+                    25 if args.runs is None else args.runs, base_seed=args.seed or 0)
     start = time.perf_counter()
     with tqdm(total=len(jobs), desc="sweep", unit="run", file=sys.stderr) as bar:
         records = run_sweep(jobs, results, backend=args.backend, workers=args.workers,
-                            ray_address=args.ray_address, on_record=lambda _record: bar.update(1))
+                            ray_address=args.ray_address, on_record=lambda _record: bar.update(1),
+                            command=command)
         bar.update(len(jobs) - bar.n)
     print(f"{len(records)} runs in {results / 'records.jsonl'} "
           f"(this invocation: {time.perf_counter() - start:.0f} s)")
-    report = write_report(records, results, command="semnav " + " ".join(args.argv))
+    if args.suite == "layouts":
+        report = write_layouts_report(records, results, manifest)
+    else:
+        report = write_report(records, results, command=command)
     print(f"wrote {report}")
     return 0
 
 
 def _report(args: argparse.Namespace) -> int:
-    from semnav_bench.report import write_report
+    from semnav_bench.layouts import load_manifest
+    from semnav_bench.report import write_layouts_report, write_report
     from semnav_bench.sweep import load_records
 
-    records = load_records(Path(args.results))
+    results = Path(args.results)
+    records = load_records(results)
     if not records:
         raise FileNotFoundError(f"no records in {args.results}/records.jsonl")
-    print(f"wrote {write_report(records, Path(args.results))}")
+    manifest = load_manifest(results)  # a layouts suite's folder has one
+    if manifest is not None:
+        print(f"wrote {write_layouts_report(records, results, manifest)}")
+    else:
+        print(f"wrote {write_report(records, results)}")
     return 0
 
 
@@ -130,15 +163,30 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--video", action="store_true", help="also write an MP4 of the episode")
     run.set_defaults(func=_run)
 
-    from semnav_bench.sweep import PAPER_CONFIGURATIONS, PAPER_SCENARIOS
-
-    bench = sub.add_parser("bench", help="sweep scenarios x configurations x runs, then report")
-    bench.add_argument("--scenarios", nargs="+", default=list(PAPER_SCENARIOS))
-    bench.add_argument("--configurations", nargs="+", default=list(PAPER_CONFIGURATIONS),
-                       help="coordination[/formulation], e.g. always dynamic never always/paper")
-    bench.add_argument("--runs", type=int, default=25, help="seeded runs per cell (default 25)")
-    bench.add_argument("--seed", type=int, default=0, help="seed of the first run")
-    bench.add_argument("--results", default="results/bench", help="folder for records and report")
+    bench = sub.add_parser(
+        "bench", help="sweep scenarios x configurations x runs, then report",
+        description="--suite paper (default): the paper's scenarios x configurations x seeded "
+        "runs, report.md. --suite layouts: generated layouts of each family for seeds "
+        "0..K-1 x configurations, one run per pair with the layout's seed, report_layouts.md.")
+    bench.add_argument("--suite", choices=("paper", "layouts"), default="paper")
+    bench.add_argument("--scenarios", nargs="+", default=None,
+                       help="paper suite (default: scenario1..scenario4)")
+    bench.add_argument("--configurations", nargs="+", default=None,
+                       help="coordination[/formulation], rl, orca or hrvo (default: always "
+                       "dynamic never; layouts suite: dynamic always orca hrvo)")
+    bench.add_argument("--runs", type=int, default=None,
+                       help="paper suite: seeded runs per cell (default 25)")
+    bench.add_argument("--seed", type=int, default=None,
+                       help="paper suite: seed of the first run (default 0)")
+    bench.add_argument("--families", nargs="+", default=None,
+                       help="layouts suite: layout families (default: all)")
+    bench.add_argument("--seeds", type=int, default=None,
+                       help="layouts suite: layouts per family, seeds 0..K-1 (default 10)")
+    bench.add_argument("--robots", type=int, default=None,
+                       help="layouts suite: robots in every layout (default: each family's)")
+    bench.add_argument("--results", default=None,
+                       help="folder for records and report (default: results/bench; layouts "
+                       "suite: out/bench_layouts)")
     bench.add_argument("--backend", choices=("process", "ray"), default="process")
     bench.add_argument("--workers", type=int, default=None, help="parallel runs (default: cores)")
     bench.add_argument("--ray-address", default=None, help="attach to this Ray cluster")

@@ -116,3 +116,124 @@ def cell_metrics(records: Sequence[EpisodeRecord]) -> CellMetrics:
         failed_solve_fraction=sum(len(r.solver_failures) for r in records)
         / max(1, sum(len(r.solve_time_max_s) for r in records)),
     )
+
+
+# -- robustness over layout families (issue 14) --------------------------------------------------
+
+# A robot is stalled when over this many consecutive control steps (10 s at 0.25 s) its distance
+# to go never gets more than DEADLOCK_PROGRESS_M below where it was at the window's start.
+DEADLOCK_WINDOW_STEPS = 40
+DEADLOCK_PROGRESS_M = 0.05
+
+
+def stall_onset(progress_m: Sequence[float], window: int = DEADLOCK_WINDOW_STEPS,
+                epsilon_m: float = DEADLOCK_PROGRESS_M) -> int | None:
+    """The first step ``s`` after which the robot gains at most ``epsilon_m`` along its route
+    over the next ``window`` steps, or None.
+
+    Args:
+        progress_m: metres gained along the route, ``[0]`` at reset and one value per step the
+            robot was live (``EpisodeRecord.route_progress_m[agent]``).
+
+    Progress is measured against the window's start, not step to step, so a robot creeping
+    forward by less than ``epsilon_m`` per step still progresses, while one that gains 3 cm,
+    waits, and gains 1 cm again is stalled. Moving backwards is no progress.
+    """
+    p = np.asarray(progress_m, dtype=float)
+    if p.size <= window:
+        return None
+    # best[s] = max(p[s+1 .. s+window]): the furthest the robot got within the window.
+    ahead = np.lib.stride_tricks.sliding_window_view(p[1:], window)
+    gained = ahead.max(axis=1) - p[: ahead.shape[0]]
+    stalled = np.flatnonzero(gained <= epsilon_m)
+    return int(stalled[0]) if stalled.size else None
+
+
+def deadlocked_agents(record: EpisodeRecord) -> dict[str, int] | None:
+    """Robots that never reached their goal and stalled (``stall_onset``) at some point, with
+    the step their stall began; None for a record without route progress (older records).
+
+    A robot that stalls and then moves on to finish is not counted: it waited (a junction
+    queue), it was not locked. One that stalls and then crawls but runs out of time is.
+    """
+    if not record.route_progress_m:
+        return None
+    out = {}
+    for agent in record.agents:
+        if agent in record.completion_step:
+            continue
+        onset = stall_onset(record.route_progress_m.get(agent, ()))
+        if onset is not None:
+            out[agent] = onset
+    return out
+
+
+def deadlocked(record: EpisodeRecord) -> bool:
+    """Run-level deadlock: any robot deadlocked (see ``deadlocked_agents``)."""
+    agents = deadlocked_agents(record)
+    if agents is None:
+        raise ValueError(f"{record.scenario} {record.configuration} seed {record.seed}: the "
+                         "record has no route progress (recorded before it was added)")
+    return bool(agents)
+
+
+def failed_solve_steps(record: EpisodeRecord) -> int:
+    """Control steps with at least one set-solve ``infeasible`` or ``solver_failed``."""
+    return len({f["step"] for f in record.solver_failures})
+
+
+@dataclass(frozen=True, kw_only=True)
+class Percentiles:
+    """p50, p99 and max of a pooled sample (linear interpolation between order statistics, numpy's
+    default); NaN when empty."""
+
+    p50: float
+    p99: float
+    max: float
+    n: int
+
+    @classmethod
+    def of(cls, values: Iterable[float]) -> Percentiles:
+        v = np.asarray(list(values), dtype=float)
+        if v.size == 0:
+            return cls(p50=math.nan, p99=math.nan, max=math.nan, n=0)
+        p50, p99 = np.percentile(v, [50, 99])
+        return cls(p50=float(p50), p99=float(p99), max=float(v.max()), n=int(v.size))
+
+    def fmt(self, scale: float = 1.0) -> str:
+        """``"p50/p99/max"``, scaled (1e3: seconds to ms); digits shrink as values grow."""
+        if self.n == 0:
+            return "–"
+        return "/".join(_short(x * scale) for x in (self.p50, self.p99, self.max))
+
+
+def _short(x: float) -> str:
+    return f"{x:.1f}" if abs(x) < 100 else f"{x:.0f}"
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobustnessCell:
+    """One (layout family, configuration) cell of the robustness table, over its runs."""
+
+    runs: int
+    completed_runs: int  # every robot reached its goal
+    deadlock_runs: int  # some robot deadlocked (deadlocked_agents)
+    collision_runs: int  # some contact, robot-robot or robot-boundary
+    failed_solve_runs: int  # some set-solve infeasible or solver_failed
+    failed_solve_steps: int  # steps with such a set-solve, summed over the runs
+    solve_steps: int  # steps with any solve telemetry, summed over the runs (0: no MPC)
+    solve_time_s: Percentiles  # per step, max over sets, pooled over the runs' steps
+
+
+def robustness_cell(records: Sequence[EpisodeRecord]) -> RobustnessCell:
+    """Aggregate the runs of one layout family and configuration."""
+    return RobustnessCell(
+        runs=len(records),
+        completed_runs=sum(r.completed for r in records),
+        deadlock_runs=sum(deadlocked(r) for r in records),
+        collision_runs=sum(collided(r) for r in records),
+        failed_solve_runs=sum(infeasible(r) for r in records),
+        failed_solve_steps=sum(failed_solve_steps(r) for r in records),
+        solve_steps=sum(len(r.solve_time_max_s) for r in records),
+        solve_time_s=Percentiles.of(t for r in records for t in r.solve_time_max_s),
+    )

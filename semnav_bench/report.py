@@ -4,16 +4,28 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
-import os
-import platform
-from collections import defaultdict
+from collections import Counter, defaultdict
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from semnav_bench.metrics import CellMetrics, Stat, cell_metrics
+from semnav_bench.metrics import (
+    DEADLOCK_PROGRESS_M,
+    DEADLOCK_WINDOW_STEPS,
+    CellMetrics,
+    RobustnessCell,
+    Stat,
+    cell_metrics,
+    robustness_cell,
+)
+from semnav_bench.provenance import machine_description
 from semnav_bench.rollout import EpisodeRecord
+
+if TYPE_CHECKING:
+    from semnav_bench.layouts import Manifest
+
 
 # The paper's Tables II–VI (Intel i5-13500, do-mpc + IPOPT/MA27), DESIGN section 6.
 # (scenario, configuration) -> infeasible runs, collision runs, T_task [steps] (min, avg, max),
@@ -44,28 +56,6 @@ PAPER: dict[tuple[str, str], dict[str, tuple]] = {
     ("scenario4", "never"): {"fail": (0, 25), "task": (81, 93.6, 116), "mpc": (14, 25, 107),
                              "conf": (.10, .15, .48), "sets": (4.0, 1.0)},
 }
-
-
-def machine_description() -> str:
-    """CPU, cores, memory, OS and solver versions of the machine the figures came from."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    memory = ""
-    try:
-        pages = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-        memory = f", {pages / 2**30:.0f} GiB"
-    except (ValueError, OSError, AttributeError):
-        pass
-    import casadi
-
-    return (f"{cpu}, {os.cpu_count()} cores{memory}; {platform.system()} {platform.release()}; "
-            f"Python {platform.python_version()}, CasADi {casadi.__version__}")
 
 
 def _triple(values: Sequence[float] | None, digits: int = 1) -> str:
@@ -244,5 +234,151 @@ def write_report(records: Sequence[EpisodeRecord], out: Path, *, command: str = 
         "",
     ]
     path = out / "report.md"
+    path.write_text("\n".join(lines), encoding="utf-8")
+    return path
+
+
+# -- the robustness suite over layout families -------------------------------------------------
+
+LAYOUTS_REPORT = "report_layouts.md"
+
+
+def _family_cells(records: Sequence[EpisodeRecord], manifest: Manifest
+                  ) -> dict[tuple[str, str], list[EpisodeRecord]]:
+    """Records of the manifest's layouts by (family, configuration); others are left out."""
+    cells: dict[tuple[str, str], list[EpisodeRecord]] = defaultdict(list)
+    for r in records:
+        entry = manifest.entry_of(r.scenario)
+        if entry is not None and entry.seed == r.seed:
+            cells[(entry.family, r.configuration)].append(r)
+    return cells
+
+
+def layouts_table(records: Sequence[EpisodeRecord], manifest: Manifest) -> str:
+    """The robustness table: a row per family, two columns per configuration (run counts; solve
+    time percentiles and failed-solve steps)."""
+    cells = _family_cells(records, manifest)
+    configurations = list(manifest.configurations)
+    configurations += sorted({c for _, c in cells} - set(configurations))
+    head = "| family | " + " | ".join(f"{c}: runs | {c}: solve [ms]" for c in configurations) + " |"
+    rule = "|---|" + "---|---|" * len(configurations)
+    rows = []
+    for family in manifest.families:
+        row = []
+        for c in configurations:
+            rs = cells.get((family, c), [])
+            if not rs:
+                row += ["–", "–"]
+                continue
+            m = robustness_cell(rs)
+            row += [_runs_cell(m), _solve_cell(m)]
+        rows.append(f"| {family} | " + " | ".join(row) + " |")
+    return "\n".join([head, rule, *rows])
+
+
+def _runs_cell(m: RobustnessCell) -> str:
+    failed = str(m.failed_solve_runs) if m.solve_steps else "–"
+    return f"{m.completed_runs}/{m.deadlock_runs}/{m.collision_runs}/{failed} of {m.runs}"
+
+
+def _solve_cell(m: RobustnessCell) -> str:
+    if not m.solve_steps:
+        return "–"
+    return f"{m.solve_time_s.fmt(1e3)}; {m.failed_solve_steps}/{m.solve_steps}"
+
+
+def _provenance_lines(records: Sequence[EpisodeRecord]) -> list[str]:
+    """Distinct machines, commits, commands and package sets of the runs, each with its count
+    (a resumed suite or a Ray cluster can mix them)."""
+    lines = []
+    fields = {
+        "Machine": lambda p: f"{p.get('machine', '?')} (host {p.get('host', '?')})",
+        "Commit": lambda p: p.get("commit", "?"),
+        "Command": lambda p: f"`{p['command']}`" if p.get("command") else "?",
+        "Packages": lambda p: ", ".join(f"{k} {v}" for k, v in
+                                        sorted(p.get("packages", {}).items())) or "?",
+    }
+    for label, key in fields.items():
+        counts = Counter(key(r.provenance) for r in records)
+        if len(counts) == 1:
+            lines.append(f"- {label}: {next(iter(counts))}")
+        else:
+            lines.append(f"- {label}:")
+            lines += [f"  - {value} ({n} runs)" for value, n in counts.most_common()]
+    return lines
+
+
+def write_layout_plots(records: Sequence[EpisodeRecord], manifest: Manifest, results: Path
+                       ) -> list[Path]:
+    """One run per family over its map: the lowest-seed layout, ``dynamic`` if it ran, else the
+    first configuration of the plan that did."""
+    from semnav_env.plot import save_map_png
+    from semnav_env.semantics import load_map, load_scenario
+
+    out = Path(results) / "plots"
+    out.mkdir(parents=True, exist_ok=True)
+    cells = _family_cells(records, manifest)
+    order = {c: k for k, c in enumerate(("dynamic", *manifest.configurations))}
+    written = []
+    for family in manifest.families:
+        runs = [r for (f, _), rs in cells.items() if f == family for r in rs]
+        if not runs:
+            continue
+        example = min(runs, key=lambda r: (r.seed, order.get(r.configuration, len(order))))
+        entry = manifest.entry_of(example.scenario)
+        scenario = load_scenario(manifest.scenario_path(results, entry))
+        world = load_map(scenario.map_path).world
+        written.append(save_map_png(
+            world, out / f"trajectories_{family}.png", routes=scenario.routes,
+            trajectories={a: np.asarray(p) for a, p in example.trajectories.items()},
+            title=f"{family} (seed {example.seed}): {example.configuration}"))
+    return written
+
+
+def write_layouts_report(records: Sequence[EpisodeRecord], results: Path, manifest: Manifest
+                         ) -> Path:
+    """Write ``report_layouts.md`` (table, skipped pairs, provenance, plots) into ``results``."""
+    results = Path(results)
+    plots = write_layout_plots(records, manifest, results)
+    cells = _family_cells(records, manifest)
+    reported = [r for rs in cells.values() for r in rs]
+    planned = len(manifest.jobs(results))
+    skipped = manifest.skipped()
+    robots = Counter((e.family, e.robots) for e in manifest.layouts)
+    lines = [
+        "# semnav robustness benchmark: layout families",
+        "",
+        f"Generated {_dt.datetime.now(_dt.timezone.utc):%Y-%m-%d %H:%M} UTC from "
+        f"{len(reported)} of {planned} planned runs: {len(manifest.families)} families x "
+        f"{manifest.seeds} layout seeds x {len(manifest.configurations)} configurations "
+        f"({', '.join(manifest.configurations)}); run k of a family uses layout seed k and "
+        "episode seed k.",
+        "",
+        "Robots per layout: " + "; ".join(
+            family + " " + ", ".join(f"{n} ({k} layouts)" for (f, n), k in sorted(robots.items())
+                                     if f == family)
+            for family in manifest.families) + ".",
+        "",
+        "Runs: **completed** (every robot reached its goal) / **deadlock** (a robot that never "
+        f"reached its goal had {DEADLOCK_WINDOW_STEPS} consecutive control steps in which it "
+        f"got no more than {DEADLOCK_PROGRESS_M} m closer to its goal along its route) / "
+        "**collision** (any contact, robot–robot or robot–boundary) / **failed-solve** (any "
+        "set-solve infeasible or solver_failed; – without an MPC) of N runs. Solve: MPC solve "
+        "time per control step (max over its sets), p50/p99/max in ms pooled over the steps of "
+        "the cell's runs; then steps with a failed set-solve / steps with a solve.",
+        "",
+        layouts_table(records, manifest),
+        "",
+    ]
+    if skipped:
+        lines += [f"Not run ({len(skipped)} pairs): " + "; ".join(
+            f"{s.configuration} on {s.family} seed {s.seed} ({s.reason})" for s in skipped) + ".",
+                  ""]
+    if reported:
+        lines += ["Provenance of the runs (stored in each record):", "",
+                  *_provenance_lines(reported), ""]
+    lines += ["## One run per family", "",
+              *[f"![{p.stem}](plots/{p.name})" for p in plots], ""]
+    path = results / LAYOUTS_REPORT
     path.write_text("\n".join(lines), encoding="utf-8")
     return path

@@ -42,7 +42,11 @@ class EpisodeRecord:
     min_agent_distance_m: float = math.inf  # centre to centre, over the episode
     min_wall_clearance_m: float = math.inf  # centre to nearest physical boundary
     trajectories: dict[str, list[list[float]]] = field(default_factory=dict)  # agent -> [[x, y]]
+    # agent -> metres gained along its route since reset, [0] at reset then one per step it was
+    # live (the sum of the env's "progress" reward term: the decrease of its distance to go).
+    route_progress_m: dict[str, list[float]] = field(default_factory=dict)
     wall_time_s: float = 0.0
+    provenance: dict[str, Any] = field(default_factory=dict)  # host, machine, commit, packages
 
     @property
     def completed(self) -> bool:
@@ -124,6 +128,11 @@ def run_episode(
     )
     walls = _WallDistance(view.world)
     _record_positions(record, view, walls)
+    # Summed from the reward term rather than read from the observation, whose distance to go is
+    # clipped at the map's extent (a long route would look stalled at the clip).
+    progress = dict.fromkeys(record.agents, 0.0)
+    for agent in record.agents:
+        record.route_progress_m[agent] = [0.0]
 
     step = 0
     while env.agents:
@@ -138,6 +147,9 @@ def run_episode(
                 record.collisions.append({"step": step, "agent": agent, **hit})
             if info.get("reached_goal"):
                 record.completion_step.setdefault(agent, step)
+            progress[agent] += float(info.get("reward_terms", {}).get("progress", 0.0))
+            # 0.1 mm: far below the deadlock test's 5 cm, and it keeps the JSON lines short.
+            record.route_progress_m[agent].append(round(progress[agent], 4))
         if walls.version != view.world.version:
             walls = _WallDistance(view.world)
         _record_positions(record, view, walls)

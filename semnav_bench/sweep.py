@@ -17,6 +17,9 @@ from semnav_bench.rollout import EpisodeRecord, run_episode
 
 PAPER_SCENARIOS = ("scenario1", "scenario2", "scenario3", "scenario4")
 PAPER_CONFIGURATIONS = ("always", "dynamic", "never")
+# Configurations without the MPC: the PPO navigation policy, navground's reactive planners.
+REACTIVE_CONFIGURATIONS = ("orca", "hrvo")
+POLICY_CONFIGURATIONS = ("rl", *REACTIVE_CONFIGURATIONS)
 RECORDS_FILE = "records.jsonl"
 
 
@@ -41,13 +44,43 @@ def parse_configuration(configuration: str) -> tuple[str, str]:
     return coordination, formulation or "fast"
 
 
+def validate_configuration(configuration: str) -> None:
+    """Raise ``ValueError`` for a configuration ``make_policy`` would not build, before any run
+    starts (a typo would otherwise fail in every worker, after the sweep is under way)."""
+    if configuration in POLICY_CONFIGURATIONS:
+        if configuration in REACTIVE_CONFIGURATIONS:
+            try:
+                import controllers.reactive  # noqa: F401
+            except ImportError as exc:
+                raise ValueError(f"configuration {configuration!r} needs controllers.reactive "
+                                 f"and navground: {exc}") from exc
+        return
+    coordination, formulation = parse_configuration(configuration)
+    from controllers.coordination import available_strategies
+    from controllers.mpc.params import FORMULATIONS
+
+    if coordination not in available_strategies():
+        raise ValueError(f"configuration {configuration!r}: unknown coordination "
+                         f"{coordination!r}; use one of {available_strategies()} or "
+                         f"{POLICY_CONFIGURATIONS}")
+    if formulation not in FORMULATIONS:
+        raise ValueError(f"configuration {configuration!r}: unknown formulation "
+                         f"{formulation!r}; use one of {FORMULATIONS}")
+
+
 def make_policy(configuration: str) -> Any:
-    """The policy a configuration names: ``rl`` (the shipped PPO navigation policy, no MPC), or
-    the semantic MPC with the named coordination strategy and formulation."""
+    """The policy a configuration names: ``rl`` (the shipped PPO navigation policy, no MPC),
+    ``orca`` or ``hrvo`` (navground's reactive planners, no MPC), or the semantic MPC with the
+    named coordination strategy and formulation."""
     if configuration == "rl":
         from controllers.rl_navigation import make_rl_policy
 
         return make_rl_policy()
+    if configuration in REACTIVE_CONFIGURATIONS:
+        # Lazy: navground is only needed by sweeps that run these.
+        from controllers.reactive import make_reactive_policy
+
+        return make_reactive_policy(configuration)
     from controllers import SemanticMPC
 
     coordination, formulation = parse_configuration(configuration)
@@ -55,8 +88,10 @@ def make_policy(configuration: str) -> Any:
 
 
 def run_job(job: Job) -> dict[str, Any]:
-    """Run one job in this process and return its record as a dict (picklable for any backend)."""
+    """Run one job in this process and return its record as a dict (picklable for any backend),
+    stamped with the provenance of the process that ran it (a Ray worker may be another host)."""
     import semnav_env
+    from semnav_bench.provenance import provenance
 
     env = semnav_env.parallel_env(job.scenario)
     try:
@@ -64,6 +99,7 @@ def run_job(job: Job) -> dict[str, Any]:
                              scenario=job.scenario, configuration=job.configuration)
     finally:
         env.close()
+    record.provenance = dict(provenance())
     return record.to_dict()
 
 
@@ -72,7 +108,7 @@ def plan(scenarios: Sequence[str], configurations: Sequence[str], runs: int,
     """All jobs of a sweep. Run ``k`` of every configuration uses seed ``base_seed + k``, so the
     configurations are compared on the same random start poses."""
     for configuration in configurations:
-        parse_configuration(configuration)
+        validate_configuration(configuration)
     return [Job(scenario=s, configuration=c, seed=base_seed + k)
             for s in scenarios for c in configurations for k in range(runs)]
 
@@ -104,6 +140,7 @@ def run_sweep(
     workers: int | None = None,
     ray_address: str | None = None,
     on_record: Callable[[EpisodeRecord], None] | None = None,
+    command: str | None = None,
 ) -> list[EpisodeRecord]:
     """Run the jobs not yet in ``results/records.jsonl`` and append each record as it finishes.
 
@@ -114,6 +151,7 @@ def run_sweep(
             ``ray_address``, else a local instance with ``workers`` CPUs).
         workers: parallel runs (default: the machine's cores).
         on_record: called with each new record (progress bars).
+        command: the command line that ran the sweep, stored in each new record's provenance.
 
     Returns:
         All records of the plan, the earlier ones included, in plan order.
@@ -131,6 +169,8 @@ def run_sweep(
     _drop_partial_last_line(results / RECORDS_FILE)
     with (results / RECORDS_FILE).open("a", encoding="utf-8") as sink:
         for record_dict in runner(todo, workers, ray_address):
+            if command is not None:
+                record_dict.setdefault("provenance", {})["command"] = command
             sink.write(json.dumps(record_dict) + "\n")
             sink.flush()
             record = EpisodeRecord.from_dict(record_dict)
