@@ -15,12 +15,17 @@ Decisions (also in the README of the env contract):
   between its positions at the start and the end of the control step intersects the interface
   line and ends on the next area's side). Several crossings in one step are all counted.
 * Goal: an agent terminates when its **centre** enters the last area of its route, i.e. when it
-  crosses the last interface -- the paper's task "reach I_3 after crossing S_0, S_1, S_2".
+  crosses the last interface -- the paper's task "reach I_3 after crossing S_0, S_1, S_2". Where
+  the scenario gives the agent a goal pose, it terminates in the last area once its centre is
+  within the goal's tolerance (and its heading, if the goal has one, within that tolerance).
 * Collisions: every contact of an agent's footprint with another agent, a wall or an obstacle at
   any physics substep (depth >= 0, touching counts). ``collision_mode="terminate"`` ends the
   agent's episode on its first collision; ``"record"`` only reports it.
-* Finished agents (goal or collision) leave ``env.agents`` and the physics (they no longer block
-  others). Truncation at ``max_cycles`` control steps.
+* Finished agents (goal or collision) leave ``env.agents``. With the scenario's ``finish =
+  "leave"`` (the paper's) they leave the physics too; with ``"park"`` an agent that reached its
+  goal stays where it stopped as an ``sn:Obstacle`` of the map (``parked_<agent>``: a polygon of
+  its footprint), so physics, observations and controllers treat it as a real robot standing
+  there. Parked obstacles are removed at ``reset``. Truncation at ``max_cycles`` control steps.
 * Start poses: uniform in the first route area (rejection sampling: footprint inside the area
   with ``start_clearance_m`` to its edges and to every boundary, and ``2 r + start_clearance_m``
   between agents; at most ``start_max_tries`` draws per agent, then a RuntimeError), heading at
@@ -46,7 +51,7 @@ from semnav_env.physics import PhysicsWorld, point_segment_distance
 from semnav_env.rewards import REWARD_TERMS, RewardWeights
 from semnav_env.robot import RobotParams, Timing
 from semnav_env.semantics import UNCHANGED
-from semnav_env.semantics.model import BoundaryKind, Point, Scenario, WorldModel
+from semnav_env.semantics.model import BoundaryKind, GoalPose, Point, Scenario, WorldModel
 from semnav_env.world_view import WorldView
 
 RENDER_MODES = ("human", "rgb_array")
@@ -244,7 +249,10 @@ class SemnavParallelEnv(ParallelEnv):
                                  f"{len(route)} area(s); it needs at least 2")
         world = self.semantic_map.world
         self.physics = PhysicsWorld(world, self.possible_agents, self.robot, self.timing)
-        self._legs = {a: self._route_legs(world, r) for a, r in self._routes.items()}
+        self._goals = {r.agent: r.goal for r in self.scenario.routes}
+        self._legs = {
+            a: self._route_legs(world, r, self._goals[a]) for a, r in self._routes.items()
+        }
         self._layout = ObservationLayout(self.config.observation)
         xmin, ymin, xmax, ymax = world.bounds()
         extent = max(abs(xmin), abs(ymin), abs(xmax), abs(ymax), xmax - xmin, ymax - ymin)
@@ -287,6 +295,7 @@ class SemnavParallelEnv(ParallelEnv):
         self._renderer = None
         self.world_view = WorldView(self)
         self._moving: dict[str, MovingObstacle] = {}
+        self._parked: list[str] = []  # boundary names of the robots parked this episode
         self.semantic_map.subscribe(self._on_graph_change)
 
     # -- spaces ---------------------------------------------------------------------------------
@@ -315,6 +324,10 @@ class SemnavParallelEnv(ParallelEnv):
     def legs(self, agent: str) -> tuple[RouteLeg, ...]:
         self._check_known(agent)
         return self._legs[agent]
+
+    def goal(self, agent: str) -> GoalPose | None:
+        self._check_known(agent)
+        return self._goals[agent]
 
     def mode(self, agent: str) -> int:
         self._check_known(agent)
@@ -486,7 +499,9 @@ class SemnavParallelEnv(ParallelEnv):
                 if a.speed_limit_mps is not None}
 
     @staticmethod
-    def _route_legs(world: WorldModel, route: tuple[str, ...]) -> tuple[RouteLeg, ...]:
+    def _route_legs(
+        world: WorldModel, route: tuple[str, ...], goal: GoalPose | None = None
+    ) -> tuple[RouteLeg, ...]:
         legs = []
         for j in range(len(route) - 1):
             iface = world.interface_between(route[j], route[j + 1])
@@ -501,8 +516,12 @@ class SemnavParallelEnv(ParallelEnv):
             inside = point_in_polygon(q, world.areas[route[j + 1]].polygon)
             side = 1.0 if inside else -1.0
             legs.append(RouteLeg(iface.name, route[j + 1], p0, p1, side, 0.0))
-        # Distance to go beyond each interface: midpoint to midpoint to the last one.
-        togo = 0.0
+        # Distance to go beyond each interface: midpoint to midpoint to the last one (and on
+        # to the goal position, where there is one).
+        last = legs[-1]
+        togo = 0.0 if goal is None else math.dist(
+            ((last.p0[0] + last.p1[0]) / 2, (last.p0[1] + last.p1[1]) / 2), goal.position
+        )
         out = []
         for j in range(len(legs) - 1, -1, -1):
             leg = legs[j]
@@ -529,6 +548,9 @@ class SemnavParallelEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         self._modes = [0] * len(self.possible_agents)
         self.step_count = 0
+        for name in self._parked:  # last episode's parked robots
+            self.semantic_map.remove_boundary(name)
+        self._parked = []
         if self._moving:
             # Every moving obstacle starts over at its first waypoint (the episode's t = 0).
             self._moving = {n: replace(ob, start_time_s=0.0) for n, ob in self._moving.items()}
@@ -628,7 +650,7 @@ class SemnavParallelEnv(ParallelEnv):
             collisions[c.agent].append({"with": c.other, "kind": c.kind, "depth_m": c.depth_m})
         modes = self._modes
         n_legs = self._n_legs
-        reached = {i: modes[i] == n_legs[i] for i in live}
+        reached = {i: modes[i] == n_legs[i] and self._at_goal(i) for i in live}
         obs = self._observe(live)
         rewards, terms = self._stage_rewards(live, act, collisions, reached)
         terminations, truncations, infos = {}, {}, {}
@@ -656,7 +678,10 @@ class SemnavParallelEnv(ParallelEnv):
             }
             if term or trunc:
                 done.append(a)
+        park = self.scenario.finish == "park"
         for a in done:
+            if park and reached[index[a]]:
+                self._park(a)
             phys.remove_agent(index[a])
         if done:
             self.agents = [a for a in self.agents if a not in done]
@@ -768,11 +793,42 @@ class SemnavParallelEnv(ParallelEnv):
             events[i] = ev
         return events
 
+    def _at_goal(self, i: int) -> bool:
+        """In the last area (the caller checks the mode): is agent ``i`` at its goal pose?"""
+        goal = self._goals[self.possible_agents[i]]
+        if goal is None:
+            return True
+        x, y, theta, _ = self.physics.states[i].tolist()
+        if math.dist((x, y), goal.position) > goal.tolerance_m:
+            return False
+        if goal.heading_rad is None:
+            return True
+        err = math.remainder(theta - goal.heading_rad, math.tau)
+        return abs(err) <= goal.heading_tolerance_rad
+
+    def _park(self, agent: str) -> None:
+        """Leave ``agent`` where it stopped as an obstacle of every area its footprint meets."""
+        x, y = self.physics.states[self._index[agent], :2].tolist()
+        r = self.robot.footprint_radius_m
+        # A regular 16-gon whose edges lie outside the footprint circle (circumscribed).
+        rc = r / math.cos(math.pi / 16)
+        ring = [(x + rc * math.cos(k * math.pi / 8), y + rc * math.sin(k * math.pi / 8))
+                for k in range(16)]
+        world = self.semantic_map.world
+        areas = [n for n, a in world.areas.items()
+                 if point_in_polygon((x, y), a.polygon)
+                 or point_segment_distance(np.array([[x, y]]), _polygon_segments(a.polygon))
+                 .min() < rc]
+        name = f"parked_{agent}"
+        self.semantic_map.add_boundary(name, BoundaryKind.OBSTACLE, ring, areas=areas, closed=True)
+        self._parked.append(name)
+
     def _distance_to_go(self, i: int, x: float, y: float) -> float:
         m = self._modes[i]
         legs = self._legs_of[i]
         if m >= len(legs):
-            return 0.0
+            goal = self._goals[self.possible_agents[i]]
+            return 0.0 if goal is None else math.dist((x, y), goal.position)
         leg = legs[m]
         # Plain-Python point-segment distance: a handful of agents, numpy's overhead dominates.
         (ax, ay), (bx, by) = leg.p0, leg.p1

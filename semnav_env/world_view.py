@@ -21,7 +21,7 @@ import numpy as np
 
 from semnav_env.observations import ObservationLayout
 from semnav_env.robot import RobotParams, Timing
-from semnav_env.semantics.model import RelevantElements, Scenario, WorldModel
+from semnav_env.semantics.model import GoalPose, RelevantElements, Scenario, WorldModel
 
 if TYPE_CHECKING:
     from semnav_env.env import RouteLeg, SemnavParallelEnv
@@ -102,6 +102,10 @@ class WorldView:
             True
         """
         return self._env.legs(agent)
+
+    def goal(self, agent: str) -> GoalPose | None:
+        """The agent's goal pose in its route's last area (None: the route ends on entering it)."""
+        return self._env.goal(agent)
 
     def mode(self, agent: str) -> int:
         """Index into the route of the agent's current area."""

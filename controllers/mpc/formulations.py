@@ -51,6 +51,7 @@ from controllers.mpc.params import MPCConfig
 from semnav_env.robot import RobotParams
 
 _INF = np.inf
+GOAL_ROW = 6  # goal parameters per agent: g_x, g_y, cos θ_g, sin θ_g, w_position, w_heading
 
 
 @dataclass(frozen=True)
@@ -79,7 +80,9 @@ class SetInputs:
     ``objectives (A,n_obj,4)`` rows ``(n_x, n_y, c, w)``, ``v_max (A,N)``, ``r_soft (A,)``;
     ``piece_offsets (A,N+1,S,2)``: fast, where each piece will have moved at the prediction
     times (moving obstacles; None: all static); ``lanes (A,N,4)``: fast, rows
-    ``(r_x, r_y, c, w)`` of the keep-right cost ``w (r·p_k - c)²`` (None: none).
+    ``(r_x, r_y, c, w)`` of the keep-right cost ``w (r·p_k - c)²`` (None: none);
+    ``goals (A,6)``: rows ``(g_x, g_y, cos θ_g, sin θ_g, w_p, w_θ)`` of the goal-pose cost
+    (None: no goals).
     """
 
     x0: np.ndarray
@@ -94,6 +97,7 @@ class SetInputs:
     pair_normal: np.ndarray | None = None
     piece_offsets: np.ndarray | None = None
     lanes: np.ndarray | None = None
+    goals: np.ndarray | None = None
 
 
 @dataclass
@@ -216,6 +220,32 @@ class CompiledProblem:
         if w > 0.0:
             # Our addition (MPCConfig.progress_stage_weight): earlier progress is cheaper.
             cost += (w / n) * sum(self._stage_progress(x[:, k], ob) for k in range(n - 1))
+        return cost
+
+    def _goal_cost(self, x: ca.SX, goal: ca.SX) -> ca.SX:
+        """Cost of a goal pose (not in the paper: its routes end at an interface), for a row
+        ``(g_x, g_y, cos θ_g, sin θ_g, w_p, w_θ)``; ``w = 0`` switches it off.
+
+        At the last position, ``w_p [Q r² + q ρ(r)]`` with ``r`` the distance to the goal and
+        ``ρ`` the pseudo-Huber ``sqrt(r² + δ²) - δ`` (slope ``q`` far away like eq. (9)'s
+        linear term, smooth at the goal), plus ``w_θ q (1 - cos(θ_N - θ_g))``; at the positions
+        before, ``progress_stage_weight / N`` times the ``q ρ`` term, like the objective lines.
+        """
+        cfg = self.cfg
+        n = x.shape[1]
+        delta = cfg.goal_smoothing_m
+
+        def rho(k: int) -> tuple[ca.SX, ca.SX]:
+            r2 = (x[0, k] - goal[0]) ** 2 + (x[1, k] - goal[1]) ** 2
+            return ca.sqrt(r2 + delta**2) - delta, r2
+
+        rho_n, r2_n = rho(n - 1)
+        cost = goal[4] * (cfg.q_quadratic * r2_n + cfg.q_linear * rho_n)
+        heading = goal[2] * ca.cos(x[2, n - 1]) + goal[3] * ca.sin(x[2, n - 1])
+        cost += goal[5] * cfg.q_linear * (1.0 - heading)
+        w = cfg.progress_stage_weight
+        if w > 0.0:
+            cost += (w / n) * goal[4] * cfg.q_linear * sum(rho(k)[0] for k in range(n - 1))
         return cost
 
     def _slack_cost(self, s: ca.SX, hard: bool) -> ca.SX:
@@ -366,7 +396,8 @@ class CompiledProblem:
             params += [ca.vec(p_wx[i]), ca.vec(p_wy[i]), ca.vec(p_wc[i])]
         for j in range(P):
             params += [ca.vec(p_px[j]), ca.vec(p_py[j])]
-        params += [p_pc, ca.vec(p_ob)] + [ca.vec(p) for p in p_lane]
+        p_goal = ca.SX.sym("goal", GOAL_ROW, A)
+        params += [p_pc, ca.vec(p_ob)] + [ca.vec(p) for p in p_lane] + [ca.vec(p_goal)]
         self._param_sizes = [int(p.numel()) for p in params]
 
         g_dyn, g_wall, g_pair = [], [], []
@@ -377,7 +408,7 @@ class CompiledProblem:
             sw, hw = self._extra_syms[("sw", i)], self._extra_syms[("hw", i)]
             gd, cu = self._dynamics_and_input_cost(p_x0[:, i], u, x)
             g_dyn.append(gd)
-            cost += cu + self._progress_cost(x, p_ob[:, i])
+            cost += cu + self._progress_cost(x, p_ob[:, i]) + self._goal_cost(x, p_goal[:, i])
             lat = p_lane[i][0, :] * x[0, :] + p_lane[i][1, :] * x[1, :] - p_lane[i][2, :]
             cost += ca.sum2(p_lane[i][3, :] * lat**2)  # keep right (MPCConfig.lane_weight)
             cost += self._slack_cost(sw, hard=False) + self._slack_cost(hw, hard=True)
@@ -434,7 +465,8 @@ class CompiledProblem:
         params = [ca.vec(p_x0)]
         for i in range(A):
             params += [ca.vec(p_vx[i]), ca.vec(p_vy[i])]
-        params += [ca.vec(p_mask), p_rs, ca.vec(p_ob)]
+        p_goal = ca.SX.sym("goal", GOAL_ROW, A)
+        params += [ca.vec(p_mask), p_rs, ca.vec(p_ob), ca.vec(p_goal)]
         self._param_sizes = [int(p.numel()) for p in params]
         r_v = rb.mpc_radius_m
         g_dyn: list[ca.SX] = []
@@ -450,7 +482,7 @@ class CompiledProblem:
             sw = self._extra_syms[("sw", i)]
             gd, cu = self._dynamics_and_input_cost(p_x0[:, i], u, x)
             g_dyn.append(gd)
-            cost += cu + self._progress_cost(x, p_ob[:, i])
+            cost += cu + self._progress_cost(x, p_ob[:, i]) + self._goal_cost(x, p_goal[:, i])
             cost += self._slack_cost(sw, hard=False)
             xs_all.append(x)
             m = ca.repmat(p_mask[:, i], 1, N)
@@ -520,6 +552,8 @@ class CompiledProblem:
         if sh.formulation == "fast":
             lanes = inp.lanes if inp.lanes is not None else np.zeros((A, N, 4))
             parts += [lanes[i].reshape(-1) for i in range(A)]  # (N,4) row-major = vec of (4,N)
+        goals = inp.goals if inp.goals is not None else np.zeros((A, GOAL_ROW))
+        parts.append(goals.reshape(-1))  # (A,6) row-major = vec of (6,A)
         p = np.concatenate(parts)
         assert p.size == sum(self._param_sizes)
         return p

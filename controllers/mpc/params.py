@@ -55,6 +55,11 @@ class MPCConfig:
     lane_weight: float = 1.0
     lane_offset_m: float = 0.45
 
+    # Not in the paper: a goal pose at a route's end (scenario ``goal``) is pulled to by the
+    # pseudo-Huber distance sqrt(r² + δ²) - δ, smooth within this δ of the goal [m].
+    goal_smoothing_m: float = 0.25
+    goal_heading_weight: float = 1.0  # w_θ of a goal with a heading (times q)
+
     # --- not in the paper: our choices, documented -------------------------------------------
     rk4_substeps: int = 2  # RK4 substeps per ΔT of the prediction model (error < 1e-4 m)
     soft_weight_linear: float = 100.0  # penalty on the soft-constraint slack [1/m]
@@ -141,6 +146,8 @@ class MPCConfig:
             "progress_stage_weight >= 0": self.progress_stage_weight >= 0.0,
             "lane_weight >= 0": self.lane_weight >= 0.0,
             "lane_offset_m >= 0": self.lane_offset_m >= 0.0,
+            "goal_smoothing_m > 0": self.goal_smoothing_m > 0.0,
+            "goal_heading_weight >= 0": self.goal_heading_weight >= 0.0,
             "semantic_horizon >= 0": self.semantic_horizon >= 0,
             "coordination_horizon >= 0": self.coordination_horizon >= 0,
             "ipopt_max_iter >= 1": self.ipopt_max_iter >= 1,

@@ -29,6 +29,7 @@ import numpy as np
 
 from controllers.coordination import Partition, Strategy, make_strategy
 from controllers.mpc.formulations import (
+    GOAL_ROW,
     ProblemCache,
     ProblemShape,
     SetInputs,
@@ -47,7 +48,7 @@ from controllers.mpc.model import rk4_numpy, rk4_rollout, wrap_angle
 from controllers.mpc.params import FORMULATIONS, MPCConfig
 from controllers.mpc.traffic import JunctionArbiter
 from semnav_env.robot import RobotParams
-from semnav_env.semantics.model import RelevantElements, WorldModel
+from semnav_env.semantics.model import GoalPose, RelevantElements, WorldModel
 
 
 @dataclass
@@ -66,6 +67,7 @@ class AgentSetup:
     horizon_speed: list[float]
     horizon_lanes: list[tuple[float, float, float] | None]  # keep-right lane (r_x, r_y, c)
     r_soft: float
+    goal: GoalPose | None = None  # the route's goal pose, once its last area is in the horizon
 
 
 @dataclass
@@ -359,18 +361,27 @@ class SemanticMPC:
             for p in element_pieces(el):
                 pieces.append(p)
                 sources.append(el.name)
-        # Objectives in route order; objective t leaves horizon area t (Algorithm 1: O_{i,j}).
-        active = [i.name for i in rel.active_interfaces]
+        # Objectives in route order, one per crossing of the horizon (Algorithm 1: O_{i,j}),
+        # oriented from the area the crossing leaves. They end at the first interface crossed a
+        # second time (a turn-back: into a bay and out again): the two crossings' costs would
+        # cancel, and the way back is the next horizon's.
         normals, offsets, areas = [], [], []
-        leaving: dict[str, np.ndarray] = {}  # horizon area -> direction of travel out of it
-        for obj in rel.objectives:
-            t = active.index(obj.interface) if obj.interface in active else 0
-            from_area = rel.horizon_areas[min(t, len(rel.horizon_areas) - 1)]
-            n, c = objective_line(obj, from_area, world)
-            leaving.setdefault(from_area, n)
-            normals.append(n)
-            offsets.append(c)
-            areas.append(np.asarray(world.areas[from_area].polygon, dtype=float))
+        leaving: dict[int, np.ndarray] = {}  # horizon position -> direction of travel out of it
+        crossed: set[str] = set()
+        for leg in rel.legs:
+            if leg.interface in crossed:
+                break
+            crossed.add(leg.interface)
+            for name in leg.objectives:
+                n, c = objective_line(world.objectives[name], leg.from_area, world)
+                leaving.setdefault(leg.position, n)
+                normals.append(n)
+                offsets.append(c)
+                areas.append(np.asarray(world.areas[leg.from_area].polygon, dtype=float))
+        goal_of = getattr(view, "goal", None)
+        goal = goal_of(agent) if goal_of is not None else None
+        if mode + len(rel.horizon_areas) < len(route):
+            goal = None  # the route's end is beyond the semantic horizon
         robot = self._robot or RobotParams()
         cur = world.areas[rel.horizon_areas[0]]
         r_soft = cur.clearance_m if cur.clearance_m is not None else robot.soft_radius_m
@@ -392,9 +403,11 @@ class SemanticMPC:
                 for a in rel.horizon_areas
             ],
             horizon_lanes=[
-                self._lane(world.areas[a], leaving.get(a), r_soft) for a in rel.horizon_areas
+                self._lane(world.areas[a], leaving.get(k), r_soft)
+                for k, a in enumerate(rel.horizon_areas)
             ],
             r_soft=r_soft,
+            goal=goal,
         )
         self._setup_cache[ck] = setup
         return setup
@@ -573,6 +586,7 @@ class SemanticMPC:
         # prediction reached are weighted equally (1), the others 0; the current area's
         # objective always counts.
         ob = np.zeros((A, n_obj, 4))
+        goals = np.zeros((A, GOAL_ROW))
         vmax = np.empty((A, N))
         lanes = np.zeros((A, N, 4))
         for i, a in enumerate(names):
@@ -580,6 +594,23 @@ class SemanticMPC:
             for t in range(len(su.obj_offset)):
                 reached = t == 0 or bool(np.any(points_in_polygon(weight_paths[i], su.obj_area[t])))
                 ob[i, t] = (*su.obj_normal[t], su.obj_offset[t], 1.0 if reached else 0.0)
+            # A goal pose takes over from the objective lines once the previous prediction
+            # reached the route's last area (by the same rule as their weights): the lines
+            # would pull the plan 5 m past the last interface, beyond the goal.
+            if su.goal is not None and (
+                not len(su.obj_offset)
+                or bool(np.any(points_in_polygon(weight_paths[i], su.horizon_polys[-1])))
+            ):
+                ob[i, :, 3] = 0.0
+                g = su.goal
+                head = g.heading_rad
+                goals[i] = (
+                    *g.position,
+                    math.cos(head) if head is not None else 0.0,
+                    math.sin(head) if head is not None else 0.0,
+                    1.0,
+                    cfg.goal_heading_weight if head is not None else 0.0,
+                )
             # Speed limit of the area each guessed position lies in (semantic label).
             lim = np.full(N, su.horizon_speed[0] if su.horizon_speed else robot.v_max_mps)
             for poly, spd, lane in zip(
@@ -606,6 +637,7 @@ class SemanticMPC:
             pair_normal=pn,
             piece_offsets=offsets,
             lanes=lanes if shape.formulation == "fast" else None,
+            goals=goals,
         )
 
     def _piece_offsets(self, names: Sequence[str], n_slots: int) -> np.ndarray | None:

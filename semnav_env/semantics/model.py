@@ -117,6 +117,19 @@ class WorldModel:
 
 
 @dataclass(frozen=True, kw_only=True)
+class HorizonLeg:
+    """One crossing inside a semantic horizon: from ``horizon_areas[position]`` into the next
+    route area through ``interface``. A route that revisits an area (into a bay and back out)
+    crosses one interface twice, once each way: the legs, not the interface, say which way."""
+
+    position: int  # index into RelevantElements.horizon_areas of the area it leaves
+    from_area: str
+    to_area: str
+    interface: str
+    objectives: tuple[str, ...]  # the interface's objectives, sorted
+
+
+@dataclass(frozen=True, kw_only=True)
 class RelevantElements:
     """Algorithm 1's output for one agent at one mode, over its semantic horizon.
 
@@ -132,6 +145,7 @@ class RelevantElements:
     active_interfaces: tuple[Interface, ...]  # I_i: P[j] -> P[j+1], in route order
     objectives: tuple[Objective, ...]  # O_i: of the active interfaces, in route order
     events: tuple[Event, ...]  # E_i: of the active interfaces, in route order
+    legs: tuple[HorizonLeg, ...] = ()  # each crossing of the horizon, in route order
 
     @property
     def constraints(self) -> tuple[Boundary | Interface, ...]:
@@ -140,9 +154,27 @@ class RelevantElements:
 
 
 @dataclass(frozen=True, kw_only=True)
+class GoalPose:
+    """Where a route ends inside its last area: a position, optionally a heading.
+
+    The agent finishes when its centre is within ``tolerance_m`` of ``position`` (and, with a
+    heading, its heading within ``heading_tolerance_rad`` of it).
+    """
+
+    position: Point
+    heading_rad: float | None = None
+    tolerance_m: float = 0.2
+    heading_tolerance_rad: float = 0.35
+
+
+@dataclass(frozen=True, kw_only=True)
 class Route:
     agent: str
     areas: tuple[str, ...]
+    goal: GoalPose | None = None  # None: the route ends on entering its last area
+
+
+FINISH_MODES = ("leave", "park")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -155,6 +187,9 @@ class Scenario:
     routes: tuple[Route, ...]  # in agent order
     max_cycles: int = 400
     description: str = ""
+    # What a finished agent does: "leave" the world (the paper's scenarios) or "park" where it
+    # stopped and stay there as an obstacle of the map (sn:Obstacle) that others must avoid.
+    finish: str = "leave"
 
     @property
     def agents(self) -> tuple[str, ...]:

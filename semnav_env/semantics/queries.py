@@ -16,7 +16,9 @@ Readings (also in ``api_contract.md``):
   keep-out area; then it is both, and the agent stops in front of it;
 * ``I_{i,j}`` (active interfaces): the interfaces joining ``P[j]`` and ``P[j+1]``, for each horizon
   position j with ``j + 1`` in the route (so the last horizon area's exit is active too);
-* ``O``/``E``: objectives and events of the active interfaces, in route order.
+* ``O``/``E``: objectives and events of the active interfaces, in route order;
+* ``legs``: every crossing of the horizon in route order (from area, to area, interface), with
+  repeats: a route into a dead-end bay and back out crosses the bay's interface once each way.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from rdflib import Graph, URIRef
 from rdflib.plugins.sparql import prepareQuery
 from rdflib.plugins.sparql.sparql import Query
 
-from semnav_env.semantics.model import RelevantElements, WorldModel
+from semnav_env.semantics.model import HorizonLeg, RelevantElements, WorldModel
 from semnav_env.semantics.vocab import SEMNAV_IRI
 
 
@@ -203,6 +205,7 @@ def relevant_elements_for_window(
     boundaries: dict[str, None] = {}  # dicts as ordered sets: route position first, then name
     inactive: dict[str, bool] = {}  # name -> leads into a keep-out area
     active: dict[str, None] = {}
+    legs: list[tuple[int, str, str, str]] = []  # (horizon position, from, to, interface)
     for j in range(pos, last + 1):
         area = window[j]
         prev = window[j - 1] if j > 0 else None  # never window[-1]: the index must not wrap
@@ -224,6 +227,7 @@ def relevant_elements_for_window(
                 )
             for i in joining:
                 active.setdefault(i)
+                legs.append((j - pos, area, nxt, i))
     inactive_names = [i for i, keep_out in inactive.items() if keep_out or i not in active]
     objectives: list[str] = []
     events: list[str] = []
@@ -241,6 +245,12 @@ def relevant_elements_for_window(
         active_interfaces=tuple(w.interfaces[i] for i in active),
         objectives=tuple(w.objectives[o] for o in dict.fromkeys(objectives)),
         events=tuple(w.events[e] for e in dict.fromkeys(events)),
+        legs=tuple(
+            HorizonLeg(
+                position=k, from_area=a, to_area=b, interface=i, objectives=lookup.outcomes(i)[0]
+            )
+            for k, a, b, i in legs
+        ),
     )
 
 

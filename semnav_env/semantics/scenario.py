@@ -6,29 +6,43 @@ Format (see ``maps/README.md``)::
     description = "Two agents whose routes never overlap."
     map = "warehouse.ttl"          # relative to the scenario file
     max_cycles = 400
+    finish = "leave"               # or "park": finished robots stay as obstacles
     [[agents]]
     name = "robot_0"
     route = ["X_0_0", "H_0_0", "X_1_0"]
+    goal = { position = [10.0, 1.0], heading_rad = 0.0, tolerance_m = 0.2 }   # optional
 """
 
 from __future__ import annotations
 
+import math
 import re
 import sys
 from pathlib import Path
 from typing import Any
 
 from semnav_env.semantics.errors import ScenarioError
-from semnav_env.semantics.model import Route, Scenario
+from semnav_env.semantics.model import FINISH_MODES, GoalPose, Route, Scenario, WorldModel
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover - exercised on 3.10 only
     import tomli as tomllib
 
-_TOP_KEYS = {"name": str, "description": str, "map": str, "max_cycles": int, "agents": list}
+_TOP_KEYS = {
+    "name": str,
+    "description": str,
+    "map": str,
+    "max_cycles": int,
+    "finish": str,
+    "agents": list,
+}
 _REQUIRED_TOP = ("map", "agents")
-_AGENT_KEYS = {"name": str, "route": list}
+_AGENT_KEYS = {"name": str, "route": list, "goal": dict}
+_OPTIONAL_AGENT_KEYS = ("goal",)
+_GOAL_KEYS = ("position", "heading_rad", "tolerance_m", "heading_tolerance_rad")
+# Clearance a goal needs from every wall and obstacle: the default robot's footprint radius.
+_GOAL_CLEARANCE_M = 0.3
 
 
 def maps_dir() -> Path:
@@ -73,7 +87,7 @@ def _resolve(name_or_path: str | Path) -> Path:
 
 
 def _type_name(t: type) -> str:
-    return {str: "a string", int: "an integer", list: "an array"}[t]
+    return {str: "a string", int: "an integer", list: "an array", dict: "a table"}[t]
 
 
 def _check_type(source: str, value: Any, t: type, *, field: str, agent: str | None = None) -> None:
@@ -141,6 +155,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                 )
         for key, t in _AGENT_KEYS.items():
             if key not in entry:
+                if key in _OPTIONAL_AGENT_KEYS:
+                    continue
                 raise ScenarioError(src, "missing required field", agent=who, field=key)
             _check_type(src, entry[key], t, field=key, agent=who)
         if agent in seen:
@@ -157,7 +173,13 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                     agent=agent,
                     field="route",
                 )
-        routes.append(Route(agent=agent, areas=tuple(route)))
+        goal = _goal(src, agent, entry["goal"]) if "goal" in entry else None
+        routes.append(Route(agent=agent, areas=tuple(route), goal=goal))
+    finish = data.get("finish", "leave")
+    if finish not in FINISH_MODES:
+        raise ScenarioError(
+            src, f"must be one of {', '.join(FINISH_MODES)}, got {finish!r}", field="finish"
+        )
 
     map_path = (path.parent / data["map"]).resolve()
     if not map_path.exists():
@@ -184,6 +206,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                     agent=r.agent,
                     field="route",
                 )
+        if r.goal is not None:
+            _check_goal_on_map(src, r, world)
     return Scenario(
         name=data.get("name", path.stem),
         source=src,
@@ -191,7 +215,73 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         routes=tuple(routes),
         max_cycles=max_cycles,
         description=data.get("description", ""),
+        finish=finish,
     )
+
+
+def _number(src: str, agent: str, field: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ScenarioError(
+            src, f"must be a finite number, got {value!r}", agent=agent, field=field
+        )
+    return float(value)
+
+
+def _goal(src: str, agent: str, table: dict) -> GoalPose:
+    """A goal table, its types and ranges checked (where it lies is checked on the map)."""
+    for key in sorted(table):
+        if key not in _GOAL_KEYS:
+            raise ScenarioError(
+                src,
+                f"unknown key (allowed: {', '.join(_GOAL_KEYS)})",
+                agent=agent,
+                field=f"goal.{key}",
+            )
+    pos = table.get("position")
+    if not isinstance(pos, list) or len(pos) != 2:
+        raise ScenarioError(
+            src, f"must be [x, y] in metres, got {pos!r}", agent=agent, field="goal.position"
+        )
+    xy = tuple(_number(src, agent, "goal.position", v) for v in pos)
+    kw: dict[str, float] = {}
+    for key in _GOAL_KEYS[1:]:
+        if key in table:
+            kw[key] = _number(src, agent, f"goal.{key}", table[key])
+    for key in ("tolerance_m", "heading_tolerance_rad"):
+        if key in kw and kw[key] <= 0.0:
+            raise ScenarioError(
+                src, f"must be > 0, got {kw[key]}", agent=agent, field=f"goal.{key}"
+            )
+    return GoalPose(position=(xy[0], xy[1]), **kw)
+
+
+def _check_goal_on_map(src: str, route: Route, world: WorldModel) -> None:
+    """A goal lies inside its route's last area, clear of every wall and obstacle by the
+    footprint (a robot parked there must fit)."""
+    from shapely.geometry import LineString, Point, Polygon
+
+    goal, last = route.goal, route.areas[-1]
+    where = Point(goal.position)
+    if not Polygon(world.areas[last].polygon).covers(where):
+        raise ScenarioError(
+            src,
+            f"goal {list(goal.position)} is not inside the route's last area {last!r}",
+            agent=route.agent,
+            field="goal.position",
+        )
+    for b in world.boundaries.values():
+        if not b.kind.physical:
+            continue
+        shape = Polygon(b.vertices) if b.closed and len(b.vertices) >= 3 else LineString(b.vertices)
+        gap = shape.distance(where)
+        if gap < _GOAL_CLEARANCE_M:
+            raise ScenarioError(
+                src,
+                f"goal {list(goal.position)} is {gap:.3f} m from {b.kind.value} {b.name!r}; "
+                f"a robot there needs {_GOAL_CLEARANCE_M} m (its footprint)",
+                agent=route.agent,
+                field="goal.position",
+            )
 
 
 __all__ = ["builtin_scenarios", "load_scenario", "maps_dir"]
