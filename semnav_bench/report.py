@@ -22,6 +22,7 @@ from semnav_bench.metrics import (
 )
 from semnav_bench.provenance import machine_description
 from semnav_bench.rollout import EpisodeRecord
+from semnav_bench.sweep import POLICY_CONFIGURATIONS
 
 if TYPE_CHECKING:
     from semnav_bench.layouts import Manifest
@@ -271,20 +272,23 @@ def layouts_table(records: Sequence[EpisodeRecord], manifest: Manifest) -> str:
                 row += ["–", "–"]
                 continue
             m = robustness_cell(rs)
-            row += [_runs_cell(m), _solve_cell(m)]
+            # Only the MPC reports set-solve statuses; elsewhere "0 failed" would mean nothing.
+            mpc = c not in POLICY_CONFIGURATIONS
+            row += [_runs_cell(m, mpc), _solve_cell(m, mpc)]
         rows.append(f"| {family} | " + " | ".join(row) + " |")
     return "\n".join([head, rule, *rows])
 
 
-def _runs_cell(m: RobustnessCell) -> str:
-    failed = str(m.failed_solve_runs) if m.solve_steps else "–"
+def _runs_cell(m: RobustnessCell, mpc: bool) -> str:
+    failed = str(m.failed_solve_runs) if mpc else "–"
     return f"{m.completed_runs}/{m.deadlock_runs}/{m.collision_runs}/{failed} of {m.runs}"
 
 
-def _solve_cell(m: RobustnessCell) -> str:
+def _solve_cell(m: RobustnessCell, mpc: bool) -> str:
     if not m.solve_steps:
         return "–"
-    return f"{m.solve_time_s.fmt(1e3)}; {m.failed_solve_steps}/{m.solve_steps}"
+    times = m.solve_time_s.fmt(1e3)
+    return f"{times}; {m.failed_solve_steps}/{m.solve_steps}" if mpc else times
 
 
 def _provenance_lines(records: Sequence[EpisodeRecord]) -> list[str]:
@@ -363,9 +367,10 @@ def write_layouts_report(records: Sequence[EpisodeRecord], results: Path, manife
         f"reached its goal had {DEADLOCK_WINDOW_STEPS} consecutive control steps in which it "
         f"got no more than {DEADLOCK_PROGRESS_M} m closer to its goal along its route) / "
         "**collision** (any contact, robot–robot or robot–boundary) / **failed-solve** (any "
-        "set-solve infeasible or solver_failed; – without an MPC) of N runs. Solve: MPC solve "
-        "time per control step (max over its sets), p50/p99/max in ms pooled over the steps of "
-        "the cell's runs; then steps with a failed set-solve / steps with a solve.",
+        "set-solve infeasible or solver_failed; – without an MPC) of N runs. Solve: the "
+        "planner's time per control step, p50/p99/max in ms pooled over the steps of the cell's "
+        "runs (MPC: the slowest of its set-solves, then steps with a failed set-solve / steps "
+        "with a solve; orca, hrvo: the slowest robot's navground computation).",
         "",
         layouts_table(records, manifest),
         "",

@@ -132,9 +132,10 @@ def test_table_counts_runs_and_pools_solve_steps():
                              "depth_m": 0.01}],
                 solver_failures=[{"step": 5, **failure}, {"step": 5, **failure},
                                  {"step": 7, **failure}]),
-        # orca on tiny seed 0: no solve telemetry; one collision, completed.
+        # orca on tiny seed 0: planner times but no set-solve statuses; a collision, completed.
         _record({"robot_0": done, "robot_1": done}, {"robot_0": 50, "robot_1": 50},
                 scenario="maps/tiny_s0.toml", seed=0, configuration="orca",
+                solve_time_max_s=[0.001, 0.002, 0.003],
                 collisions=[{"step": 9, "agent": "robot_1", "with": "robot_0", "kind": "agent",
                              "depth_m": 0.02}]),
         # A record of a layout not in the manifest is left out of the table.
@@ -147,7 +148,7 @@ def test_table_counts_runs_and_pools_solve_steps():
                         "always: solve [ms] | orca: runs | orca: solve [ms] |")
     # Pooled 50 x 10 ms, 49 x 20 ms, 1 x 100 ms: p50 = (10 + 20) / 2, p99 = 20 + 0.01 x 80.
     assert lines[2] == ("| tiny | 2/1/1/1 of 3 | 15.0/20.8/100; 2/100 | – | – | "
-                        "1/0/1/– of 1 | – |")
+                        "1/0/1/– of 1 | 2.0/3.0/3.0 |")
     assert lines[3] == "| big | – | – | – | – | – | – |"
 
 
