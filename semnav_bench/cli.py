@@ -143,6 +143,23 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _map_build(args: argparse.Namespace) -> int:
+    from semnav_env.semantics import BoundaryKind, load_map
+    from semnav_env.semantics.builder import build_turtle, plan_from_geojson
+
+    plan = plan_from_geojson(Path(args.plan))  # PlanError (a ValueError) names the feature
+    out = Path(args.output) if args.output else Path(args.plan).with_suffix(".ttl")
+    out.write_text(build_turtle(plan), encoding="utf-8")
+    world = load_map(out).world  # validate what was written, exactly as users will load it
+    kinds = [b.kind for b in world.boundaries.values()]
+    print(
+        f"wrote {out}: {len(world.areas)} areas, {len(world.interfaces)} interfaces, "
+        f"{kinds.count(BoundaryKind.WALL)} walls, {kinds.count(BoundaryKind.OBSTACLE)} "
+        f"obstacles, {kinds.count(BoundaryKind.VIRTUAL)} virtual boundaries"
+    )
+    return 0
+
+
 def _wrap(text: str, width: int = 70) -> str:
     import textwrap
 
@@ -200,6 +217,13 @@ def build_parser() -> argparse.ArgumentParser:
     draw.add_argument("target", help="scenario name or file, or a .ttl map")
     draw.add_argument("-o", "--output", required=True, help="PNG file to write")
     draw.set_defaults(func=_draw)
+
+    map_ = sub.add_parser("map", help="make semantic maps")
+    map_sub = map_.add_subparsers(dest="map_command", required=True)
+    build = map_sub.add_parser("build", help="build a Turtle map from a GeoJSON floor plan")
+    build.add_argument("plan", help="GeoJSON FeatureCollection of areas (see maps/README.md)")
+    build.add_argument("-o", "--output", help="the .ttl file to write (default: PLAN.ttl)")
+    build.set_defaults(func=_map_build)
     return parser
 
 

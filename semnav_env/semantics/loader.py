@@ -649,9 +649,18 @@ def validate_graph(graph: Graph, source: str, *, shacl: bool = True) -> WorldMod
 
 def load_map_from_string(data: str, source: str = "<string>", *, shacl: bool = True) -> SemanticMap:
     """Parse and validate Turtle text (e.g. in tests); see :func:`load_map`."""
+    return load_map_from_graph(parse_turtle(data, source), source, shacl=shacl)
+
+
+def load_map_from_graph(
+    graph: Graph, source: str = "<graph>", *, shacl: bool = True
+) -> SemanticMap:
+    """Validate an rdflib graph (e.g. one built in memory) and wrap it; see :func:`load_map`.
+
+    The returned map owns ``graph``: run-time edits change it in place.
+    """
     from semnav_env.semantics.semantic_map import SemanticMap  # SemanticMap uses this module
 
-    graph = parse_turtle(data, source)
     world = validate_graph(graph, source, shacl=shacl)
     return SemanticMap(graph, world)
 
@@ -698,6 +707,7 @@ __all__ = [
     "derive_world",
     "linestring_wkt",
     "load_map",
+    "load_map_from_graph",
     "load_map_from_string",
     "local_name",
     "parse_turtle",
