@@ -339,6 +339,11 @@ def write_layout_plots(records: Sequence[EpisodeRecord], manifest: Manifest, res
     return written
 
 
+def _n(count: int, noun: str) -> str:
+    plural = noun[:-1] + "ies" if noun.endswith("y") and not noun.endswith("ey") else noun + "s"
+    return f"{count} {noun if count == 1 else plural}"
+
+
 def write_layouts_report(records: Sequence[EpisodeRecord], results: Path, manifest: Manifest
                          ) -> Path:
     """Write ``report_layouts.md`` (table, skipped pairs, provenance, plots) into ``results``."""
@@ -353,14 +358,15 @@ def write_layouts_report(records: Sequence[EpisodeRecord], results: Path, manife
         "# semnav robustness benchmark: layout families",
         "",
         f"Generated {_dt.datetime.now(_dt.timezone.utc):%Y-%m-%d %H:%M} UTC from "
-        f"{len(reported)} of {planned} planned runs: {len(manifest.families)} families x "
-        f"{manifest.seeds} layout seeds x {len(manifest.configurations)} configurations "
+        f"{len(reported)} of {planned} planned runs: {_n(len(manifest.families), 'family')} x "
+        f"{_n(manifest.seeds, 'layout seed')} x "
+        f"{_n(len(manifest.configurations), 'configuration')} "
         f"({', '.join(manifest.configurations)}); run k of a family uses layout seed k and "
         "episode seed k.",
         "",
         "Robots per layout: " + "; ".join(
-            family + " " + ", ".join(f"{n} ({k} layouts)" for (f, n), k in sorted(robots.items())
-                                     if f == family)
+            family + " " + ", ".join(f"{n} ({_n(k, 'layout')})"
+                                     for (f, n), k in sorted(robots.items()) if f == family)
             for family in manifest.families) + ".",
         "",
         "Runs: **completed** (every robot reached its goal) / **deadlock** (a robot that never "
@@ -376,7 +382,7 @@ def write_layouts_report(records: Sequence[EpisodeRecord], results: Path, manife
         "",
     ]
     if skipped:
-        lines += [f"Not run ({len(skipped)} pairs): " + "; ".join(
+        lines += [f"Not run ({_n(len(skipped), 'pair')}): " + "; ".join(
             f"{s.configuration} on {s.family} seed {s.seed} ({s.reason})" for s in skipped) + ".",
                   ""]
     if reported:

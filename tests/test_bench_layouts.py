@@ -279,8 +279,8 @@ def test_unknown_family_and_configuration_fail_before_any_run(tmp_path, monkeypa
     assert not (tmp_path / RECORDS_FILE).exists()
 
 
-@pytest.mark.slow
 def test_the_real_layouts_module_runs_through_the_suite(tmp_path):
+    # About 10 s: office seed 0 with 2 robots, dynamic.
     real = pytest.importorskip("semnav_env.semantics.layouts")
     family = real.FAMILIES[0]
     argv = ["bench", "--suite", "layouts", "--families", family, "--seeds", "1", "--robots", "2",
