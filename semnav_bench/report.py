@@ -351,14 +351,16 @@ def write_layouts_report(records: Sequence[EpisodeRecord], results: Path, manife
     plots = write_layout_plots(records, manifest, results)
     cells = _family_cells(records, manifest)
     reported = [r for rs in cells.values() for r in rs]
-    planned = len(manifest.jobs(results))
+    # Matched on file names: the folder may have moved since the runs.
+    planned = {(Path(j.scenario).name, j.configuration, j.seed) for j in manifest.jobs(results)}
+    done = sum((Path(r.scenario).name, r.configuration, r.seed) in planned for r in reported)
     skipped = manifest.skipped()
     robots = Counter((e.family, e.robots) for e in manifest.layouts)
     lines = [
         "# semnav robustness benchmark: layout families",
         "",
         f"Generated {_dt.datetime.now(_dt.timezone.utc):%Y-%m-%d %H:%M} UTC from "
-        f"{len(reported)} of {planned} planned runs: {_n(len(manifest.families), 'family')} x "
+        f"{done} of {len(planned)} planned runs: {_n(len(manifest.families), 'family')} x "
         f"{_n(manifest.seeds, 'layout seed')} x "
         f"{_n(len(manifest.configurations), 'configuration')} "
         f"({', '.join(manifest.configurations)}); run k of a family uses layout seed k and "
