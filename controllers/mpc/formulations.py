@@ -82,7 +82,8 @@ class SetInputs:
     times (moving obstacles; None: all static); ``lanes (A,N,4)``: fast, rows
     ``(r_x, r_y, c, w)`` of the keep-right cost ``w (r·p_k - c)²`` (None: none);
     ``goals (A,6)``: rows ``(g_x, g_y, cos θ_g, sin θ_g, w_p, w_θ)`` of the goal-pose cost
-    (None: no goals).
+    (None: no goals); ``funnels (A,n_obj,3)``: fast, rows ``(m_x, m_y, a)`` measuring the
+    terminal progress to each objective's segment (None: to the infinite lines).
     """
 
     x0: np.ndarray
@@ -98,6 +99,7 @@ class SetInputs:
     piece_offsets: np.ndarray | None = None
     lanes: np.ndarray | None = None
     goals: np.ndarray | None = None
+    funnels: np.ndarray | None = None
 
 
 @dataclass
@@ -192,14 +194,33 @@ class CompiledProblem:
         cost = ca.sum2(ca.sum1((u**2) * ca.repmat(r, 1, cfg.horizon_steps)))  # eq. (8)
         return g, cost
 
-    def _terminal_cost(self, x_n: ca.SX, ob: ca.SX) -> ca.SX:
+    def _terminal_cost(self, x_n: ca.SX, ob: ca.SX, funnel: ca.SX | None = None) -> ca.SX:
         # eq. (9): Σ_o w_o [Q d² + q d], d = c - n·p_N (> 0 while the line is ahead).
         cost = 0
         for o in range(self.shape.n_objectives):
             nx, ny, c, w = ob[4 * o], ob[4 * o + 1], ob[4 * o + 2], ob[4 * o + 3]
             d = c - (nx * x_n[0] + ny * x_n[1])
+            if funnel is not None:
+                d += self._funnel(x_n, nx, ny, d, funnel[3 * o : 3 * o + 3])
             cost += w * (self.cfg.q_quadratic * d**2 + self.cfg.q_linear * d)
         return cost
+
+    def _funnel(self, p: ca.SX, nx: ca.SX, ny: ca.SX, d: ca.SX, row: ca.SX) -> ca.SX:
+        """Not in the paper: how far ``p`` lies beside the objective's segment, for a row
+        ``(m_x, m_y, a)`` (midpoint, half length less r_v), while the line is still ahead.
+
+        The paper's distance to an *infinite* objective line gains nothing sideways, so a
+        terminal state pressed against a wall beside a door narrower than its room, or at the
+        inner corner of an L-shaped room, stays there; measured to the segment it slides along
+        the wall to the opening. Smooth: ``softplus(|t·(p - m)| - a)`` gated by a logistic of
+        ``d``, so it vanishes past the line and inside the opening (``a`` large: off).
+        """
+        cfg = self.cfg
+        lat = ny * (p[0] - row[0]) - nx * (p[1] - row[1])
+        beside = ca.sqrt(lat**2 + 1e-4) - row[2]
+        soft = cfg.funnel_smoothing_m * ca.log1p(ca.exp(beside / cfg.funnel_smoothing_m))
+        gate = 1.0 / (1.0 + ca.exp(-d / cfg.funnel_smoothing_m))
+        return gate * soft
 
     def _stage_progress(self, x_k: ca.SX, ob: ca.SX) -> ca.SX:
         """The linear part of eq. (9) at an intermediate position: ``Σ_o w_o q d_o``."""
@@ -209,13 +230,13 @@ class CompiledProblem:
             cost += w * self.cfg.q_linear * (c - (nx * x_k[0] + ny * x_k[1]))
         return cost
 
-    def _progress_cost(self, x: ca.SX, ob: ca.SX) -> ca.SX:
+    def _progress_cost(self, x: ca.SX, ob: ca.SX, funnel: ca.SX | None = None) -> ca.SX:
         """``n_i`` of eq. (7)/(9): at the last prediction step only (``"terminal"``, the text's
         reading) or at every step (``"all"``, eq. (7) read literally)."""
         n = x.shape[1]
         if self.cfg.progress_cost_stages == "all":
             return sum(self._terminal_cost(x[:, k], ob) for k in range(n))
-        cost = self._terminal_cost(x[:, n - 1], ob)
+        cost = self._terminal_cost(x[:, n - 1], ob, funnel)
         w = self.cfg.progress_stage_weight
         if w > 0.0:
             # Our addition (MPCConfig.progress_stage_weight): earlier progress is cheaper.
@@ -397,7 +418,9 @@ class CompiledProblem:
         for j in range(P):
             params += [ca.vec(p_px[j]), ca.vec(p_py[j])]
         p_goal = ca.SX.sym("goal", GOAL_ROW, A)
-        params += [p_pc, ca.vec(p_ob)] + [ca.vec(p) for p in p_lane] + [ca.vec(p_goal)]
+        p_fun = ca.SX.sym("funnel", 3 * n_obj, A)
+        params += [p_pc, ca.vec(p_ob)] + [ca.vec(p) for p in p_lane]
+        params += [ca.vec(p_goal), ca.vec(p_fun)]
         self._param_sizes = [int(p.numel()) for p in params]
 
         g_dyn, g_wall, g_pair = [], [], []
@@ -408,7 +431,8 @@ class CompiledProblem:
             sw, hw = self._extra_syms[("sw", i)], self._extra_syms[("hw", i)]
             gd, cu = self._dynamics_and_input_cost(p_x0[:, i], u, x)
             g_dyn.append(gd)
-            cost += cu + self._progress_cost(x, p_ob[:, i]) + self._goal_cost(x, p_goal[:, i])
+            cost += cu + self._progress_cost(x, p_ob[:, i], p_fun[:, i])
+            cost += self._goal_cost(x, p_goal[:, i])
             lat = p_lane[i][0, :] * x[0, :] + p_lane[i][1, :] * x[1, :] - p_lane[i][2, :]
             cost += ca.sum2(p_lane[i][3, :] * lat**2)  # keep right (MPCConfig.lane_weight)
             cost += self._slack_cost(sw, hard=False) + self._slack_cost(hw, hard=True)
@@ -554,6 +578,12 @@ class CompiledProblem:
             parts += [lanes[i].reshape(-1) for i in range(A)]  # (N,4) row-major = vec of (4,N)
         goals = inp.goals if inp.goals is not None else np.zeros((A, GOAL_ROW))
         parts.append(goals.reshape(-1))  # (A,6) row-major = vec of (6,A)
+        if sh.formulation == "fast":
+            funnels = inp.funnels
+            if funnels is None:  # no funnel: the paper's infinite lines
+                funnels = np.zeros((A, n_obj, 3))
+                funnels[..., 2] = 1.0e3
+            parts.append(funnels.reshape(-1))  # (A,n_obj,3) row-major = vec of (3 n_obj, A)
         p = np.concatenate(parts)
         assert p.size == sum(self._param_sizes)
         return p

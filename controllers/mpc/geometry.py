@@ -474,3 +474,94 @@ def hard_radius_violation(
             gap = np.linalg.norm(pts[i] - pts[j], axis=-1)
             worst = max(worst, float(np.max(2.0 * r_hard - gap)))
     return max(worst, 0.0)
+
+
+def open_hyperplanes(
+    positions: np.ndarray,
+    pieces: np.ndarray,
+    normal: np.ndarray,
+    support: np.ndarray,
+    travel: np.ndarray,
+    openings: np.ndarray,
+    r_min: np.ndarray,
+    *,
+    cos_ahead: float = 0.5,
+    angles_rad: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Turn the hyperplanes of pieces that stand across the way towards the side to pass them.
+
+    A hyperplane fixed from the shifted plan of a robot heading at a piece (an obstacle in its
+    lane, the wall beside a door, the wall at the inner corner of an L-shaped room) faces the
+    robot square on: it closes the whole free space at that distance, the objective gains
+    nothing sideways, and the linearised problem stalls in front of it. Turning the normal
+    towards the side to pass on, about the piece's supporting vertex, leaves a slanted
+    half-plane along which progress is possible, so the plan slides round the piece.
+
+    A piece stands across the way when its normal (piece -> robot) opposes the direction of
+    travel, ``n·f < -cos_ahead``. It is passed on the side of the opening the robot is heading
+    for (the midpoint of the first objective line the piece is not beyond), measured across
+    ``f``; where the opening is in line with the piece, on the side the plan is on. The largest
+    angle of ``angles_rad`` whose hyperplane keeps both ends of the segment at least
+    ``min(separation, r_min)`` away wins (no turn when none does).
+
+    Args:
+        positions: ``(B, N+1, 2)`` guessed positions.
+        pieces: ``(B, S, V, 2)`` convex pieces (NaN slots unused).
+        normal, support: ``(B, N, S, 2)``, ``(B, N, S)`` from :func:`consistent_hyperplanes_batch`.
+        travel: ``(B, 2)`` unit direction of travel (zero: leave the agent's planes as they are).
+        openings: ``(B, O, 5)`` rows ``(n_x, n_y, c, m_x, m_y)``: the objective lines in route
+            order (``d = c - n·p > 0`` before the line) and their midpoints; NaN rows unused.
+        r_min: ``(B,)`` separation a turned hyperplane must keep (the soft radius).
+
+    Returns:
+        ``(normal, support)`` with the turned rows replaced.
+
+    Example:
+        >>> box = np.array([[[[2.0, 0.0], [3.0, 0.0], [3.0, 0.9], [2.0, 0.9]]]])
+        >>> pos = np.array([[[0.0, 0.55], [0.5, 0.55]]])
+        >>> n, s = np.array([[[[-1.0, 0.0]]]]), np.array([[[-2.0]]])
+        >>> exit_line = np.array([[[1.0, 0.0, 6.0, 6.0, 1.0]]])  # x = 6, midpoint (6, 1)
+        >>> n2, _ = open_hyperplanes(pos, box, n, s, np.array([[1.0, 0.0]]), exit_line,
+        ...                          np.array([0.45]))
+        >>> bool(n2[0, 0, 0, 1] > 0.5)  # turned towards the opening's side (+y, over the box)
+        True
+    """
+    if angles_rad is None:
+        angles_rad = np.deg2rad(np.arange(10.0, 81.0, 10.0))
+    normal, support = normal.copy(), support.copy()
+    ahead = np.einsum("bksi,bi->bks", normal, travel) < -cos_ahead  # (B,N,S)
+    ahead &= np.isfinite(support) & ~np.isnan(pieces[:, None, :, 0, 0])
+    if not ahead.any():
+        return normal, support
+    b_idx, k_idx, s_idx = np.nonzero(ahead)
+    lat = np.stack([travel[b_idx, 1], -travel[b_idx, 0]], axis=-1)  # (M,2): right of travel
+    pv = np.nan_to_num(pieces[b_idx, s_idx])  # (M,V,2)
+    centre = pv.mean(axis=1)
+    # The opening the robot heads for past this piece: the first line it is not beyond.
+    op = openings[b_idx]  # (M,O,5)
+    before = op[..., 2] - np.einsum("moi,mi->mo", op[..., :2], centre) >= 0.0
+    before &= ~np.isnan(op[..., 0])
+    last = np.sum(~np.isnan(op[..., 0]), axis=1) - 1
+    first = np.where(before.any(axis=1), np.argmax(before, axis=1), np.maximum(last, 0))
+    mid = op[np.arange(len(b_idx)), first, 3:5]
+    across = np.sum((mid - centre) * lat, axis=-1)
+    own = np.sum((positions[b_idx, k_idx] - centre) * lat, axis=-1)
+    side = np.where(np.abs(across) > 0.05, np.sign(across), np.where(own >= 0.0, 1.0, -1.0))
+    n0 = normal[b_idx, k_idx, s_idx]  # (M,2)
+    # Turn the normal (piece -> robot) towards the passing side: counter-clockwise where that
+    # side's direction lies counter-clockwise of it (cross(n, l) > 0 for the right side).
+    sgn = side * np.where(n0[:, 0] * lat[:, 1] - n0[:, 1] * lat[:, 0] >= 0.0, 1.0, -1.0)
+    start, end = positions[b_idx, k_idx], positions[b_idx, k_idx + 1]  # (M,2)
+    sep0 = np.minimum(np.sum(n0 * start, -1), np.sum(n0 * end, -1)) - support[b_idx, k_idx, s_idx]
+    need = np.minimum(sep0, r_min[b_idx])
+    best_n, best_s = n0.copy(), support[b_idx, k_idx, s_idx].copy()
+    for ang in angles_rad:  # ascending: a larger feasible angle replaces a smaller one
+        c, s = np.cos(ang * sgn), np.sin(ang * sgn)
+        nr = np.stack([c * n0[:, 0] - s * n0[:, 1], s * n0[:, 0] + c * n0[:, 1]], axis=-1)
+        sup = np.einsum("mi,mvi->mv", nr, pv).max(axis=-1)
+        sep = np.minimum(np.sum(nr * start, -1), np.sum(nr * end, -1)) - sup
+        ok = sep >= need - 1e-9
+        best_n[ok], best_s[ok] = nr[ok], sup[ok]
+    normal[b_idx, k_idx, s_idx] = best_n
+    support[b_idx, k_idx, s_idx] = best_s
+    return normal, support

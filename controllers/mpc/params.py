@@ -60,6 +60,19 @@ class MPCConfig:
     goal_smoothing_m: float = 0.25
     goal_heading_weight: float = 1.0  # w_θ of a goal with a heading (times q)
 
+    # Not in the paper (fast formulation): the hyperplane of a static piece that stands across
+    # the way (its normal opposes the direction of travel) is turned towards the side with the
+    # wider gap, as far as the shifted plan keeps r_soft from it (geometry.open_hyperplanes);
+    # square-on it closes the free space and the plan stalls in front of the piece (an
+    # obstacle in the lane, the wall beside a door, the inner corner of an L-shaped room).
+    open_hyperplanes: bool = True
+    # Not in the paper (fast formulation): the terminal progress cost measures the distance to
+    # each objective's *segment* (plus how far the last position lies beside it, while the
+    # line is ahead; CompiledProblem._funnel), smoothed over this length [m]. False: the
+    # paper's distance to the infinite line.
+    objective_funnel: bool = True
+    funnel_smoothing_m: float = 0.1
+
     # --- not in the paper: our choices, documented -------------------------------------------
     rk4_substeps: int = 2  # RK4 substeps per ΔT of the prediction model (error < 1e-4 m)
     soft_weight_linear: float = 100.0  # penalty on the soft-constraint slack [1/m]
@@ -131,6 +144,9 @@ class MPCConfig:
     # virtual boundary until the junction is free. Grants are first come, first served.
     junction_yield: bool = True
     junction_min_interfaces: int = 3
+    # An area with two interfaces whose free width is below this is a narrow passage, granted
+    # like a junction (traffic.free_width); None: 4 r_soft, two robots abreast. 0 disables.
+    passing_width_m: float | None = None
     junction_commit_margin_m: float = 0.3  # closer than braking distance + r_soft + this: go
     precompile: bool = True  # compile the shapes the scenario can need at reset
     # Set sizes compiled at reset; larger sets (big fleets) compile when first formed, since
@@ -147,6 +163,7 @@ class MPCConfig:
             "lane_weight >= 0": self.lane_weight >= 0.0,
             "lane_offset_m >= 0": self.lane_offset_m >= 0.0,
             "goal_smoothing_m > 0": self.goal_smoothing_m > 0.0,
+            "funnel_smoothing_m > 0": self.funnel_smoothing_m > 0.0,
             "goal_heading_weight >= 0": self.goal_heading_weight >= 0.0,
             "semantic_horizon >= 0": self.semantic_horizon >= 0,
             "coordination_horizon >= 0": self.coordination_horizon >= 0,

@@ -39,6 +39,7 @@ from controllers.mpc.geometry import (
     consistent_hyperplanes_batch,
     element_pieces,
     objective_line,
+    open_hyperplanes,
     pad_pieces,
     pair_hyperplanes,
     piece_distances,
@@ -63,6 +64,8 @@ class AgentSetup:
     obj_normal: np.ndarray  # (n_obj, 2)
     obj_offset: np.ndarray  # (n_obj,)
     obj_area: list[np.ndarray]  # polygon of the area each objective leaves (weights rule)
+    obj_mid: np.ndarray  # (n_obj, 2) midpoint of each objective line
+    obj_half: np.ndarray  # (n_obj,) half length of each objective line
     horizon_polys: list[np.ndarray]
     horizon_speed: list[float]
     horizon_lanes: list[tuple[float, float, float] | None]  # keep-right lane (r_x, r_y, c)
@@ -157,6 +160,9 @@ class SemanticMPC:
             self.config.junction_min_interfaces,
             robot.a_min_mps2,
             self.config.junction_commit_margin_m,
+            self.config.passing_width_m
+            if self.config.passing_width_m is not None
+            else 4.0 * robot.soft_radius_m,
         )
         self.precompile_time_s = 0.0
         if self.config.precompile:
@@ -365,7 +371,7 @@ class SemanticMPC:
         # oriented from the area the crossing leaves. They end at the first interface crossed a
         # second time (a turn-back: into a bay and out again): the two crossings' costs would
         # cancel, and the way back is the next horizon's.
-        normals, offsets, areas = [], [], []
+        normals, offsets, areas, mids, halves = [], [], [], [], []
         leaving: dict[int, np.ndarray] = {}  # horizon position -> direction of travel out of it
         crossed: set[str] = set()
         for leg in rel.legs:
@@ -378,6 +384,9 @@ class SemanticMPC:
                 normals.append(n)
                 offsets.append(c)
                 areas.append(np.asarray(world.areas[leg.from_area].polygon, dtype=float))
+                ends = np.asarray(world.objectives[name].line, dtype=float)
+                mids.append(ends.mean(axis=0))
+                halves.append(0.5 * float(np.linalg.norm(ends[1] - ends[0])))
         goal_of = getattr(view, "goal", None)
         goal = goal_of(agent) if goal_of is not None else None
         if mode + len(rel.horizon_areas) < len(route):
@@ -395,6 +404,8 @@ class SemanticMPC:
             obj_normal=np.array(normals, dtype=float).reshape(-1, 2),
             obj_offset=np.array(offsets, dtype=float),
             obj_area=areas,
+            obj_mid=np.array(mids, dtype=float).reshape(-1, 2),
+            obj_half=np.array(halves, dtype=float),
             horizon_polys=[np.asarray(world.areas[a].polygon, float) for a in rel.horizon_areas],
             horizon_speed=[
                 world.areas[a].speed_limit_mps
@@ -575,6 +586,8 @@ class SemanticMPC:
         wn, sup = consistent_hyperplanes_batch(
             gx[:, :, :2], pieces, segments=seg, r_hard=robot.mpc_radius_m, offsets=offsets
         )
+        if shape.formulation == "fast" and cfg.open_hyperplanes:
+            wn, sup = self._open(names, gx, pieces, wn, sup, r_soft, offsets)
         wo = sup + r_soft[:, None, None]
         pairs = [(i, j) for i in range(A) for j in range(i + 1, A)]
         pn = np.zeros((len(pairs), N, 2))
@@ -586,6 +599,8 @@ class SemanticMPC:
         # prediction reached are weighted equally (1), the others 0; the current area's
         # objective always counts.
         ob = np.zeros((A, n_obj, 4))
+        funnels = np.zeros((A, n_obj, 3))
+        funnels[..., 2] = 1.0e3  # unused slots: no funnel
         goals = np.zeros((A, GOAL_ROW))
         vmax = np.empty((A, N))
         lanes = np.zeros((A, N, 4))
@@ -594,6 +609,9 @@ class SemanticMPC:
             for t in range(len(su.obj_offset)):
                 reached = t == 0 or bool(np.any(points_in_polygon(weight_paths[i], su.obj_area[t])))
                 ob[i, t] = (*su.obj_normal[t], su.obj_offset[t], 1.0 if reached else 0.0)
+                if cfg.objective_funnel:
+                    room = max(su.obj_half[t] - robot.mpc_radius_m, 0.0)
+                    funnels[i, t] = (*su.obj_mid[t], room)
             # A goal pose takes over from the objective lines once the previous prediction
             # reached the route's last area (by the same rule as their weights): the lines
             # would pull the plan 5 m past the last interface, beyond the goal.
@@ -638,7 +656,41 @@ class SemanticMPC:
             piece_offsets=offsets,
             lanes=lanes if shape.formulation == "fast" else None,
             goals=goals,
+            funnels=funnels if shape.formulation == "fast" else None,
         )
+
+    def _open(
+        self,
+        names: Sequence[str],
+        gx: np.ndarray,
+        pieces: np.ndarray,
+        wn: np.ndarray,
+        sup: np.ndarray,
+        r_soft: np.ndarray,
+        offsets: np.ndarray | None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Hyperplanes of static pieces across the way turned to the side to pass them
+        (:func:`controllers.mpc.geometry.open_hyperplanes`); the direction of travel is that
+        of the current area's objective (or, in the last area, towards the goal)."""
+        A = len(names)
+        travel = np.zeros((A, 2))
+        n_open = max(max(len(self._setups[a].obj_offset) for a in names), 1)
+        openings = np.full((A, n_open, 5), np.nan)
+        for i, a in enumerate(names):
+            su = self._setups[a]
+            n = len(su.obj_offset)
+            if n:
+                travel[i] = su.obj_normal[0]
+                openings[i, :n] = np.column_stack([su.obj_normal, su.obj_offset, su.obj_mid])
+            elif su.goal is not None:  # in the last area: heading for the goal
+                g = np.asarray(su.goal.position, dtype=float)
+                f = g - gx[i, 0, :2]
+                travel[i] = f / max(float(np.linalg.norm(f)), 1e-9)
+                openings[i, 0] = (*travel[i], float(travel[i] @ g), *g)
+        if offsets is not None:  # moving pieces keep their planes: no static gap to pass by
+            moving = np.any(offsets != 0.0, axis=(1, 3))  # (A,S)
+            pieces = np.where(moving[:, :, None, None], np.nan, pieces)
+        return open_hyperplanes(gx[:, :, :2], pieces, wn, sup, travel, openings, r_soft)
 
     def _piece_offsets(self, names: Sequence[str], n_slots: int) -> np.ndarray | None:
         """``(A, N+1, S, 2)``: where each constrained piece will have moved at the prediction

@@ -6,7 +6,12 @@ problem then form a cycle -- everybody waits for somebody -- and with ``v >= 0``
 off once inside). The rule is the usual one of multi-robot traffic management (a junction is a
 mutually exclusive resource, granted in arrival order), stated on the semantic map only:
 
-* a *junction* is an area with at least ``MPCConfig.junction_min_interfaces`` (3) interfaces;
+* a *junction* is an area with at least ``MPCConfig.junction_min_interfaces`` (3) interfaces,
+  or a *narrow passage*: an area whose free width (the narrowest of its interfaces and of its
+  span across the way between them, less what obstacles in it take) is below
+  ``passing_width_m`` (by default ``4 r_soft``: two robots abreast), such as a door, or a
+  corridor narrowed by a pallet or a parked robot to one lane. Robots from opposite sides
+  cannot pass each other there, so it is granted like a junction, one side at a time;
 * agent ``a`` *approaches* junction ``X`` when ``X`` is the next area of its route; its *entry*
   is the interface between its current area and ``X``, its distance is the distance to that
   interface's line;
@@ -35,7 +40,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from semnav_env.semantics.model import WorldModel
+from semnav_env.semantics.model import BoundaryKind, WorldModel
 
 
 def _seg_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
@@ -58,10 +63,19 @@ class JunctionArbiter:
         ['robot_1', 'robot_2', 'robot_3']
     """
 
-    def __init__(self, min_interfaces: int, a_brake: float, margin: float) -> None:
+    def __init__(
+        self,
+        min_interfaces: int,
+        a_brake: float,
+        margin: float,
+        passing_width_m: float = 0.0,
+    ) -> None:
         self.min_interfaces = min_interfaces
         self.a_brake = abs(a_brake)
         self.margin = margin
+        self.passing_width_m = passing_width_m
+        self._exclusive: dict[str, bool] = {}  # per area, for the world version below
+        self._version = -1
         self.queues: dict[str, list[str]] = {}
         self.entry: dict[tuple[str, str], str] = {}  # (agent, junction) -> entry interface
 
@@ -156,4 +170,45 @@ class JunctionArbiter:
         return n if float(np.dot(np.asarray(state[:2], dtype=float) - line[0], n)) >= 0.0 else -n
 
     def _is_junction(self, world: WorldModel, area: str) -> bool:
-        return len(world.areas[area].interfaces) >= self.min_interfaces
+        """Junction or narrow passage (see the module docstring); cached per graph version."""
+        if world.version != self._version:
+            self._exclusive.clear()
+            self._version = world.version
+        hit = self._exclusive.get(area)
+        if hit is None:
+            a = world.areas[area]
+            hit = len(a.interfaces) >= self.min_interfaces or (
+                len(a.interfaces) == 2 and free_width(world, area) < self.passing_width_m
+            )
+            self._exclusive[area] = hit
+        return hit
+
+
+def free_width(world: WorldModel, area: str) -> float:
+    """Free width of a two-interface area: the narrowest of its interfaces and of its span
+    across the line between their midpoints, less the widest share of that span an obstacle
+    in the area takes (metres).
+
+    Example:
+        >>> from controllers.mpc.sandbox import sandbox_map
+        >>> round(free_width(sandbox_map().world, "H_0_0"), 3)  # a 2 m corridor
+        2.0
+    """
+    a = world.areas[area]
+    lines = [np.asarray(world.interfaces[i].line, dtype=float) for i in a.interfaces]
+    width = min(float(np.linalg.norm(ln[1] - ln[0])) for ln in lines)
+    u = lines[1].mean(axis=0) - lines[0].mean(axis=0)
+    if float(np.linalg.norm(u)) < 1e-9:
+        return width
+    v = np.array([-u[1], u[0]]) / float(np.linalg.norm(u))
+    across = np.asarray(a.polygon, dtype=float) @ v
+    lo, hi = float(across.min()), float(across.max())
+    width = min(width, hi - lo)
+    taken = 0.0
+    for name in a.boundaries:
+        b = world.boundaries[name]
+        if b.kind is not BoundaryKind.OBSTACLE:
+            continue
+        span = np.asarray(b.vertices, dtype=float) @ v
+        taken = max(taken, min(float(span.max()), hi) - max(float(span.min()), lo))
+    return width - max(taken, 0.0) if taken > 0.0 else width
