@@ -185,9 +185,9 @@ class JunctionArbiter:
 
 
 def free_width(world: WorldModel, area: str) -> float:
-    """Free width of a two-interface area: the narrowest of its interfaces and of its span
-    across the line between their midpoints, less the widest share of that span an obstacle
-    in the area takes (metres).
+    """Free width of an area: the narrowest of its interfaces and of its span across the way
+    (the line between its first two interfaces' midpoints), less the widest share of that span
+    an obstacle in the area takes (metres).
 
     Example:
         >>> from controllers.mpc.sandbox import sandbox_map
@@ -197,7 +197,11 @@ def free_width(world: WorldModel, area: str) -> float:
     a = world.areas[area]
     lines = [np.asarray(world.interfaces[i].line, dtype=float) for i in a.interfaces]
     width = min(float(np.linalg.norm(ln[1] - ln[0])) for ln in lines)
-    u = lines[1].mean(axis=0) - lines[0].mean(axis=0)
+    if len(lines) >= 2:
+        u = lines[1].mean(axis=0) - lines[0].mean(axis=0)
+    else:  # a dead end: the way in and out is across its interface
+        t = lines[0][1] - lines[0][0]
+        u = np.array([-t[1], t[0]])
     if float(np.linalg.norm(u)) < 1e-9:
         return width
     v = np.array([-u[1], u[0]]) / float(np.linalg.norm(u))

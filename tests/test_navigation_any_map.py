@@ -1,0 +1,221 @@
+"""Closed-loop navigation on small maps of the kinds users bring (issue 14), one per failure
+class: doors, an obstacle in the keep-right lane, the inner corner of an L-shaped room, a route
+into a dead-end bay and back, goal poses and parked robots.
+
+Each map is drawn as polygons and built with :mod:`semnav_env.semantics.builder`; each test
+runs the default semantic MPC over several seeds and checks that every robot arrives without
+a contact. Before the mechanisms they test (turned hyperplanes, the objective funnel, narrow
+passages granted one side at a time, horizon legs, goal costs) these maps stalled or
+gridlocked (see the issue).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import semnav_env
+from controllers import SemanticMPC
+from controllers.mpc.traffic import free_width
+from semnav_bench.rollout import run_episode
+from semnav_env.semantics import ScenarioError, load_map, load_scenario
+from semnav_env.semantics.builder import AreaSpec, FloorPlan, ObstacleSpec, build_turtle
+from semnav_env.semantics.generate import GridWarehouse
+
+pytestmark = pytest.mark.slow
+
+
+def _rect(x0: float, y0: float, x1: float, y1: float) -> list[tuple[float, float]]:
+    return [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+
+
+# Two 6 x 6 m rooms behind a 0.4 m wall, joined by a 1.2 m door off their centre line, so
+# that many start poses lie beside the wall next to the opening.
+DOOR = FloorPlan(
+    name="door",
+    areas=[
+        AreaSpec(name="R0", polygon=_rect(0.0, 0.0, 6.0, 6.0)),
+        AreaSpec(name="D", polygon=_rect(6.0, 4.0, 6.4, 5.2)),
+        AreaSpec(name="R1", polygon=_rect(6.4, 0.0, 12.4, 6.0)),
+    ],
+)
+# A 2 m corridor with a box against its right-hand wall (travelling +x), 1.1 m left free.
+OBSTACLE = FloorPlan(
+    name="obstacle",
+    areas=[
+        AreaSpec(name="C0", polygon=_rect(0.0, 0.0, 6.0, 2.0)),
+        AreaSpec(name="C1", polygon=_rect(6.0, 0.0, 12.0, 2.0)),
+        AreaSpec(name="C2", polygon=_rect(12.0, 0.0, 18.0, 2.0)),
+    ],
+    obstacles=[ObstacleSpec(name="box", polygon=_rect(8.5, 0.0, 9.5, 0.9))],
+)
+# One L-shaped room: in from the west, out at the top of the vertical leg.
+L_ROOM = FloorPlan(
+    name="lroom",
+    areas=[
+        AreaSpec(name="S", polygon=_rect(-2.0, 0.0, 0.0, 2.0)),
+        AreaSpec(name="L", polygon=[(0, 0), (6, 0), (6, 8), (4, 8), (4, 2), (0, 2)]),
+        AreaSpec(name="E", polygon=_rect(4.0, 8.0, 6.0, 10.0)),
+    ],
+)
+
+
+def _write(folder: Path, plan: FloorPlan, agents: str, **top: object) -> Path:
+    (folder / f"{plan.name}.ttl").write_text(build_turtle(plan), encoding="utf-8")
+    head = "".join(f"{k} = {v!r}\n".replace("'", '"') for k, v in top.items())
+    toml = folder / f"{plan.name}.toml"
+    toml.write_text(f'map = "{plan.name}.ttl"\nmax_cycles = 300\n{head}{agents}', "utf-8")
+    return toml
+
+
+def _agent(name: str, route: list[str], goal: str = "") -> str:
+    line = f"goal = {goal}\n" if goal else ""
+    areas = ", ".join(f'"{a}"' for a in route)
+    return f'[[agents]]\nname = "{name}"\nroute = [{areas}]\n{line}'
+
+
+def _run(scenario: Path, seed: int, coordination: str = "dynamic"):
+    env = semnav_env.parallel_env(str(scenario))
+    try:
+        record = run_episode(
+            env,
+            SemanticMPC(coordination=coordination),
+            seed=seed,
+            scenario=scenario.stem,
+            configuration=coordination,
+        )
+    finally:
+        env.close()
+    return env, record
+
+
+def _assert_arrived(record, n_agents: int) -> None:
+    assert len(record.completion_step) == n_agents, f"finished: {record.completion_step}"
+    assert not record.collisions, record.collisions[:3]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_robot_alone_passes_a_door_narrower_than_its_room(tmp_path: Path, seed: int) -> None:
+    scenario = _write(tmp_path, DOOR, _agent("robot_0", ["R0", "D", "R1"]))
+    _, record = _run(scenario, seed)
+    _assert_arrived(record, 1)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_two_robots_swap_rooms_through_one_door(tmp_path: Path, seed: int) -> None:
+    agents = _agent("robot_0", ["R0", "D", "R1"]) + _agent("robot_1", ["R1", "D", "R0"])
+    _, record = _run(_write(tmp_path, DOOR, agents), seed)
+    _assert_arrived(record, 2)
+
+
+def test_a_door_and_a_narrowed_corridor_are_narrow_passages(tmp_path: Path) -> None:
+    door = load_map(_write(tmp_path, DOOR, "").with_suffix(".ttl")).world
+    assert free_width(door, "D") == pytest.approx(1.2)
+    obstacle = load_map(_write(tmp_path, OBSTACLE, "").with_suffix(".ttl")).world
+    assert free_width(obstacle, "C1") == pytest.approx(1.1)
+    assert free_width(obstacle, "C0") == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_robot_passes_an_obstacle_in_its_keep_right_lane(tmp_path: Path, seed: int) -> None:
+    scenario = _write(tmp_path, OBSTACLE, _agent("robot_0", ["C0", "C1", "C2"]))
+    _, record = _run(scenario, seed)
+    _assert_arrived(record, 1)
+    xy = np.asarray(record.trajectories["robot_0"])
+    beside = xy[(xy[:, 0] > 8.5) & (xy[:, 0] < 9.5)]
+    assert len(beside) and np.all(beside[:, 1] > 0.9 + 0.3)  # it went round the box's left
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_robots_meet_head_on_at_a_one_lane_obstacle(tmp_path: Path, seed: int) -> None:
+    agents = (
+        _agent("robot_0", ["C0", "C1", "C2"])
+        + _agent("robot_1", ["C0", "C1", "C2"])
+        + _agent("robot_2", ["C2", "C1", "C0"])
+    )
+    _, record = _run(_write(tmp_path, OBSTACLE, agents), seed)
+    _assert_arrived(record, 3)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_robot_goes_round_the_inner_corner_of_an_l_shaped_room(tmp_path: Path, seed: int) -> None:
+    _, record = _run(_write(tmp_path, L_ROOM, _agent("robot_0", ["S", "L", "E"])), seed)
+    _assert_arrived(record, 1)
+
+
+def _bay_map(folder: Path) -> Path:
+    """A T: corridor H_0_0 - X_1_0 - H_1_0 with a dead-end bay V_1_0 - X_1_1 above X_1_0."""
+    grid = GridWarehouse(
+        columns_x_m=(1.0, 10.0, 19.0),
+        rows_y_m=(1.0, 8.0),
+        removed_edges=frozenset(
+            {((0, 1), (1, 1)), ((1, 1), (2, 1)), ((0, 0), (0, 1)), ((2, 0), (2, 1))}
+        ),
+        name="bay",
+    )
+    (folder / "bay.ttl").write_text(grid.to_turtle(), encoding="utf-8")
+    return folder / "bay.ttl"
+
+
+def test_a_route_into_a_dead_end_bay_and_back_out(tmp_path: Path) -> None:
+    _bay_map(tmp_path)
+    route = ["H_0_0", "X_1_0", "V_1_0", "X_1_1", "V_1_0", "X_1_0", "H_1_0"]
+    scenario = tmp_path / "bay.toml"
+    scenario.write_text('map = "bay.ttl"\nmax_cycles = 300\n' + _agent("robot_0", route))
+    _, record = _run(scenario, 0)
+    _assert_arrived(record, 1)
+    xy = np.asarray(record.trajectories["robot_0"])
+    assert xy[:, 1].max() > 7.0  # it did go into the bay's end
+
+
+def test_a_robot_parks_at_its_goal_pose_and_another_avoids_it(tmp_path: Path) -> None:
+    _bay_map(tmp_path)
+    goal = "{position = [10.55, 4.0], heading_rad = 1.5708, tolerance_m = 0.2}"
+    agents = _agent("robot_0", ["H_0_0", "X_1_0", "V_1_0"], goal) + _agent(
+        "robot_1", ["H_1_0", "X_1_0", "V_1_0", "X_1_1"]
+    )
+    scenario = tmp_path / "park.toml"
+    scenario.write_text('map = "bay.ttl"\nmax_cycles = 300\nfinish = "park"\n' + agents)
+    env, record = _run(scenario, 0)
+    _assert_arrived(record, 2)
+    x, y = np.asarray(record.trajectories["robot_0"])[-1]
+    assert math.dist((x, y), (10.55, 4.0)) <= 0.2 + 0.1  # recorded before the last step
+    parked = env.world_view.world.boundaries["parked_robot_0"]
+    centre = np.mean(np.asarray(parked.vertices), axis=0)
+    assert math.dist(centre, (10.55, 4.0)) <= 0.2
+    # The parked robot narrows V_1_0 to one lane: robot_1 passes it (no contact above).
+    assert free_width(env.world_view.world, "V_1_0") < 2.0 - 0.6
+    env.reset(seed=0)  # parked robots are cleared with the episode
+    assert "parked_robot_0" not in env.world_view.world.boundaries
+
+
+@pytest.mark.parametrize(
+    ("goal", "message"),
+    [
+        ("{position = [30.0, 4.0]}", "not inside the route's last area"),
+        ("{position = [10.9, 4.0]}", "from Wall"),
+        ("{position = [10.0]}", "must be [x, y]"),
+        ("{position = [10.0, 4.0], tolerance_m = 0}", "must be > 0"),
+        ("{position = [10.0, 4.0], spin = 1}", "unknown key"),
+    ],
+)
+def test_bad_goals_are_scenario_errors_naming_the_agent(
+    tmp_path: Path, goal: str, message: str
+) -> None:
+    _bay_map(tmp_path)
+    scenario = tmp_path / "goal.toml"
+    scenario.write_text('map = "bay.ttl"\n' + _agent("robot_7", ["H_0_0", "X_1_0", "V_1_0"], goal))
+    with pytest.raises(ScenarioError, match="robot_7") as err:
+        load_scenario(scenario)
+    assert message in str(err.value)
+
+
+def test_finish_must_be_leave_or_park(tmp_path: Path) -> None:
+    _bay_map(tmp_path)
+    scenario = tmp_path / "finish.toml"
+    scenario.write_text('map = "bay.ttl"\nfinish = "stay"\n' + _agent("a", ["H_0_0", "X_1_0"]))
+    with pytest.raises(ScenarioError, match="finish"):
+        load_scenario(scenario)
