@@ -36,6 +36,7 @@ Decisions (also in the README of the env contract):
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -56,6 +57,23 @@ from semnav_env.world_view import WorldView
 
 RENDER_MODES = ("human", "rgb_array")
 COLLISION_MODES = ("record", "terminate")
+
+#: Fields of one robot's row of the global state (``env.state()``), in order. A robot that has
+#: finished (goal or collision) has an all-zero row, so ``active`` tells rows apart.
+STATE_FIELDS = (
+    "active",            # 1.0 while the robot is in env.agents, else 0.0 (and the row is padding)
+    "x",                 # world frame [m]
+    "y",                 # world frame [m]
+    "cos_theta",         # heading as cos/sin (continuous, as in the observations)
+    "sin_theta",
+    "v",                 # speed [m/s]
+    "route_progress",    # mode / (len(route) - 1)
+    "areas_left",        # areas of the route still to enter
+    "distance_to_go",    # [m], as in the observation's route_progress slice
+)
+
+#: Keys ``reset(options=...)`` takes (any other key is ignored with a ``UserWarning``).
+RESET_OPTIONS = ("start_poses",)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -264,6 +282,11 @@ class SemnavParallelEnv(ParallelEnv):
             high=np.array(self.robot.action_high, dtype=np.float32),
             dtype=np.float32,
         )
+        # Every agent gets its own space objects: a space carries its own RNG, so with one
+        # shared object seeding (or sampling) one agent's space would move every agent's.
+        self._obs_spaces = {a: _copy_box(self._obs_space) for a in self.possible_agents}
+        self._act_spaces = {a: _copy_box(self._act_space) for a in self.possible_agents}
+        self.state_space = self._make_state_space()
         self._act_lo = np.array(self.robot.action_low, dtype=float)
         self._act_hi = np.array(self.robot.action_high, dtype=float)
         # lo_a, lo_w, hi_a, hi_w
@@ -294,6 +317,7 @@ class SemnavParallelEnv(ParallelEnv):
         self._overlay = None
         self._renderer = None
         self.world_view = WorldView(self)
+        self._map_version0 = self.semantic_map.version
         self._moving: dict[str, MovingObstacle] = {}
         self._parked: list[str] = []  # boundary names of the robots parked this episode
         self.semantic_map.subscribe(self._on_graph_change)
@@ -301,14 +325,66 @@ class SemnavParallelEnv(ParallelEnv):
     # -- spaces ---------------------------------------------------------------------------------
 
     def observation_space(self, agent: str) -> spaces.Box:
-        """The same Box object for every agent, every call."""
+        """The agent's observation Box: equal for all agents, one object per agent (the same
+        object on every call)."""
         self._check_known(agent)
-        return self._obs_space
+        return self._obs_spaces[agent]
 
     def action_space(self, agent: str) -> spaces.Box:
-        """The same Box object (``[a, omega]`` within Table I's bounds) for every agent."""
+        """The agent's action Box (``[a, omega]`` within Table I's bounds): equal for all
+        agents, one object per agent."""
         self._check_known(agent)
-        return self._act_space
+        return self._act_spaces[agent]
+
+    def _make_state_space(self) -> spaces.Box:
+        """The Box of :meth:`state`: one row of :data:`STATE_FIELDS` per possible agent, then
+        the episode's elapsed fraction ``step_count / max_cycles``."""
+        own = self._layout.slices["own_state"].start
+        prog = self._layout.slices["route_progress"].start
+        lo_obs, hi_obs = self._obs_space.low, self._obs_space.high
+        # active, x, y, cos, sin, v from the observation's own_state bounds (v_cap dropped);
+        # route progress, areas left, distance to go from its route_progress bounds.
+        row_lo = np.concatenate(([0.0], lo_obs[own : own + 5], lo_obs[prog : prog + 3]))
+        row_hi = np.concatenate(([1.0], hi_obs[own : own + 5], hi_obs[prog : prog + 3]))
+        n = len(self.possible_agents)
+        low = np.concatenate((np.tile(row_lo, n), [0.0])).astype(np.float32)
+        high = np.concatenate((np.tile(row_hi, n), [1.0])).astype(np.float32)
+        return spaces.Box(low=low, high=high, dtype=np.float32)
+
+    def state(self) -> np.ndarray:
+        """The global state (PettingZoo's ``state()``), for centralised critics.
+
+        A float32 vector in ``state_space``: for every agent of ``possible_agents``, in that
+        order, the row :data:`STATE_FIELDS` (all zeros once the agent has finished), then the
+        elapsed fraction of the episode (``step_count / max_cycles``). Its size is fixed:
+        ``len(possible_agents) * len(STATE_FIELDS) + 1``. One agent's raw
+        ``(x, y, theta, v)`` is ``env.world_view.state(agent)``.
+
+        Raises:
+            RuntimeError: before ``reset``.
+
+        Example:
+            >>> import semnav_env
+            >>> env = semnav_env.parallel_env("scenario1")
+            >>> _ = env.reset(seed=0)
+            >>> s = env.state()
+            >>> s.shape == env.state_space.shape and env.state_space.contains(s)
+            True
+        """
+        if not self._has_reset:
+            raise RuntimeError("state() called before reset(); call env.reset(seed=...) first")
+        k = len(STATE_FIELDS)
+        out = np.zeros(len(self.possible_agents) * k + 1)
+        states = self.physics.states.tolist()
+        for a in self.agents:
+            i = self._index[a]
+            x, y, theta, v = states[i]
+            n = self._n_legs[i]
+            m = self._modes[i]
+            out[i * k : (i + 1) * k] = (1.0, x, y, math.cos(theta), math.sin(theta), v,
+                                        m / n, n - m, self._togo[i])
+        out[-1] = min(self.step_count / self.max_cycles, 1.0)
+        return np.clip(out, self.state_space.low, self.state_space.high).astype(np.float32)
 
     @property
     def observation_layout(self) -> ObservationLayout:
@@ -333,7 +409,9 @@ class SemnavParallelEnv(ParallelEnv):
         self._check_known(agent)
         return int(self._modes[self._index[agent]])
 
-    def state(self, agent: str) -> np.ndarray:
+    def agent_state(self, agent: str) -> np.ndarray:
+        """A copy of one agent's ``(x, y, theta, v)`` (``world_view.state(agent)`` reads it;
+        ``state()`` is PettingZoo's global state)."""
         self._check_known(agent)
         return self.physics.states[self._index[agent]].copy()
 
@@ -541,8 +619,29 @@ class SemnavParallelEnv(ParallelEnv):
     ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
         """Start an episode; ``seed`` makes it reproducible bit for bit.
 
-        ``options`` is accepted for API compatibility and ignored.
+        Args:
+            seed: Seeds the start-pose sampling (None: continue the current generator).
+            options: None, or a mapping of these keys (:data:`RESET_OPTIONS`; any other key
+                is ignored with a ``UserWarning`` naming it):
+
+                * ``"start_poses"``: ``{agent: (x, y, theta)}`` for some or all agents. Each
+                  position must lie in the first area of the agent's route; the agents left
+                  out are sampled as usual, clear of the given ones (the given poses are not
+                  checked against walls or each other: that is the caller's choice).
+
+        Raises:
+            ValueError: a start pose that is malformed, not finite or outside its agent's
+                first area.
+            KeyError: a start pose for an unknown agent.
+
+        Example:
+            >>> import semnav_env
+            >>> env = semnav_env.parallel_env("scenario1")
+            >>> _ = env.reset(seed=0, options={"start_poses": {"robot_0": (3.0, 1.0, 0.0)}})
+            >>> env.world_view.state("robot_0").tolist()
+            [3.0, 1.0, 0.0, 0.0]
         """
+        given = self._check_reset_options(options)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         self.agents = list(self.possible_agents)
@@ -559,7 +658,7 @@ class SemnavParallelEnv(ParallelEnv):
                 self.physics.add_kinematic(name, ob.outline, ob.position(0.0))
             self._sync_moving_to_graph()
         self._graph_changed = False
-        self.physics.reset(self._sample_starts())
+        self.physics.reset(self._sample_starts(given))
         for i, (x, y, _, _) in enumerate(self.physics.states.tolist()):
             self._togo[i] = self._distance_to_go(i, x, y)
         self._has_reset = True
@@ -581,8 +680,48 @@ class SemnavParallelEnv(ParallelEnv):
             self.render()
         return obs, infos
 
-    def _sample_starts(self) -> np.ndarray:
-        """Start poses by rejection sampling (see the module docstring)."""
+    def _check_reset_options(
+        self, options: Mapping[str, Any] | None
+    ) -> dict[int, tuple[float, float, float]]:
+        """The validated ``start_poses`` of ``reset(options=...)`` by agent index."""
+        if options is None:
+            return {}
+        if not isinstance(options, Mapping):
+            raise TypeError(f"reset options must be a mapping or None, got {options!r}")
+        unknown = sorted(map(str, set(options) - set(RESET_OPTIONS)))
+        if unknown:
+            # A warning, not an error: PettingZoo's own api_test and parallel_api_test call
+            # reset(options={"options": 1}) and require it to be accepted.
+            warnings.warn(f"unknown reset option(s) {unknown} ignored; known: "
+                          f"{list(RESET_OPTIONS)}", UserWarning, stacklevel=3)
+        poses = options.get("start_poses") or {}
+        if not isinstance(poses, Mapping):
+            raise ValueError(f"start_poses must map agent -> (x, y, theta), got {poses!r}")
+        world = self.semantic_map.world
+        out = {}
+        for agent, pose in poses.items():
+            self._check_known(agent)
+            try:
+                p = np.asarray(pose, dtype=float)
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"start pose of {agent!r} is not numeric: {pose!r}") from err
+            if p.shape != (3,) or not np.isfinite(p).all():
+                raise ValueError(f"start pose of {agent!r} must be 3 finite floats "
+                                 f"(x, y, theta), got {pose!r}")
+            first = self._routes[agent][0]
+            if not point_in_polygon(p[:2], world.areas[first].polygon):
+                raise ValueError(f"start pose of {agent!r} at {p[:2].tolist()} is not in the "
+                                 f"first area of its route, {first!r}")
+            x, y, theta = p.tolist()
+            out[self._index[agent]] = (x, y, math.atan2(math.sin(theta), math.cos(theta)))
+        return out
+
+    def _sample_starts(
+        self, given: Mapping[int, tuple[float, float, float]] | None = None
+    ) -> np.ndarray:
+        """Start poses by rejection sampling (see the module docstring); agents in ``given``
+        (index -> ``(x, y, theta)``) start there and the others keep clear of them."""
+        given = given or {}
         world = self.semantic_map.world
         r = self.robot.footprint_radius_m
         clear = self.config.start_clearance_m
@@ -591,8 +730,11 @@ class SemnavParallelEnv(ParallelEnv):
         ]
         bseg = np.array(bsegs, dtype=float).reshape(-1, 4)
         states = np.zeros((len(self.possible_agents), 4))
-        placed: list[tuple[float, float]] = []
+        placed: list[tuple[float, float]] = [(x, y) for x, y, _ in given.values()]
         for i, agent in enumerate(self.possible_agents):
+            if i in given:
+                states[i] = (*given[i], 0.0)
+                continue
             area = world.areas[self._routes[agent][0]]
             poly = area.polygon
             edges = _polygon_segments(poly)
@@ -911,11 +1053,38 @@ class SemnavParallelEnv(ParallelEnv):
         episode state are not carried over."""
         return (type(self), (self.scenario, self.config))
 
+    def __deepcopy__(self, memo: dict) -> SemnavParallelEnv:
+        """A fresh env of the same scenario and config, while that equals this one.
+
+        That is before the first ``reset`` and before any edit of the map (run-time edits,
+        moving obstacles). Afterwards the episode lives in pymunk's C objects, which cannot be
+        copied, so this raises instead of returning an env that silently differs. To get an
+        equal running env, build one with the same options and ``reset`` it with the same
+        seed (and the same actions): episodes are reproducible bit for bit.
+
+        Raises:
+            TypeError: the env has been reset, or its map edited.
+        """
+        if self._has_reset or self._moving or self.semantic_map.version != self._map_version0:
+            raise TypeError(
+                "copy.deepcopy of a semnav env that has been reset or whose map was edited is "
+                "not supported (its physics state lives in pymunk C objects); build a new env "
+                "with the same options and reset it with the same seed instead"
+            )
+        new = type(self)(self.scenario, self.config)
+        memo[id(self)] = new
+        return new
+
     # -- helpers --------------------------------------------------------------------------------
 
     def _check_known(self, agent: str) -> None:
         if agent not in self._index:
             raise KeyError(f"unknown agent {agent!r} (agents: {self.possible_agents})")
+
+
+def _copy_box(box: spaces.Box) -> spaces.Box:
+    """An equal Box with its own arrays and RNG."""
+    return spaces.Box(low=box.low.copy(), high=box.high.copy(), dtype=box.dtype)
 
 
 def _segments_of(vertices: Sequence[Point], closed: bool) -> list[tuple[float, ...]]:

@@ -146,7 +146,7 @@ class Renderer:
             if agent not in env.agents:
                 continue
             colour = AGENT_COLOURS[k % len(AGENT_COLOURS)]
-            st = env.state(agent)
+            st = view.state(agent)
             legs = view.legs(agent)[view.mode(agent):]
             route = [self._px(st[:2])] + [
                 self._px(((lg.p0[0] + lg.p1[0]) / 2, (lg.p0[1] + lg.p1[1]) / 2)) for lg in legs
@@ -163,13 +163,13 @@ class Renderer:
                 members = [a for a in sorted(group) if a in env.agents]
                 colour = SET_COLOURS[s_i % len(SET_COLOURS)]
                 for a, b in itertools.pairwise(members):
-                    pg.draw.line(surf, colour, self._px(env.state(a)[:2]),
-                                 self._px(env.state(b)[:2]), 1)
+                    pg.draw.line(surf, colour, self._px(view.state(a)[:2]),
+                                 self._px(view.state(b)[:2]), 1)
         for k, agent in enumerate(env.possible_agents):
             if agent not in env.agents:
                 continue
             colour = AGENT_COLOURS[k % len(AGENT_COLOURS)]
-            x, y, th, _ = env.state(agent)
+            x, y, th, _ = view.state(agent)
             c = self._px((x, y))
             pg.draw.circle(surf, colour, c, r_px)
             tip = self._px((x + 0.45 * np.cos(th), y + 0.45 * np.sin(th)))

@@ -116,12 +116,19 @@ class WorldView:
         return self.route(agent)[self.mode(agent)]
 
     def state(self, agent: str) -> np.ndarray:
-        """A copy of the agent's state ``(x [m], y [m], theta [rad], v [m/s])``."""
-        return self._env.state(agent)
+        """A copy of the agent's state ``(x [m], y [m], theta [rad], v [m/s])``.
+
+        Per agent, unlike ``env.state()``: that is PettingZoo's global state vector.
+        """
+        return self._env.agent_state(agent)
 
     def states(self) -> dict[str, np.ndarray]:
         """Copies of the states of the active agents."""
-        return {a: self._env.state(a) for a in self._env.agents}
+        return {a: self._env.agent_state(a) for a in self._env.agents}
+
+    def global_state(self) -> np.ndarray:
+        """PettingZoo's global state (``env.state()``; layout ``semnav_env.env.STATE_FIELDS``)."""
+        return self._env.state()
 
     @property
     def moving_obstacles(self) -> Mapping[str, MovingObstacle]:

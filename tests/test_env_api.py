@@ -48,10 +48,21 @@ def test_aec_api_test():
     api_test(semnav_env.env("scenario3", max_cycles=30), num_cycles=30)
 
 
-def test_spaces_are_shared_objects():
+def test_spaces_are_equal_but_one_object_per_agent():
     env = semnav_env.parallel_env("scenario3")
-    assert len({id(env.observation_space(a)) for a in env.possible_agents}) == 1
-    assert env.action_space("robot_0") is env.action_space("robot_3")
+    agents = env.possible_agents
+    assert len({id(env.observation_space(a)) for a in agents}) == len(agents)
+    assert len({id(env.action_space(a)) for a in agents}) == len(agents)
+    assert all(env.observation_space(a) == env.observation_space("robot_0") for a in agents)
+    assert env.action_space("robot_0") == env.action_space("robot_3")
+    assert env.action_space("robot_0") is env.action_space("robot_0")  # stable per agent
+    # Seeding one agent's space leaves the others' samples alone.
+    env.action_space("robot_0").seed(1)
+    env.action_space("robot_1").seed(1)
+    first = env.action_space("robot_1").sample()
+    env.action_space("robot_0").seed(2)
+    env.action_space("robot_1").seed(1)
+    assert np.array_equal(env.action_space("robot_1").sample(), first)
     assert env.observation_space("robot_0").shape == (env.observation_layout.size,)
     lo, hi = env.action_space("robot_0").low, env.action_space("robot_0").high
     assert lo.tolist() == [-0.5, -0.5] and hi.tolist() == [0.5, 0.5]
@@ -147,10 +158,10 @@ def test_missing_action(env):
 
 
 def test_out_of_bound_actions_are_clipped(env):
-    s0 = env.state("robot_0")
+    s0 = env.world_view.state("robot_0")
     _, _, _, _, infos = env.step({"robot_0": np.array([5.0, -9.0]), "robot_1": np.zeros(2)})
     assert infos["robot_0"]["action_clipped"] and not infos["robot_1"]["action_clipped"]
-    s1 = env.state("robot_0")
+    s1 = env.world_view.state("robot_0")
     assert s1[3] == pytest.approx(min(1.0, s0[3] + 0.5 * 0.25))
     turn = np.angle(np.exp(1j * (s1[2] - s0[2])))
     assert turn == pytest.approx(-0.5 * 0.25)

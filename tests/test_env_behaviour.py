@@ -95,7 +95,7 @@ def test_agent_into_wall_collides_record_mode():
             for c in infos["robot_0"]["collisions"]]
     assert hits and hits[0]["kind"] == "wall" and hits[0]["with"] == "W_H_0_0_n"
     assert "robot_0" in env.agents  # record only
-    assert env.state("robot_0")[1] + 0.3 <= 2.0 + 0.03
+    assert env.world_view.state("robot_0")[1] + 0.3 <= 2.0 + 0.03
 
 
 def test_collision_terminates_in_terminate_mode():
@@ -138,7 +138,7 @@ def test_runtime_obstacle_edit_changes_physics_and_view():
     assert not results[1][4]["robot_0"]["graph_changed"]
     hits = [c for *_, infos in results for c in infos["robot_0"]["collisions"]]
     assert hits and hits[0] == {"with": "box", "kind": "obstacle", "depth_m": hits[0]["depth_m"]}
-    assert env.state("robot_0")[0] < 4.5 - 0.3 + 0.03
+    assert env.world_view.state("robot_0")[0] < 4.5 - 0.3 + 0.03
     # Move it away, then remove it: the agent drives on.
     env.move_boundary("box", [(4.5, 5.0), (5.0, 5.0), (5.0, 5.5), (4.5, 5.5)])
     results = _drive_straight(env, "robot_0", 6)
@@ -154,12 +154,12 @@ def test_speed_limit_label_caps_v():
     env.set_area_label(area, speed_limit_mps=0.2)
     _place(env, "robot_0", 3.0, 1.0, 0.0, v=0.6)
     obs, *_ = env.step({a: np.array([0.5, 0.0], np.float32) for a in env.agents})
-    assert env.state("robot_0")[3] == pytest.approx(0.2)
+    assert env.world_view.state("robot_0")[3] == pytest.approx(0.2)
     own = env.observation_layout.split(obs["robot_0"])["own_state"]
     assert own[5] == pytest.approx(0.2)
     env.set_area_label(area, speed_limit_mps=None)
     env.step({a: np.array([0.5, 0.0], np.float32) for a in env.agents})
-    assert env.state("robot_0")[3] == pytest.approx(0.2 + 0.125)
+    assert env.world_view.state("robot_0")[3] == pytest.approx(0.2 + 0.125)
 
 
 def test_reset_is_reproducible_bit_for_bit():
@@ -228,7 +228,7 @@ def test_observation_slices():
     for a, o in obs.items():
         assert env.observation_space(a).contains(o)
         parts = lay.split(o)
-        x, y, th, _ = env.state(a)
+        x, y, th, _ = env.world_view.state(a)
         assert parts["own_state"][:2] == pytest.approx([x, y], abs=1e-4)
         assert parts["own_state"][2] == pytest.approx(math.cos(th), abs=1e-6)
         # The active interface is ahead of the agent (start heading faces it).
@@ -300,7 +300,7 @@ def test_rgb_render_with_overlay_and_video(tmp_path):
     env = semnav_env.parallel_env("scenario3", render_mode="rgb_array", render_size_px=320)
     env.reset(seed=0)
     plain = env.render()
-    pred = {a: np.array([env.state(a)[:2] + np.array([0.2 * k, 0.0]) for k in range(10)])
+    pred = {a: np.array([env.world_view.state(a)[:2] + np.array([0.2 * k, 0.0]) for k in range(10)])
             for a in env.agents}
     env.set_overlay(Overlay(predicted=pred, sets=(frozenset({"robot_0", "robot_1"}),)))
     drawn = env.render()
