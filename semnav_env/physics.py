@@ -465,9 +465,9 @@ def ray_cast(
     """
     m = segments.shape[0]
     # One "cell" whose candidates are all the segments, and every origin in it.
-    cand = np.arange(m).reshape(m, 1)
     return _cast(np.asarray(origins, float), np.asarray(angles, float), _edge_columns(segments),
-                 cand, np.array([m]), np.zeros(len(origins), dtype=np.int64), float(max_range))
+                 np.array([0, m], dtype=np.int64), np.arange(m, dtype=np.int32),
+                 np.zeros(len(origins), dtype=np.int64), float(max_range))
 
 
 def _edge_columns(segments: np.ndarray) -> np.ndarray:
@@ -479,11 +479,11 @@ def _edge_columns(segments: np.ndarray) -> np.ndarray:
 
 
 @_jit
-def _cast(origins: np.ndarray, angles: np.ndarray, edges: np.ndarray, cand: np.ndarray,
-          counts: np.ndarray, cells: np.ndarray, max_range: float) -> np.ndarray:
+def _cast(origins: np.ndarray, angles: np.ndarray, edges: np.ndarray, starts: np.ndarray,
+          ids: np.ndarray, rows: np.ndarray, max_range: float) -> np.ndarray:
     """Distances ``(n, k)`` of rays ``angles`` from ``origins``; origin ``i`` tests the
-    segments ``cand[:counts[c], c]`` (columns of ``edges``, :func:`_edge_columns`) of its cell
-    ``c = cells[i]``.
+    segments ``ids[starts[c]:starts[c + 1]]`` (columns of ``edges``, :func:`_edge_columns`) of
+    its cell row ``c = rows[i]`` (compressed rows: only cells with candidates are stored).
 
     A hit needs ``t >= 0`` along the ray and ``0 <= u <= 1`` along the segment; NaN (parallel
     rays, 0/0) fails every comparison, so it never hits.
@@ -492,12 +492,13 @@ def _cast(origins: np.ndarray, angles: np.ndarray, edges: np.ndarray, cand: np.n
     out = np.empty((n, k))
     for i in range(n):
         ox, oy = origins[i, 0], origins[i, 1]
-        c = cells[i]
+        c = rows[i]
+        lo, hi = starts[c], starts[c + 1]
         for r in range(k):
             dx, dy = math.cos(angles[i, r]), math.sin(angles[i, r])
             best = max_range
-            for j in range(counts[c]):
-                s = cand[j, c]
+            for j in range(lo, hi):
+                s = ids[j]
                 qx, qy = edges[0, s] - ox, edges[1, s] - oy
                 ex, ey = edges[2, s], edges[3, s]
                 inv = 1.0 / (dx * ey - dy * ex)
@@ -510,15 +511,55 @@ def _cast(origins: np.ndarray, angles: np.ndarray, edges: np.ndarray, cand: np.n
 
 
 @_jit
-def _grid_cells(origins: np.ndarray, x0: float, y0: float, h: float, nx: int, ny: int
-                ) -> np.ndarray:
-    """The grid cell of each origin; ``nx * ny`` (an empty cell) outside the grid."""
-    cells = np.empty(origins.shape[0], dtype=np.int64)
+def _grid_rows(origins: np.ndarray, x0: float, y0: float, h: float, nx: int, ny: int,
+               keys: np.ndarray) -> np.ndarray:
+    """The stored row of each origin's grid cell (binary search of its key ``ix * ny + iy``
+    in the sorted ``keys``); ``len(keys)``, an empty row, outside the grid or for a cell that
+    holds no candidate."""
+    rows = np.empty(origins.shape[0], dtype=np.int64)
+    empty = keys.shape[0]
     for i in range(origins.shape[0]):
         fx, fy = (origins[i, 0] - x0) / h, (origins[i, 1] - y0) / h
-        inside = 0.0 <= fx < nx and 0.0 <= fy < ny
-        cells[i] = int(fx) * ny + int(fy) if inside else nx * ny
-    return cells
+        rows[i] = empty
+        if 0.0 <= fx < nx and 0.0 <= fy < ny:
+            key = int(fx) * ny + int(fy)
+            c = np.searchsorted(keys, key)
+            if c < empty and keys[c] == key:
+                rows[i] = c
+    return rows
+
+
+@_jit
+def _near_pairs(segments: np.ndarray, x0: float, y0: float, h: float, nx: int, ny: int,
+                reach: float, keys: np.ndarray, ids: np.ndarray, fill: bool) -> int:
+    """The (cell key, segment) pairs of every cell whose centre is within ``reach`` of a
+    segment, segment by segment; counts them, and with ``fill`` writes them to ``keys``/``ids``.
+
+    Each segment only visits the cells of its bounding box grown by ``reach`` (rounded out
+    by a cell), so the work and the output follow the segments' length, not the map's extent.
+    The distance is :func:`_grid_distances`'s, operation for operation.
+    """
+    q = 0
+    for s in range(segments.shape[0]):
+        ax, ay, bx, by = segments[s, 0], segments[s, 1], segments[s, 2], segments[s, 3]
+        ex, ey = bx - ax, by - ay
+        ee = max(ex * ex + ey * ey, 1e-18)
+        i0 = max(0, math.floor((min(ax, bx) - reach - x0) / h - 0.5))
+        i1 = min(nx - 1, math.ceil((max(ax, bx) + reach - x0) / h - 0.5))
+        j0 = max(0, math.floor((min(ay, by) - reach - y0) / h - 0.5))
+        j1 = min(ny - 1, math.ceil((max(ay, by) + reach - y0) / h - 0.5))
+        for i in range(i0, i1 + 1):
+            cx = x0 + (i + 0.5) * h
+            wx = cx - ax
+            for j in range(j0, j1 + 1):
+                wy = (y0 + (j + 0.5) * h) - ay
+                u = min(max((wx * ex + wy * ey) / ee, 0.0), 1.0)
+                if math.hypot(wx - u * ex, wy - u * ey) <= reach:
+                    if fill:
+                        keys[q] = i * ny + j
+                        ids[q] = s
+                    q += 1
+    return q
 
 
 def point_segment_distance(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
@@ -545,61 +586,99 @@ def _grid_distances(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
     return out
 
 
+# Largest grid index range a ray table may span (cells per axis): beyond it cell keys
+# ``ix * ny + iy`` could overflow int64. Maps that large are rejected by the loader's extent
+# check (MapError) long before this; the guard keeps the kernel's arithmetic defined.
+_MAX_GRID_CELLS_PER_AXIS = 2**30
+
+
+@dataclass(frozen=True)
+class _RayTable:
+    """Compressed candidate lists of one ray range: the sorted keys ``ix * ny + iy`` of the
+    cells that hold any candidate, and per stored cell ``c`` its segments
+    ``ids[starts[c]:starts[c + 1]]`` in segment order (one extra empty row at the end stands
+    for every other cell and every origin outside the grid)."""
+
+    x0: float
+    y0: float
+    nx: int
+    ny: int
+    keys: np.ndarray  # (cells,) int64, sorted
+    starts: np.ndarray  # (cells + 2,) int64
+    ids: np.ndarray  # (pairs,) int32
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the table's arrays."""
+        return self.keys.nbytes + self.starts.nbytes + self.ids.nbytes
+
+
 class _StaticGrid:
     """Ray-casting lookup tables over the static segments, rebuilt when the geometry changes.
 
-    Per ray range (built on first use, ~25 ms), the candidate segments of each grid cell: those
-    within the range plus the cell's half-diagonal of its centre -- a superset of what any ray
-    from the cell can hit within range, so the ranges equal those cast against every segment.
+    Per ray range (built on first use), the candidate segments of each grid cell: those within
+    the range plus the cell's half-diagonal of its centre -- a superset of what any ray from
+    the cell can hit within range, so the ranges equal those cast against every segment.
+
+    Only cells with candidates are stored (:class:`_RayTable`, compressed rows found by binary
+    search), and each segment visits only the cells near it. Memory and build time therefore
+    grow with the walls' total length (about ``(L + 2 R) 2 R / h^2`` cells per segment of
+    length ``L``, ray range ``R``), not with the area of their bounding box: the dense
+    ``cells x segments`` table this replaces needed 25 GiB for a 30 x 30 warehouse.
     """
 
     def __init__(self, segments: np.ndarray) -> None:
         self.segments = segments
         self._edges = _edge_columns(segments)
-        self._rays: dict[float, tuple] = {}
+        self._rays: dict[float, _RayTable] = {}
         if segments.shape[0] == 0:
             self._bbox = None
             return
         xs, ys = segments[:, 0::2], segments[:, 1::2]
         self._bbox = (float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max()))
 
-    def _cells(self, h: float, pad: float) -> tuple[float, float, int, int, np.ndarray]:
-        xmin, ymin, xmax, ymax = self._bbox
-        x0, y0 = xmin - pad, ymin - pad
-        nx = math.ceil((xmax + pad - x0) / h) + 1
-        ny = math.ceil((ymax + pad - y0) / h) + 1
-        cx = x0 + (np.arange(nx) + 0.5) * h
-        cy = y0 + (np.arange(ny) + 0.5) * h
-        gx, gy = np.meshgrid(cx, cy, indexing="ij")
-        return x0, y0, nx, ny, np.column_stack((gx.ravel(), gy.ravel()))
-
-    def _ray_table(self, max_range: float) -> tuple:
+    def _ray_table(self, max_range: float) -> _RayTable:
         table = self._rays.get(max_range)
         if table is None:
-            h = _RAY_CELL_M
-            x0, y0, nx, ny, centres = self._cells(h, max_range)
-            reach = max_range + h * math.sqrt(0.5) + 1e-9
-            near = _grid_distances(centres, self.segments) <= reach
-            counts = near.sum(axis=1)
-            # Candidates first, in segment order (the rest of a row is never read); one extra
-            # empty cell stands for every origin outside the grid (nothing within range there).
-            order = np.argsort(~near, axis=1, kind="stable")[:, : max(1, int(counts.max()))]
-            # Stored (candidate, cell), the layout _cast reads.
-            order = np.vstack((order, np.zeros((1, order.shape[1]), dtype=order.dtype)))
-            order = np.ascontiguousarray(order.T, dtype=np.int64)
-            counts = np.append(counts, 0).astype(np.int64)
-            table = (x0, y0, nx, ny, order, counts)
-            self._rays[max_range] = table
+            table = self._rays[max_range] = self._build(max_range)
         return table
+
+    def _build(self, max_range: float) -> _RayTable:
+        h = _RAY_CELL_M
+        # The grid of the bounding box padded by the range (origins farther out see nothing):
+        # the same cells, and so the same cell of each origin, as the dense table had.
+        xmin, ymin, xmax, ymax = self._bbox
+        x0, y0 = xmin - max_range, ymin - max_range
+        nx = math.ceil((xmax + max_range - x0) / h) + 1
+        ny = math.ceil((ymax + max_range - y0) / h) + 1
+        if max(nx, ny) > _MAX_GRID_CELLS_PER_AXIS:
+            raise ValueError(f"walls span {max(xmax - xmin, ymax - ymin):.3g} m, too far for "
+                             f"the ray-casting grid (at most {_MAX_GRID_CELLS_PER_AXIS * h:.3g} m)")
+        reach = max_range + h * math.sqrt(0.5) + 1e-9
+        segs = np.ascontiguousarray(self.segments, dtype=float)
+        args = (segs, x0, y0, h, nx, ny, reach)
+        count = _near_pairs(*args, np.empty(0, np.int64), np.empty(0, np.int32), False)
+        keys = np.empty(count, dtype=np.int64)
+        ids = np.empty(count, dtype=np.int32)
+        _near_pairs(*args, keys, ids, True)
+        # Pairs come segment by segment; a stable sort by cell keeps each cell's candidates in
+        # segment order, the order the dense table tested them in (equal ranges either way).
+        order = np.argsort(keys, kind="stable")
+        keys, ids = keys[order], ids[order]
+        del order
+        first = np.flatnonzero(np.diff(keys)) + 1 if count else np.zeros(0, np.int64)
+        starts = np.concatenate(([0], first, [count, count])).astype(np.int64)
+        cells = keys[starts[:-2]] if count else np.zeros(0, np.int64)
+        return _RayTable(x0, y0, nx, ny, np.ascontiguousarray(cells), starts, ids)
 
     def ranges(self, origins: np.ndarray, angles: np.ndarray, max_range: float) -> np.ndarray:
         """Same as :func:`ray_cast` against all segments, over each origin's cell list."""
         n, k = angles.shape
         if self._bbox is None or n == 0:
             return np.full((n, k), max_range)
-        x0, y0, nx, ny, order, counts = self._ray_table(max_range)
-        cells = _grid_cells(origins, x0, y0, _RAY_CELL_M, nx, ny)
-        return _cast(origins, angles, self._edges, order, counts, cells, float(max_range))
+        tab = self._ray_table(max_range)
+        rows = _grid_rows(origins, tab.x0, tab.y0, _RAY_CELL_M, tab.nx, tab.ny, tab.keys)
+        return _cast(origins, angles, self._edges, tab.starts, tab.ids, rows, float(max_range))
 
 
 def _boundary_shapes(body: pymunk.Body, segments, collision_type: int) -> list[pymunk.Segment]:

@@ -10,7 +10,8 @@ Loading runs in stages, each collecting every problem it finds before it raises 
 4. derivation of the typed :class:`WorldModel` (WKT parsing, polygon validity, the WKT type each
    class needs, unique node names);
 5. geometry across nodes (shapely): each interface line lies on the shared edge of its two areas,
-   and no two areas overlap (STRtree, so it scales to hundreds of areas).
+   no two areas overlap (STRtree, so it scales to hundreds of areas), and no boundary reaches
+   more than ``BOUNDARY_MARGIN_M`` beyond the areas' bounding box.
 
 Stages 3-5 only run if the earlier ones passed, because their messages would mostly repeat the
 earlier problem (a missing geometry is also an unparsable one).
@@ -58,6 +59,11 @@ if TYPE_CHECKING:
 
 EDGE_TOLERANCE_M = 1e-3  # an interface line may sit this far off its areas' shared edge
 OVERLAP_TOLERANCE_M2 = 1e-6  # interior intersection of two areas allowed (float noise)
+# How far a boundary may reach beyond the bounding box of all areas. Walls line the areas they
+# bound (a wall's thickness, a few cm to a few dm, lies outside them); anything much farther
+# is unreachable by every robot and almost always a typo (90000 for 9), which would also make
+# every map-sized structure (plots, observation bounds) absurdly large.
+BOUNDARY_MARGIN_M = 10.0
 
 TERMS: frozenset[str] = frozenset(SEMNAV_IRI + n for n in SEMNAV.__annotations__)
 
@@ -630,6 +636,48 @@ def check_area_overlaps(world: WorldModel) -> list[Problem]:
     return problems
 
 
+def areas_bbox(world: WorldModel) -> tuple[float, float, float, float]:
+    """``(xmin, ymin, xmax, ymax)`` of every area's polygon."""
+    xs = [x for a in world.areas.values() for x, _ in a.polygon]
+    ys = [y for a in world.areas.values() for _, y in a.polygon]
+    return (min(xs), min(ys), max(xs), max(ys))
+
+
+def boundary_extent_problem(
+    name: str, vertices: Iterable[Point], bbox: tuple[float, float, float, float]
+) -> Problem | None:
+    """A :class:`Problem` if a vertex of boundary ``name`` lies more than
+    :data:`BOUNDARY_MARGIN_M` beyond ``bbox`` (the areas' bounding box), else None.
+
+    Example:
+        >>> p = boundary_extent_problem("W", [(0, 0), (90000, 0)], (0, 0, 4, 2))
+        >>> p.node, p.message[:53]
+        ('W', 'boundary is far outside every area: vertex (90000, 0)')
+    """
+    xmin, ymin, xmax, ymax = bbox
+    worst, where = 0.0, None
+    for x, y in vertices:
+        out = max(xmin - x, x - xmax, ymin - y, y - ymax)
+        if out > worst:
+            worst, where = out, (x, y)
+    if where is None or worst <= BOUNDARY_MARGIN_M:
+        return None
+    return Problem(
+        name,
+        f"boundary is far outside every area: vertex ({where[0]:g}, {where[1]:g}) lies "
+        f"{worst:.6g} m beyond the areas' bounding box x {xmin:g}..{xmax:g}, "
+        f"y {ymin:g}..{ymax:g} (at most {BOUNDARY_MARGIN_M:g} m allowed)",
+    )
+
+
+def check_boundary_extent(world: WorldModel) -> list[Problem]:
+    """Every boundary within :data:`BOUNDARY_MARGIN_M` of the areas' bounding box."""
+    bbox = areas_bbox(world)
+    found = (boundary_extent_problem(b.name, b.vertices, bbox)
+             for _, b in sorted(world.boundaries.items()))
+    return [p for p in found if p is not None]
+
+
 # ------------------------------------------------------------------------------------- loading
 def validate_graph(graph: Graph, source: str, *, shacl: bool = True) -> WorldModel:
     """Run stages 2-5 on a parsed graph and return the world model, or raise :class:`MapError`."""
@@ -641,7 +689,8 @@ def validate_graph(graph: Graph, source: str, *, shacl: bool = True) -> WorldMod
     world, problems = derive_world(graph, source)
     if world is None:
         raise MapError(source, problems)
-    problems = check_interface_geometry(world) + check_area_overlaps(world)
+    problems = (check_interface_geometry(world) + check_area_overlaps(world)
+                + check_boundary_extent(world))
     if problems:
         raise MapError(source, problems)
     return world
@@ -698,9 +747,13 @@ def load_map(path: str | Path, *, shacl: bool = True) -> SemanticMap:
 
 
 __all__ = [
+    "BOUNDARY_MARGIN_M",
     "EDGE_TOLERANCE_M",
     "OVERLAP_TOLERANCE_M2",
+    "areas_bbox",
+    "boundary_extent_problem",
     "check_area_overlaps",
+    "check_boundary_extent",
     "check_interface_geometry",
     "check_shapes",
     "check_terms",

@@ -19,6 +19,8 @@ from rdflib.namespace import XSD
 from semnav_env.semantics.errors import MapError, Problem
 from semnav_env.semantics.loader import (
     LEAF_CLASSES,
+    areas_bbox,
+    boundary_extent_problem,
     derive_world,
     linestring_wkt,
     local_name,
@@ -82,6 +84,8 @@ class SemanticMap:
         self._index_names()
         self._lookup = GraphLookup(graph, self.iri)
         self._cache: dict[tuple[tuple[str, ...], int, int, int], RelevantElements] = {}
+        # Areas never change at run time (only their labels), so neither does their extent.
+        self._areas_bbox = areas_bbox(world)
 
     # ------------------------------------------------------------------------------ reading
     @property
@@ -411,6 +415,9 @@ class SemanticMap:
             parse_wkt(wkt)  # the same geometric checks as loading (validity, distinct points)
         except ValueError as exc:
             self._fail(name, str(exc))
+        far = boundary_extent_problem(name, pts, self._areas_bbox)
+        if far is not None:
+            raise MapError(self.source, [far])
         return wkt
 
     def _commit(self, removals: list[Triple], additions: list[Triple]) -> WorldModel:
