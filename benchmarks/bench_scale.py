@@ -1,9 +1,10 @@
 """Scale benchmark (issue 7): 8, 16 and 32 agents on a generated warehouse.
 
 Run ``python benchmarks/bench_scale.py`` (``--quick`` for a smoke run). It writes
-``results/scale/scale.json`` (one row per run plus a summary per strategy and fleet size) and
-``results/scale/scale.png`` (per-step solve time, max and sum over sets, and configuration time
-against the number of agents, one line per strategy), and prints progress as it goes.
+``out/scale/scale.json`` (one row per run plus a summary per strategy and fleet size) and
+``out/scale/scale.png`` (per-step solve time, max and sum over sets, and configuration time
+against the number of agents, one line per strategy), and prints progress as it goes. ``--out``
+writes elsewhere; ``--update-committed`` refreshes the committed ``results/scale``.
 
 Method:
 
@@ -47,6 +48,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import semnav_env
 from controllers import MPCConfig, SemanticMPC
+from semnav_bench.outputs import OUT, add_update_flag, choose_output
 from semnav_bench.rollout import EpisodeRecord, run_episode
 from semnav_env.semantics import load_map
 from semnav_env.semantics.generate import GridWarehouse, random_scenario, scenario_toml
@@ -235,9 +237,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--always-step-limit-s", type=float, default=5.0)
     # MPCConfig.fast_hessian (the SQP loop's Hessian); None keeps MPCConfig's default.
     p.add_argument("--hessian", default=None, help="MPCConfig.fast_hessian (default: its own)")
-    p.add_argument("--out", type=Path, default=ROOT / "results" / "scale")
+    p.add_argument("--out", type=Path, default=None,
+                   help="folder for scale.json / scale.png (default: out/scale)")
+    add_update_flag(p, "figures (results/scale, quoted in the README)")
     p.add_argument("--quick", action="store_true", help="8 agents, 10 steps per strategy")
     args = p.parse_args(argv)
+    args.out = choose_output(args.out, default=OUT / "scale", committed=ROOT / "results" / "scale",
+                             update_committed=args.update_committed)
     caps = {k: int(v) for k, v in (s.split("=") for s in args.steps)}
     if args.quick:
         args.sizes, caps = [8], dict.fromkeys(args.strategies, 10)

@@ -21,7 +21,9 @@ The learning problem is a parameter-shared multi-agent one whose *agents are pai
 SuperSuit turns the pair env into an SB3 vector env (``pettingzoo_env_to_vec_env_v1``; all
 slots stay alive until the episode ends, padding slots observe zeros, get reward 0) and PPO
 trains one small MLP shared by all pairs, so the result runs on any fleet size. The policy head
-is exported to ``controllers/models/coordination.npz`` (NumPy inference in the strategy).
+is exported to ``out/models/coordination.npz`` (NumPy inference in the strategy; ``--output``
+elsewhere, ``--update-committed`` over the shipped ``controllers/models/coordination.npz``), the
+curves to ``out/training`` (``--results``; committed: ``results/training``).
 
 Usage::
 
@@ -52,8 +54,10 @@ from controllers.learned import (
     PairFeatures,
     closure,
 )
+from semnav_bench.outputs import OUT, add_update_flag, choose_output
 
-RESULTS_DIR = Path("results/training")
+RESULTS_DIR = OUT / "training"  # default; the committed curves are in results/training
+WEIGHTS_OUT = OUT / "models" / "coordination.npz"  # default; the shipped one is DEFAULT_WEIGHTS
 TRAIN_SCENARIOS = ("scenario3", "scenario4")
 
 
@@ -422,8 +426,12 @@ def main(argv: Sequence[str] | None = None) -> None:
                                 description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=20_000, help="fleet control steps")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--output", type=Path, default=DEFAULT_WEIGHTS)
-    p.add_argument("--results", type=Path, default=RESULTS_DIR)
+    p.add_argument("--output", type=Path, default=None,
+                   help=f"exported weights (default: {WEIGHTS_OUT})")
+    p.add_argument("--results", type=Path, default=None,
+                   help=f"folder for the curves and full model (default: {RESULTS_DIR})")
+    add_update_flag(p, "weights and curves (controllers/models/coordination.npz, "
+                       "results/training)")
     p.add_argument("--scenarios", nargs="+", default=list(TRAIN_SCENARIOS))
     p.add_argument("--warm-episodes", type=int, default=4,
                    help="episodes of Algorithm 2 to behaviour-clone first (0: none)")
@@ -431,6 +439,11 @@ def main(argv: Sequence[str] | None = None) -> None:
                    help="stop training after this wall-clock time (the weights are exported)")
     p.add_argument("--smoke", action="store_true", help="a few hundred pair steps")
     args = p.parse_args(argv)
+    update = args.update_committed
+    args.output = choose_output(args.output, default=WEIGHTS_OUT, committed=DEFAULT_WEIGHTS,
+                                update_committed=update)
+    args.results = choose_output(args.results, default=RESULTS_DIR,
+                                 committed="results/training", update_committed=update)
     if args.smoke:
         args.steps = 48
     train(steps=args.steps, seed=args.seed, output=args.output, results=args.results,

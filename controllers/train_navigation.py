@@ -10,7 +10,10 @@ the training scenarios. Reward shaping goes through the env's ``RewardWeights``.
 Every ``--eval-every`` steps the deterministic policy is evaluated on scenario 1 with seeds
 disjoint from the benchmark's (10_000+), through the bench's own loop
 (:func:`semnav_bench.rollout.run_episode`); the best checkpoint by completion rate is kept.
-The curve goes to ``results/training/rl_navigation.csv`` / ``.png``.
+The model goes to ``out/models/rl_navigation.zip`` and the curve to
+``out/training/rl_navigation.csv`` / ``.png`` (``--output`` / ``--results`` elsewhere);
+``--update-committed`` writes over the shipped ``controllers/models/rl_navigation.zip`` and
+``results/training/`` instead. ``--evaluate`` reads ``--output``, by default the shipped model.
 
 Usage::
 
@@ -32,9 +35,11 @@ from typing import Any
 import numpy as np
 
 from controllers.rl_navigation import DEFAULT_MODEL, RLNavigationPolicy, feature_space, nav_features
+from semnav_bench.outputs import OUT, add_update_flag, choose_output
 from semnav_env.rewards import RewardWeights
 
-RESULTS_DIR = Path("results/training")
+RESULTS_DIR = OUT / "training"  # default; the committed curves are in results/training
+MODEL_OUT = OUT / "models" / "rl_navigation.zip"  # default; the shipped model is DEFAULT_MODEL
 TRAIN_SCENARIOS = ("scenario1", "scenario1", "scenario1", "scenario2")
 # Shaping (DESIGN 4 reward terms): progress in metres is the dense signal; a collision step
 # costs as much as 2 m of progress, so sliding along walls never pays; the goal bonus makes
@@ -259,8 +264,12 @@ def main(argv: Sequence[str] | None = None) -> None:
                                 description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=1_500_000, help="agent steps (all slots)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--output", type=Path, default=DEFAULT_MODEL)
-    p.add_argument("--results", type=Path, default=RESULTS_DIR)
+    p.add_argument("--output", type=Path, default=None,
+                   help=f"model file (default: {MODEL_OUT}; --evaluate: the shipped model)")
+    p.add_argument("--results", type=Path, default=None,
+                   help=f"folder for the curve and evaluation (default: {RESULTS_DIR})")
+    add_update_flag(p, "model and curves (controllers/models/rl_navigation.zip, "
+                       "results/training)")
     p.add_argument("--eval-every", type=int, default=50_000)
     p.add_argument("--eval-runs", type=int, default=10)
     p.add_argument("--smoke", action="store_true", help="a few hundred steps, tiny episodes")
@@ -269,8 +278,14 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--scenarios", nargs="+",
                    default=["scenario1", "scenario2", "scenario3", "scenario4"])
     args = p.parse_args(argv)
+    update = args.update_committed
+    args.results = choose_output(args.results, default=RESULTS_DIR,
+                                 committed="results/training", update_committed=update)
     if args.evaluate:
         from controllers.rl_navigation import load_model
+
+        # Evaluating only reads the model: the shipped one unless told otherwise.
+        args.output = args.output if args.output is not None else DEFAULT_MODEL
 
         rows = evaluate(load_model(args.output), args.scenarios, args.runs)
         args.results.mkdir(parents=True, exist_ok=True)
@@ -278,6 +293,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         for r in rows:
             print(json.dumps(r))
         return
+    args.output = choose_output(args.output, default=MODEL_OUT, committed=DEFAULT_MODEL,
+                                update_committed=update)
     if args.smoke:
         args.steps, args.eval_every, args.eval_runs = 256, 256, 1
     train(steps=args.steps, seed=args.seed, output=args.output, results=args.results,

@@ -6,7 +6,9 @@ robot_0's route) added to the graph at step ``--edit-step``. Nothing is restarte
 step the MPC sees the new graph version, reconfigures, and Algorithm 1 hands the zone to every
 agent whose semantic horizon covers ``V_1_0`` as one more separating-hyperplane constraint, so
 robot_0 keeps to the corridor's east side. Virtual boundaries are not physical: the zone
-is a rule, not a wall. Writes ``maps/pictures/runtime_keep_out_before.png`` and ``..._after.png``::
+is a rule, not a wall. Writes ``out/pictures/runtime_keep_out_before.png`` and
+``..._after.png`` (``--out DIR`` elsewhere; ``--update-committed`` refreshes the README's copies
+in ``maps/pictures``)::
 
     python examples/runtime_keep_out.py
 """
@@ -22,6 +24,7 @@ import numpy as np
 
 import semnav_env
 from controllers import MPCConfig, SemanticMPC
+from semnav_bench.outputs import OUT, add_update_flag, choose_output
 from semnav_bench.rollout import run_episode
 from semnav_env.plot import save_map_png
 from semnav_env.semantics import BoundaryKind
@@ -73,8 +76,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--edit-step", type=int, default=3)
     p.add_argument("--max-cycles", type=int, default=250)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=PICTURES)
+    p.add_argument("--out", type=Path, default=None,
+                   help="folder for the two pictures (default: out/pictures)")
+    add_update_flag(p, "pictures (maps/pictures, shown in the README)")
     args = p.parse_args(argv)
+    args.out = choose_output(args.out, default=OUT / "pictures", committed=PICTURES,
+                             update_committed=args.update_committed)
     config = MPCConfig()
     routes = semnav_env.parallel_env("scenario1").scenario.routes
     data: dict[str, Any] = {}

@@ -5,9 +5,10 @@ crate (an ``sn:Obstacle`` of corridor ``V_1_0``, on robot_0's route) added at st
 on the corridor's east side, moved at step ``--move`` (before robot_0 gets there) to the west
 side, and removed at step ``--remove`` after robot_0 has gone by. Each edit changes the
 pymunk shapes at once and, at the next control step, the MPC's constraint set (it
-reconfigures on the new graph version). Writes ``maps/pictures/runtime_obstacle_before.png``
+reconfigures on the new graph version). Writes ``out/pictures/runtime_obstacle_before.png``
 and ``..._after.png`` (the after picture shows the map while the moved crate stood, with the
-whole trajectories)::
+whole trajectories; ``--out DIR`` elsewhere, ``--update-committed`` refreshes the README's
+copies in ``maps/pictures``)::
 
     python examples/runtime_obstacle.py
 """
@@ -23,6 +24,7 @@ import numpy as np
 
 import semnav_env
 from controllers import MPCConfig, SemanticMPC
+from semnav_bench.outputs import OUT, add_update_flag, choose_output
 from semnav_bench.rollout import run_episode
 from semnav_env.plot import save_map_png
 from semnav_env.semantics import BoundaryKind
@@ -83,8 +85,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--remove", type=int, default=60)
     p.add_argument("--max-cycles", type=int, default=250)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=PICTURES)
+    p.add_argument("--out", type=Path, default=None,
+                   help="folder for the two pictures (default: out/pictures)")
+    add_update_flag(p, "pictures (maps/pictures, shown in the README)")
     args = p.parse_args(argv)
+    args.out = choose_output(args.out, default=OUT / "pictures", committed=PICTURES,
+                             update_committed=args.update_committed)
     config = MPCConfig()
     routes = semnav_env.parallel_env("scenario1").scenario.routes
     edits = {args.add: "add", args.move: "move", args.remove: "remove"}

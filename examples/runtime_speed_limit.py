@@ -4,8 +4,10 @@ Scenario 1 runs twice with the semantic MPC (dynamic coordination): once as is, 
 speed limit of corridor ``V_1_0`` (on robot_0's route) set to 0.3 m/s by a graph edit at step
 ``--edit-step``. Nothing is restarted: the env caps ``v`` in that area from the next step on and
 the MPC, seeing the new graph version, reconfigures at its next step and reads the limit into its
-speed bound (``AgentSetup.horizon_speed``). Writes ``maps/pictures/runtime_speed_limit_before.png``
-and ``..._after.png`` (trajectories over the map) and returns the figures::
+speed bound (``AgentSetup.horizon_speed``). Writes ``out/pictures/runtime_speed_limit_before.png``
+and ``..._after.png`` (trajectories over the map; ``--out DIR`` elsewhere,
+``--update-committed`` refreshes the README's copies in ``maps/pictures``) and returns the
+figures::
 
     python examples/runtime_speed_limit.py
 """
@@ -21,6 +23,7 @@ import numpy as np
 
 import semnav_env
 from controllers import MPCConfig, SemanticMPC
+from semnav_bench.outputs import OUT, add_update_flag, choose_output
 from semnav_bench.rollout import run_episode
 from semnav_env.plot import save_map_png
 
@@ -69,8 +72,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--edit-step", type=int, default=5)
     p.add_argument("--max-cycles", type=int, default=250)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=PICTURES)
+    p.add_argument("--out", type=Path, default=None,
+                   help="folder for the two pictures (default: out/pictures)")
+    add_update_flag(p, "pictures (maps/pictures, shown in the README)")
     args = p.parse_args(argv)
+    args.out = choose_output(args.out, default=OUT / "pictures", committed=PICTURES,
+                             update_committed=args.update_committed)
     config = MPCConfig()
     env = semnav_env.parallel_env("scenario1")
     routes = env.scenario.routes

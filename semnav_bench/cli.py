@@ -87,6 +87,7 @@ def _bench(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from semnav_bench import layouts
+    from semnav_bench.outputs import OUT, choose_output
     from semnav_bench.report import write_layouts_report, write_report
     from semnav_bench.sweep import PAPER_CONFIGURATIONS, PAPER_SCENARIOS, plan, run_sweep
 
@@ -106,7 +107,8 @@ def _bench(args: argparse.Namespace) -> int:
             print(f"skipping {skipped.configuration} on {skipped.family} seed {skipped.seed} "
                   f"({skipped.reason})", file=sys.stderr)
     else:
-        results = Path(args.results or "results/bench")
+        results = choose_output(args.results, default=OUT / "bench",
+                                committed="results/bench", update_committed=args.update_committed)
         jobs = plan(args.scenarios or PAPER_SCENARIOS,
                     args.configurations or PAPER_CONFIGURATIONS,
                     25 if args.runs is None else args.runs, base_seed=args.seed or 0)
@@ -128,6 +130,7 @@ def _bench(args: argparse.Namespace) -> int:
 
 def _report(args: argparse.Namespace) -> int:
     from semnav_bench.layouts import load_manifest
+    from semnav_bench.outputs import report_folder
     from semnav_bench.report import write_layouts_report, write_report
     from semnav_bench.sweep import load_records
 
@@ -135,11 +138,16 @@ def _report(args: argparse.Namespace) -> int:
     records = load_records(results)
     if not records:
         raise FileNotFoundError(f"no records in {args.results}/records.jsonl")
+    out = report_folder(results, args.out, update_committed=args.update_committed)
+    if out != results and args.out is None:
+        print(f"{results} holds committed files: writing to {out} "
+              "(--update-committed writes back into it)", file=sys.stderr)
+    command = "semnav " + " ".join(args.argv)
     manifest = load_manifest(results)  # a layouts suite's folder has one
     if manifest is not None:
-        print(f"wrote {write_layouts_report(records, results, manifest)}")
+        print(f"wrote {write_layouts_report(records, results, manifest, out=out)}")
     else:
-        print(f"wrote {write_report(records, results)}")
+        print(f"wrote {write_report(records, out, command=command)}")
     return 0
 
 
@@ -167,6 +175,8 @@ def _wrap(text: str, width: int = 70) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from semnav_bench.outputs import add_update_flag
+
     parser = argparse.ArgumentParser(prog="semnav", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -202,15 +212,22 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--robots", type=int, default=None,
                        help="layouts suite: robots in every layout (default: each family's)")
     bench.add_argument("--results", default=None,
-                       help="folder for records and report (default: results/bench; layouts "
+                       help="folder for records and report (default: out/bench; layouts "
                        "suite: out/bench_layouts)")
+    add_update_flag(bench, "sweep (results/bench: records, report, plots)")
     bench.add_argument("--backend", choices=("process", "ray"), default="process")
     bench.add_argument("--workers", type=int, default=None, help="parallel runs (default: cores)")
     bench.add_argument("--ray-address", default=None, help="attach to this Ray cluster")
     bench.set_defaults(func=_bench)
 
-    report = sub.add_parser("report", help="rewrite the report of a results folder")
+    report = sub.add_parser(
+        "report", help="rewrite the report of a results folder",
+        description="Reads RESULTS/records.jsonl and writes the report with its plots into "
+        "RESULTS, unless git tracks files there (committed results): then into out/RESULTS, "
+        "or --out DIR, or back into RESULTS with --update-committed.")
     report.add_argument("results")
+    report.add_argument("--out", default=None, help="folder for the report and plots")
+    add_update_flag(report, "report (write back into a committed RESULTS folder)")
     report.set_defaults(func=_report)
 
     draw = sub.add_parser("draw", help="draw a map, or a scenario's map with its routes, to PNG")

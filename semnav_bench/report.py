@@ -1,4 +1,5 @@
-"""The benchmark report: the paper's Tables II–VI with its figures beside ours, plots, machine."""
+"""The benchmark report: the paper's Tables II–VI with its figures beside ours, plots, and
+the provenance (machine, commit, command, packages) of the runs it summarises."""
 
 from __future__ import annotations
 
@@ -20,7 +21,6 @@ from semnav_bench.metrics import (
     cell_metrics,
     robustness_cell,
 )
-from semnav_bench.provenance import machine_description
 from semnav_bench.rollout import EpisodeRecord
 from semnav_bench.sweep import POLICY_CONFIGURATIONS
 
@@ -222,11 +222,14 @@ def write_report(records: Sequence[EpisodeRecord], out: Path, *, command: str = 
         f"Generated {_dt.datetime.now(_dt.timezone.utc):%Y-%m-%d %H:%M} UTC"
         + (f" by `{command}`" if command else "") + ".",
         "",
-        f"Machine: {machine_description()}.",
+        "Provenance of the runs (stored in each record when it ran, not the machine that "
+        "writes this report):",
+        "",
+        *_provenance_lines(records),
         "",
         "Each cell: ours (the paper's figure in brackets, Intel i5-13500, do-mpc + IPOPT/MA27).",
         "Solve times of ours are wall-clock on the machine above, with as many runs in parallel "
-        "as it has cores.",
+        "as the sweep's workers.",
         "",
         markdown_tables(records),
         "## Plots",
@@ -291,35 +294,49 @@ def _solve_cell(m: RobustnessCell, mpc: bool) -> str:
     return f"{times}; {m.failed_solve_steps}/{m.solve_steps}" if mpc else times
 
 
+NOT_RECORDED = "not recorded"
+
+# What the report states of each run's provenance, from its record (rollout.EpisodeRecord).
+_PROVENANCE_FIELDS = {
+    "Machine": lambda p: p.get("machine"),
+    "Host": lambda p: p.get("host"),
+    "Commit": lambda p: p.get("commit"),
+    "Command": lambda p: f"`{p['command']}`" if p.get("command") else None,
+    "Packages": lambda p: ", ".join(f"{k} {v}" for k, v in
+                                    sorted(p.get("packages", {}).items())) or None,
+}
+
+
+def provenance_summary(records: Sequence[EpisodeRecord]) -> dict[str, Counter]:
+    """Per field (machine, host, commit, command, packages), how many runs had each value
+    (:data:`NOT_RECORDED` for records without it, e.g. written before records carried it)."""
+    return {label: Counter((key(r.provenance or {}) or NOT_RECORDED) for r in records)
+            for label, key in _PROVENANCE_FIELDS.items()}
+
+
 def _provenance_lines(records: Sequence[EpisodeRecord]) -> list[str]:
-    """Distinct machines, commits, commands and package sets of the runs, each with its count
-    (a resumed suite or a Ray cluster can mix them)."""
+    """Distinct machines, hosts, commits, commands and package sets of the runs, each with its
+    count when the runs differ (a resumed sweep or a Ray cluster can mix them)."""
     lines = []
-    fields = {
-        "Machine": lambda p: f"{p.get('machine', '?')} (host {p.get('host', '?')})",
-        "Commit": lambda p: p.get("commit", "?"),
-        "Command": lambda p: f"`{p['command']}`" if p.get("command") else "?",
-        "Packages": lambda p: ", ".join(f"{k} {v}" for k, v in
-                                        sorted(p.get("packages", {}).items())) or "?",
-    }
-    for label, key in fields.items():
-        counts = Counter(key(r.provenance) for r in records)
+    for label, counts in provenance_summary(records).items():
         if len(counts) == 1:
-            lines.append(f"- {label}: {next(iter(counts))}")
+            value = next(iter(counts))
+            lines.append(f"- {label}: {value}" + (" (in none of the records)"
+                                                  if value == NOT_RECORDED else ""))
         else:
-            lines.append(f"- {label}:")
-            lines += [f"  - {value} ({n} runs)" for value, n in counts.most_common()]
+            lines.append(f"- {label}: **differs between the runs**:")
+            lines += [f"  - {value} ({_n(n, 'run')})" for value, n in counts.most_common()]
     return lines
 
 
-def write_layout_plots(records: Sequence[EpisodeRecord], manifest: Manifest, results: Path
-                       ) -> list[Path]:
+def write_layout_plots(records: Sequence[EpisodeRecord], manifest: Manifest, results: Path,
+                       out: Path | None = None) -> list[Path]:
     """One run per family over its map: the lowest-seed layout, ``dynamic`` if it ran, else the
-    first configuration of the plan that did."""
+    first configuration of the plan that did. Into ``out/plots`` (default: ``results``)."""
     from semnav_env.plot import save_map_png
     from semnav_env.semantics import load_map, load_scenario
 
-    out = Path(results) / "plots"
+    out = Path(results if out is None else out) / "plots"
     out.mkdir(parents=True, exist_ok=True)
     cells = _family_cells(records, manifest)
     order = {c: k for k, c in enumerate(("dynamic", *manifest.configurations))}
@@ -344,11 +361,14 @@ def _n(count: int, noun: str) -> str:
     return f"{count} {noun if count == 1 else plural}"
 
 
-def write_layouts_report(records: Sequence[EpisodeRecord], results: Path, manifest: Manifest
-                         ) -> Path:
-    """Write ``report_layouts.md`` (table, skipped pairs, provenance, plots) into ``results``."""
+def write_layouts_report(records: Sequence[EpisodeRecord], results: Path, manifest: Manifest,
+                         *, out: Path | None = None) -> Path:
+    """Write ``report_layouts.md`` (table, skipped pairs, provenance, plots) into ``out``
+    (default: ``results``, the suite's folder with its layouts and records)."""
     results = Path(results)
-    plots = write_layout_plots(records, manifest, results)
+    out = results if out is None else Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    plots = write_layout_plots(records, manifest, results, out)
     cells = _family_cells(records, manifest)
     reported = [r for rs in cells.values() for r in rs]
     # Matched on file names: the folder may have moved since the runs.
@@ -392,6 +412,6 @@ def write_layouts_report(records: Sequence[EpisodeRecord], results: Path, manife
                   *_provenance_lines(reported), ""]
     lines += ["## One run per family", "",
               *[f"![{p.stem}](plots/{p.name})" for p in plots], ""]
-    path = results / LAYOUTS_REPORT
+    path = out / LAYOUTS_REPORT
     path.write_text("\n".join(lines), encoding="utf-8")
     return path
