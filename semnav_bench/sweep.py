@@ -2,13 +2,34 @@
 
 Each finished run is appended as one JSON line to ``records.jsonl`` in the results folder, so an
 interrupted sweep continues where it stopped: runs already recorded are not repeated.
+
+What an interruption can and cannot lose:
+
+* A record is written with one ``write`` of the whole line on a file opened for appending, then
+  flushed and fsync'ed before the next run is taken: a kill (even SIGKILL, or a power cut after
+  the fsync) leaves every finished run's line whole. If the file still ends in a damaged line
+  (cut short by a crash of an older version, a full disk, an editor), :func:`repair_records`
+  moves that line aside to ``records.jsonl.partial`` and says so (:class:`RecordsRepaired`)
+  before the sweep appends anything; that run reruns.
+* SIGINT (Ctrl-C) stops the sweep at once: queued runs are cancelled, running workers are
+  terminated (their runs rerun on resume), every finished run is on disk, and
+  ``KeyboardInterrupt`` propagates to the caller. Workers ignore SIGINT themselves (a terminal
+  sends it to the whole process group), so they never die mid-record with a traceback.
+* Workers exit on their own within about a second when the sweep's process dies (SIGKILL
+  included): a watchdog thread in each polls its parent.
+* Everything a run needs is checked in :func:`plan`, before the first run: the number of runs,
+  every configuration name and every scenario (its file, its map, its routes).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
-from collections.abc import Callable, Iterable, Sequence
+import signal
+import threading
+import warnings
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,6 +42,12 @@ PAPER_CONFIGURATIONS = ("always", "dynamic", "never")
 REACTIVE_CONFIGURATIONS = ("orca", "hrvo")
 POLICY_CONFIGURATIONS = ("rl", *REACTIVE_CONFIGURATIONS)
 RECORDS_FILE = "records.jsonl"
+PARTIAL_SUFFIX = ".partial"  # records.jsonl's damaged last line goes to records.jsonl.partial
+_WATCHDOG_PERIOD_S = 0.5  # how often a worker checks that the sweep's process is alive
+
+
+class RecordsRepaired(UserWarning):
+    """``records.jsonl`` ended in a damaged line, which was moved aside (the run reruns)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -103,33 +130,128 @@ def run_job(job: Job) -> dict[str, Any]:
     return record.to_dict()
 
 
+def validate_scenario(scenario: str) -> None:
+    """Load ``scenario`` (a built-in name or a file) with its map, so that a bad one fails here
+    as a ``ScenarioError``/``MapError`` naming it, not in every worker of a started sweep."""
+    from semnav_env.semantics import load_scenario
+
+    if not isinstance(scenario, str) or not scenario:
+        raise ValueError(f"scenario must be a built-in name or a file path, got {scenario!r}")
+    load_scenario(scenario)
+
+
 def plan(scenarios: Sequence[str], configurations: Sequence[str], runs: int,
          base_seed: int = 0) -> list[Job]:
     """All jobs of a sweep. Run ``k`` of every configuration uses seed ``base_seed + k``, so the
-    configurations are compared on the same random start poses."""
+    configurations are compared on the same random start poses.
+
+    Raises:
+        ValueError: ``runs`` or ``base_seed`` not a usable integer, no scenario or
+            configuration, or an unknown configuration name.
+        ScenarioError, MapError: a scenario (or its map) that cannot be loaded.
+    """
+    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+        raise ValueError(f"runs must be an integer >= 1 (runs per scenario and configuration), "
+                         f"got {runs!r}")
+    if isinstance(base_seed, bool) or not isinstance(base_seed, int) or base_seed < 0:
+        raise ValueError(f"the first seed must be an integer >= 0, got {base_seed!r}")
+    if not scenarios:
+        raise ValueError("a sweep needs at least one scenario")
+    if not configurations:
+        raise ValueError("a sweep needs at least one configuration")
     for configuration in configurations:
         validate_configuration(configuration)
+    for scenario in dict.fromkeys(scenarios):
+        validate_scenario(scenario)
     return [Job(scenario=s, configuration=c, seed=base_seed + k)
             for s in scenarios for c in configurations for k in range(runs)]
 
 
 def load_records(results: Path) -> list[EpisodeRecord]:
+    """The records of ``results/records.jsonl`` (none if it does not exist).
+
+    A damaged *last* line (a run cut short by a crash) is skipped with a
+    :class:`RecordsRepaired` warning: reading never changes the file (:func:`run_sweep` repairs
+    it before it appends). A damaged line anywhere else is a ``ValueError`` naming the line.
+    """
     path = Path(results) / RECORDS_FILE
     if not path.exists():
         return []
-    lines = path.read_text(encoding="utf-8").splitlines()
+    data = path.read_bytes()
+    lines = data.splitlines()
     records = []
     for lineno, line in enumerate(lines, start=1):
         if not line.strip():
             continue
-        try:
-            records.append(EpisodeRecord.from_dict(json.loads(line)))
-        except (json.JSONDecodeError, TypeError) as exc:
-            # A last line cut short by an interruption is the expected damage: that run reruns.
-            if lineno == len(lines):
-                continue
-            raise ValueError(f"{path}:{lineno}: not a valid episode record ({exc})") from exc
+        record = _parse_record(line)
+        if isinstance(record, EpisodeRecord):
+            records.append(record)
+        elif lineno == len(lines):
+            warnings.warn(f"{path}:{lineno}: ignoring a damaged last line ({record}); the next "
+                          "sweep moves it aside and reruns that run", RecordsRepaired,
+                          stacklevel=2)
+        else:
+            raise ValueError(f"{path}:{lineno}: not a valid episode record ({record})")
     return records
+
+
+def _parse_record(line: bytes) -> EpisodeRecord | str:
+    """The record of one line, or why it is not one."""
+    try:
+        return EpisodeRecord.from_dict(json.loads(line.decode("utf-8")))
+    except (UnicodeDecodeError, json.JSONDecodeError, TypeError, AttributeError) as exc:
+        return f"{type(exc).__name__}: {exc}"
+
+
+def repair_records(results: Path) -> str | None:
+    """Make ``results/records.jsonl`` end in a whole line before anything is appended to it.
+
+    A damaged last line (not a record: cut short by a crash, or garbage) is moved to
+    ``records.jsonl.partial`` (appended there, so nothing is ever lost) and cut from the file;
+    a whole record that only lacks its newline gets one. Returns a message saying what was
+    done (also issued as a :class:`RecordsRepaired` warning), or None if the file was whole.
+    """
+    path = Path(results) / RECORDS_FILE
+    if not path.exists():
+        return None
+    data = path.read_bytes()
+    body = data[:-1] if data.endswith(b"\n") else data
+    start = body.rfind(b"\n") + 1  # the last line starts here
+    last = body[start:]
+    lineno = data.count(b"\n", 0, start) + 1
+    if not last.strip() or isinstance(_parse_record(last), EpisodeRecord):
+        if data.endswith(b"\n") or not data:
+            return None
+        with path.open("ab") as f:
+            f.write(b"\n")
+            f.flush()
+            os.fsync(f.fileno())
+        message = f"{path}:{lineno}: the last record had no newline; added it"
+    else:
+        aside = path.with_name(path.name + PARTIAL_SUFFIX)
+        with aside.open("ab") as f:
+            f.write(last + b"\n")
+            f.flush()
+            os.fsync(f.fileno())
+        with path.open("r+b") as f:
+            f.truncate(start)
+            f.flush()
+            os.fsync(f.fileno())
+        message = (f"{path}:{lineno}: damaged last line ({len(last)} bytes, "
+                   f"{_parse_record(last)}) moved to {aside}; that run reruns")
+    warnings.warn(message, RecordsRepaired, stacklevel=2)
+    return message
+
+
+def _append_line(fd: int, line: str) -> None:
+    """Append one whole record line: a single ``write`` on an ``O_APPEND`` descriptor (so no
+    other line can interleave and a signal cannot split it), then fsync (so a kill or a crash
+    after it cannot take the line back)."""
+    data = line.encode("utf-8")
+    view = memoryview(data)
+    while view:  # a regular file takes it in one call; loop for the pathological short write
+        view = view[os.write(fd, view):]
+    os.fsync(fd)
 
 
 def run_sweep(
@@ -155,10 +277,14 @@ def run_sweep(
 
     Returns:
         All records of the plan, the earlier ones included, in plan order.
+
+    Raises:
+        KeyboardInterrupt: on SIGINT, within about a second, with every finished run recorded.
     """
     results = Path(results)
     results.mkdir(parents=True, exist_ok=True)
     jobs = list(jobs)
+    repair_records(results)
     done = {(r.scenario, r.configuration, r.seed): r for r in load_records(results)}
     todo = [j for j in jobs if j.key not in done]
     workers = max(1, workers or os.cpu_count() or 1)
@@ -166,30 +292,53 @@ def run_sweep(
     if runner is None:
         raise ValueError(f"unknown backend {backend!r}: use 'process' or 'ray'")
 
-    _drop_partial_last_line(results / RECORDS_FILE)
-    with (results / RECORDS_FILE).open("a", encoding="utf-8") as sink:
-        for record_dict in runner(todo, workers, ray_address):
-            if command is not None:
-                record_dict.setdefault("provenance", {})["command"] = command
-            sink.write(json.dumps(record_dict) + "\n")
-            sink.flush()
-            record = EpisodeRecord.from_dict(record_dict)
-            done[(record.scenario, record.configuration, record.seed)] = record
-            if on_record is not None:
-                on_record(record)
+    # closing(): on an interrupt between two records the runner still stops its workers now,
+    # not whenever the generator happens to be collected.
+    fd = os.open(results / RECORDS_FILE, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        with contextlib.closing(runner(todo, workers, ray_address)) as finished:
+            for record_dict in finished:
+                if command is not None:
+                    record_dict.setdefault("provenance", {})["command"] = command
+                _append_line(fd, json.dumps(record_dict) + "\n")
+                record = EpisodeRecord.from_dict(record_dict)
+                done[(record.scenario, record.configuration, record.seed)] = record
+                if on_record is not None:
+                    on_record(record)
+    finally:
+        os.close(fd)
     return [done[j.key] for j in jobs]
 
 
-def _drop_partial_last_line(path: Path) -> None:
-    """Cut a last line an interruption left without its newline, so appends start clean."""
-    if not path.exists():
-        return
-    data = path.read_bytes()
-    if data and not data.endswith(b"\n"):
-        path.write_bytes(data[: data.rfind(b"\n") + 1])
+def _worker_init(parent: int) -> None:
+    """Set up a sweep worker: ignore SIGINT (the sweep's process decides, see the module
+    docstring) and exit when the process that started it is gone."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def watch() -> None:
+        while True:
+            if os.getppid() != parent:  # re-parented: the sweep's process died
+                os._exit(1)
+            threading.Event().wait(_WATCHDOG_PERIOD_S)
+
+    threading.Thread(target=watch, name="semnav-parent-watchdog", daemon=True).start()
 
 
-def _run_processes(jobs: list[Job], workers: int, _address: str | None):
+def _stop_pool(pool: Any) -> None:
+    """Cancel the queued runs and terminate the running ones, without waiting for them."""
+    # ProcessPoolExecutor has no public way to stop running tasks (3.14 adds
+    # terminate_workers()); its process table is the only handle, and shutdown() drops it.
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in processes:
+        if p.is_alive():
+            p.terminate()
+    for p in processes:
+        p.join(timeout=5.0)
+
+
+def _run_processes(jobs: list[Job], workers: int, _address: str | None
+                   ) -> Iterator[dict[str, Any]]:
     if workers == 1 or len(jobs) <= 1:
         for job in jobs:
             yield run_job(job)
@@ -199,10 +348,18 @@ def _run_processes(jobs: list[Job], workers: int, _address: str | None):
 
     # spawn: CasADi and pymunk hold native state that is not safe to fork mid-use.
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context,
+                               initializer=_worker_init, initargs=(os.getpid(),))
+    try:
         futures = [pool.submit(run_job, job) for job in jobs]
         for future in as_completed(futures):
             yield future.result()
+    except BaseException:
+        # Ctrl-C, the caller closing us (GeneratorExit) or a failed run: stop now. Leaving the
+        # pool's context manager instead would run every queued job first.
+        _stop_pool(pool)
+        raise
+    pool.shutdown(wait=True)
 
 
 def _run_ray(jobs: list[Job], workers: int, address: str | None):
@@ -221,9 +378,15 @@ def _run_ray(jobs: list[Job], workers: int, address: str | None):
     try:
         remote = ray.remote(num_cpus=1)(run_job)
         pending = [remote.remote(job) for job in jobs]
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            yield ray.get(ready[0])
+        try:
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1)
+                yield ray.get(ready[0])
+        except BaseException:
+            # Interrupted or failed: an external cluster would otherwise run the rest.
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            raise
     finally:
         if started:
             ray.shutdown()

@@ -3,6 +3,10 @@
 Both are ``ValueError`` subclasses so callers that validate input generically still catch them, and
 both carry the file plus structured problems, so a message always names the file, the node (or the
 agent and field) and what is wrong, never a traceback from deep inside rdflib, pyshacl or shapely.
+
+Both pickle and unpickle to an equal error (``__reduce__``): a worker process of a sweep sends
+its exception back to the parent that way, and the default (``cls(*args)`` with the formatted
+message as the only argument) would fail in the parent and surface as a broken process pool.
 """
 
 from __future__ import annotations
@@ -45,6 +49,9 @@ class MapError(ValueError):
         self.source = str(source)
         self.problems: tuple[Problem, ...] = tuple(problems)
         super().__init__(self._format())
+
+    def __reduce__(self) -> tuple[type, tuple[str, tuple[Problem, ...]]]:
+        return (type(self), (self.source, self.problems))
 
     @property
     def nodes(self) -> tuple[str, ...]:
@@ -90,6 +97,15 @@ class ScenarioError(ValueError):
             where.append(f"field {field!r}")
         prefix = f"{self.source}: " + (", ".join(where) + ": " if where else "")
         super().__init__(prefix + reason)
+
+    def __reduce__(self) -> tuple:
+        return (_scenario_error, (type(self), self.source, self.reason, self.agent, self.field))
+
+
+def _scenario_error(cls: type[ScenarioError], source: str, reason: str, agent: str | None,
+                    field: str | None) -> ScenarioError:
+    """Rebuild a pickled :class:`ScenarioError` (its keyword-only arguments included)."""
+    return cls(source, reason, agent=agent, field=field)
 
 
 __all__ = ["MAX_REPORTED", "MapError", "Problem", "ScenarioError"]
