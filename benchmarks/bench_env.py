@@ -1,96 +1,211 @@
-"""Raw env throughput: semnav (4 agents, random actions, no rendering) beside MPE2 simple_spread.
+"""Raw env throughput: semnav beside MPE2 ``simple_spread_v4`` and VMAS ``navigation``.
 
-Prints steps/s of each (one ``step()`` call of the parallel env = one env-step; agent-steps/s =
-env-steps/s x agents) and the ratio, for several physics substep counts so the cost of
-collision detection between control samples is visible.
+All three run the same number of agents (default 4, semnav's scenario 3) with random actions
+drawn in advance and no rendering, on the CPU, one process. The figure is **agent-steps/s**:
+env-steps/s x agents x batch (VMAS steps ``batch`` worlds in one call; MPE2 and semnav step one).
 
-Run:
-    python benchmarks/bench_env.py                 # default: scenario3, 3000 steps, substeps 10
-    python benchmarks/bench_env.py --substeps 10 5 2 --steps 5000
-    python benchmarks/bench_env.py --substeps 10 5 1 --repeat 3   # a range on a busy machine
+* semnav: ``parallel_env(scenario, physics_substeps=S)``, 16 rays, contacts at every substep.
+* MPE2 ``simple_spread_v4`` (the installed ``mpe2``; ``N`` = the agent count, continuous actions).
+* VMAS ``navigation`` (``vmas.make_env``, ``n_agents`` = the agent count, 12 lidar rays,
+  collisions on) at ``--vmas-batch`` sizes (default 1 and 64), torch on the CPU with
+  ``--torch-threads`` threads (default 1: the one core semnav and MPE2 use).
 
-On a shared machine absolute steps/s move with the load; the ratio to MPE2, measured in the same
-run and repeat, is the robust figure.
+A requested baseline that is not installed is an error (exit status 2) naming the package to
+install; ``--baselines`` chooses which ones run.
+
+Run::
+
+    python benchmarks/bench_env.py                          # scenario3, 3 s per measurement
+    python benchmarks/bench_env.py --repeat 3               # a range on a busy machine
+    python benchmarks/bench_env.py --substeps 10 5 1 --baselines mpe2
+
+On a shared machine absolute steps/s move with the load; the ratios, measured in the same run
+and repeat, are the robust figures.
 """
 
 from __future__ import annotations
 
 import argparse
 import platform
+import sys
 import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
+BASELINES = ("mpe2", "vmas")
+INSTALL = {"mpe2": "pip install mpe2  (or pip install -e '.[test]')",
+           "vmas": "pip install vmas  (needs torch; install the CPU build first)"}
 
-def _run(env, steps: int, seed: int) -> tuple[float, int]:
-    """Env-steps/s over ``steps`` random-action steps (resets when all agents are done)."""
+
+class MissingBaseline(RuntimeError):
+    """A baseline env the benchmark was asked to compare against is not installed."""
+
+
+@dataclass(frozen=True)
+class Result:
+    """One throughput measurement."""
+
+    env: str
+    agents: int
+    batch: int
+    env_steps_per_s: float  # step() calls per second
+
+    @property
+    def agent_steps_per_s(self) -> float:
+        return self.env_steps_per_s * self.agents * self.batch
+
+
+def _timed(step: Callable[[int], None], seconds: float, warmup: int = 20) -> float:
+    """Calls per second of ``step(k)`` over at least ``seconds`` (after ``warmup`` calls)."""
+    for k in range(warmup):
+        step(k)
+    n, t0 = 0, time.perf_counter()
+    while True:
+        for _ in range(50):  # check the clock every 50 calls, not every call
+            step(n)
+            n += 1
+        elapsed = time.perf_counter() - t0
+        if elapsed >= seconds:
+            return n / elapsed
+
+
+def _pettingzoo(env, seconds: float, seed: int) -> float:
+    """Env-steps/s of a PettingZoo ParallelEnv under random actions (reset when all are done)."""
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
-    spaces = {a: env.action_space(a) for a in env.possible_agents}
-    # Pre-draw actions so the timing is the env's, not the sampler's.
-    pool = [
-        {a: rng.uniform(spaces[a].low, spaces[a].high).astype(spaces[a].dtype)
-         if hasattr(spaces[a], "low") else spaces[a].sample() for a in env.possible_agents}
-        for _ in range(256)
-    ]
-    collisions = 0
-    t0 = time.perf_counter()
-    for k in range(steps):
+    space = {a: env.action_space(a) for a in env.possible_agents}
+    pool = [{a: rng.uniform(space[a].low, space[a].high).astype(space[a].dtype)
+             for a in env.possible_agents} for _ in range(256)]
+
+    def step(k: int) -> None:
         if not env.agents:
             env.reset()
         acts = pool[k % 256]
-        *_, infos = env.step({a: acts[a] for a in env.agents})
-        collisions += sum(bool(i.get("collisions")) for i in infos.values())
-    return steps / (time.perf_counter() - t0), collisions
+        env.step({a: acts[a] for a in env.agents})
+
+    return _timed(step, seconds)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", default="scenario3")
-    parser.add_argument("--steps", type=int, default=3000)
-    parser.add_argument("--substeps", type=int, nargs="+", default=[10])
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--repeat", type=int, default=1, help="runs of every configuration")
-    args = parser.parse_args()
+def bench_semnav(scenario: str, substeps: int, seconds: float, seed: int) -> Result:
+    import semnav_env
+
+    env = semnav_env.parallel_env(scenario, physics_substeps=substeps, max_cycles=400)
+    sps = _pettingzoo(env, seconds, seed)
+    return Result(f"semnav {scenario} ({substeps} substeps)", len(env.possible_agents), 1, sps)
+
+
+def bench_mpe2(agents: int, seconds: float, seed: int) -> Result:
+    try:
+        from mpe2 import simple_spread_v4
+    except ImportError as err:
+        raise MissingBaseline(f"baseline mpe2 (simple_spread_v4) is not installed: "
+                              f"{INSTALL['mpe2']}") from err
+    env = simple_spread_v4.parallel_env(N=agents, max_cycles=10**9, continuous_actions=True)
+    return Result("MPE2 simple_spread_v4", agents, 1, _pettingzoo(env, seconds, seed))
+
+
+def bench_vmas(agents: int, batch: int, seconds: float, seed: int) -> Result:
+    try:
+        import torch
+        import vmas
+    except ImportError as err:
+        raise MissingBaseline(f"baseline vmas (navigation) is not installed: "
+                              f"{INSTALL['vmas']}") from err
+    env = vmas.make_env("navigation", num_envs=batch, device="cpu", continuous_actions=True,
+                        seed=seed, n_agents=agents)
+    env.reset()
+    gen = torch.Generator().manual_seed(seed)
+    pool = [[torch.rand(batch, 2, generator=gen) * 2 - 1 for _ in range(agents)]
+            for _ in range(64)]
+
+    def step(k: int) -> None:
+        _obs, _rew, dones, _info = env.step(pool[k % 64])
+        if bool(dones.any()):  # worlds whose agents all arrived start over
+            for i in torch.nonzero(dones).flatten().tolist():
+                env.reset_at(i)
+
+    return Result("VMAS navigation", agents, batch, _timed(step, seconds))
+
+
+def run(argv: Sequence[str] | None = None) -> list[list[Result]]:
+    """Parse ``argv``, run every measurement ``--repeat`` times, print the table of each repeat
+    and the ranges; returns the results by repeat.
+
+    Raises:
+        MissingBaseline: a baseline of ``--baselines`` is not installed (before any timing).
+    """
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", default="scenario3")
+    p.add_argument("--substeps", type=int, nargs="+", default=[10])
+    p.add_argument("--baselines", nargs="*", default=list(BASELINES), choices=BASELINES)
+    p.add_argument("--vmas-batch", type=int, nargs="+", default=[1, 64])
+    p.add_argument("--torch-threads", type=int, default=1)
+    p.add_argument("--seconds", type=float, default=3.0, help="per measurement")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--repeat", type=int, default=1, help="runs of every measurement")
+    args = p.parse_args(argv)
 
     import semnav_env
 
-    print(f"machine: {platform.processor() or platform.machine()}, python "
-          f"{platform.python_version()}, {platform.system()}")
-    ratios: dict[int, list[tuple[float, float]]] = {sub: [] for sub in args.substeps}
+    agents = len(semnav_env.parallel_env(args.scenario).possible_agents)
+    # Check every requested baseline up front: a missing one fails before minutes of timing.
+    for name in args.baselines:
+        try:
+            __import__({"mpe2": "mpe2", "vmas": "vmas"}[name])
+        except ImportError as err:
+            raise MissingBaseline(f"baseline {name} is not installed: {INSTALL[name]}") from err
+    if "vmas" in args.baselines:
+        import torch
+
+        torch.set_num_threads(args.torch_threads)
+    print(f"machine: {platform.processor() or platform.machine()}, Python "
+          f"{platform.python_version()}, {platform.system()}; {agents} agents; "
+          f"{args.seconds:g} s per measurement" +
+          (f"; torch threads {args.torch_threads}" if "vmas" in args.baselines else ""))
+    runs: list[list[Result]] = []
     for rep in range(args.repeat):
-        if args.repeat > 1:
-            print(f"-- run {rep + 1}/{args.repeat}")
-        mpe_sps = _run_mpe(args)
-        for sub in args.substeps:
-            env = semnav_env.parallel_env(args.scenario, physics_substeps=sub, max_cycles=400)
-            n = len(env.possible_agents)
-            sps, coll = _run(env, args.steps, args.seed)
-            ratios[sub].append((sps, sps / mpe_sps))
-            print(f"semnav {args.scenario} ({n} agents, {sub:2d} substeps): {sps:8.0f} "
-                  f"env-steps/s ({n * sps:8.0f} agent-steps/s), ratio to MPE2 "
-                  f"{sps / mpe_sps:5.2f}; agent-steps with a contact: "
-                  f"{coll / (args.steps * n):.0%}")
+        results = [bench_semnav(args.scenario, s, args.seconds, args.seed) for s in args.substeps]
+        if "mpe2" in args.baselines:
+            results.append(bench_mpe2(agents, args.seconds, args.seed))
+        if "vmas" in args.baselines:
+            results += [bench_vmas(agents, b, args.seconds, args.seed) for b in args.vmas_batch]
+        print(f"\n-- run {rep + 1}/{args.repeat}" if args.repeat > 1 else "")
+        print(table(results))
+        runs.append(results)
     if args.repeat > 1:
-        for sub, rs in ratios.items():
-            sps, ratio = zip(*rs, strict=True)
-            print(f"substeps {sub:2d}: env-steps/s {min(sps):.0f}..{max(sps):.0f}, "
-                  f"ratio to MPE2 {min(ratio):.2f}..{max(ratio):.2f}")
+        print("\nranges over the runs (agent-steps/s; semnav ratio = first semnav row / row):")
+        for k, r in enumerate(runs[0]):
+            values = [run[k].agent_steps_per_s for run in runs]
+            ratios = [run[0].agent_steps_per_s / run[k].agent_steps_per_s for run in runs]
+            print(f"  {_label(r)}: {min(values):,.0f}..{max(values):,.0f}; "
+                  f"semnav ratio {min(ratios):.2f}..{max(ratios):.2f}")
+    return runs
 
 
-def _run_mpe(args: argparse.Namespace) -> float:
-    """MPE2 simple_spread (3 agents, continuous actions) env-steps/s, NaN if not installed."""
+def _label(r: Result) -> str:
+    return r.env + (f", batch {r.batch}" if r.env.startswith("VMAS") else "")
+
+
+def table(results: Sequence[Result]) -> str:
+    """Markdown table; the ratio column is the first (semnav) row's agent-steps/s over each."""
+    ref = results[0].agent_steps_per_s
+    rows = ["| env | agents | batch | env-steps/s | agent-steps/s | semnav / this |",
+            "|---|---|---|---|---|---|"]
+    rows += [f"| {r.env} | {r.agents} | {r.batch} | {r.env_steps_per_s:,.0f} | "
+             f"{r.agent_steps_per_s:,.0f} | {ref / r.agent_steps_per_s:.2f} |" for r in results]
+    return "\n".join(rows)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
     try:
-        from mpe2 import simple_spread_v3
-    except ImportError:
-        print("MPE2 not installed: no baseline")
-        return float("nan")
-    mpe = simple_spread_v3.parallel_env(N=3, max_cycles=10**9, continuous_actions=True)
-    mpe_sps, _ = _run(mpe, args.steps, args.seed)
-    print(f"MPE2 simple_spread_v3 (3 agents):   {mpe_sps:8.0f} env-steps/s "
-          f"({3 * mpe_sps:8.0f} agent-steps/s)")
-    return mpe_sps
+        run(argv)
+    except MissingBaseline as err:
+        print(f"bench_env: error: {err}", file=sys.stderr)
+        return 2
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
