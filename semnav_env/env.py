@@ -52,6 +52,7 @@ from semnav_env.physics import PhysicsWorld, point_segment_distance
 from semnav_env.rewards import REWARD_TERMS, RewardWeights
 from semnav_env.robot import RobotParams, Timing
 from semnav_env.semantics import UNCHANGED
+from semnav_env.semantics.errors import StartPlacementError
 from semnav_env.semantics.model import BoundaryKind, GoalPose, Point, Scenario, WorldModel
 from semnav_env.world_view import WorldView
 
@@ -540,6 +541,11 @@ class SemnavParallelEnv(ParallelEnv):
         self.semantic_map.move_boundaries({n: ob.vertices_at(t) for n, ob in self._moving.items()})
 
     def _on_graph_change(self, world: WorldModel) -> None:
+        # A moving obstacle removed from the graph (remove_boundary, here or on the map) is
+        # removed for good: otherwise the next step would move a boundary that is gone.
+        for name in [n for n in self._moving if n not in world.boundaries]:
+            del self._moving[name]
+            self.physics.remove_kinematic(name)
         self.physics.set_world(world)
         self._speed_limits = self._area_speed_limits(world)
         self._caps = self._cap_table()
@@ -643,7 +649,11 @@ class SemnavParallelEnv(ParallelEnv):
         """
         given = self._check_reset_options(options)
         if seed is not None:
-            self._rng = np.random.default_rng(seed)
+            # numpy would take a bool or a float array and fail deep inside on -1 or "abc".
+            if isinstance(seed, bool | np.bool_) or not isinstance(seed, int | np.integer) \
+                    or seed < 0:
+                raise ValueError(f"reset seed must be None or an integer >= 0, got {seed!r}")
+            self._rng = np.random.default_rng(int(seed))
         self.agents = list(self.possible_agents)
         self._modes = [0] * len(self.possible_agents)
         self.step_count = 0
@@ -753,11 +763,15 @@ class SemnavParallelEnv(ParallelEnv):
                     continue
                 break
             else:
-                raise RuntimeError(
-                    f"{self.scenario.source}: could not place agent {agent!r} in area "
-                    f"{area.name!r} clear of walls and other agents after "
-                    f"{self.config.start_max_tries} tries (area too small or too crowded?)"
-                )
+                sharing = sum(self._routes[a][0] == area.name for a in self.possible_agents)
+                fit = _start_capacity(poly, edges, bseg, r + clear, 2 * r + clear)
+                raise StartPlacementError(
+                    self.scenario.source,
+                    f"could not place agent {agent!r} in area {area.name!r} clear of walls "
+                    f"and other agents after {self.config.start_max_tries} tries: "
+                    f"{sharing} agent(s) start there and about {fit} fit (footprint radius "
+                    f"{r:g} m, start_clearance_m {clear:g} m)",
+                    agent=agent, field="route")
             leg = self._legs[agent][0]
             mx, my = (leg.p0[0] + leg.p1[0]) / 2, (leg.p0[1] + leg.p1[1]) / 2
             noise = self.config.start_heading_noise_rad
@@ -849,7 +863,7 @@ class SemnavParallelEnv(ParallelEnv):
             clipped = {}
             for agent, i in zip(agents, rows, strict=True):
                 u = actions.get(agent)
-                if type(u) is not np.ndarray or u.shape != (2,) or u.dtype.kind not in "fiub":
+                if type(u) is not np.ndarray or u.shape != (2,) or u.dtype.kind not in "fiu":
                     break
                 a, w = u.tolist()  # Python floats already for float arrays
                 if u.dtype.kind != "f":
@@ -862,7 +876,8 @@ class SemnavParallelEnv(ParallelEnv):
             else:
                 return np.array(full), clipped
         u = None
-        if len(actions) == len(agents) and all(a in actions for a in agents):
+        if len(actions) == len(agents) and all(a in actions for a in agents) \
+                and all(_plain_numbers(actions[a]) for a in agents):
             try:
                 u = np.array([actions[a] for a in agents], dtype=float)
             except (TypeError, ValueError):
@@ -897,6 +912,9 @@ class SemnavParallelEnv(ParallelEnv):
         out = np.zeros((len(self.agents), 2))
         for k, agent in enumerate(self.agents):
             raw = actions[agent]
+            if not _plain_numbers(raw):
+                raise ValueError(f"action of agent {agent!r} must be real numbers [a, omega] "
+                                 f"(not strings, bools or complex), got {raw!r}")
             try:
                 u = np.asarray(raw, dtype=float)
             except (TypeError, ValueError) as err:
@@ -1085,6 +1103,40 @@ class SemnavParallelEnv(ParallelEnv):
 def _copy_box(box: spaces.Box) -> spaces.Box:
     """An equal Box with its own arrays and RNG."""
     return spaces.Box(low=box.low.copy(), high=box.high.copy(), dtype=box.dtype)
+
+
+def _plain_numbers(raw: Any) -> bool:
+    """Whether an action holds only real numbers: numpy would silently turn ``"0.5"``,
+    ``True`` or ``1+2j`` (dropping the imaginary part) into floats."""
+    if isinstance(raw, np.ndarray):
+        return raw.dtype.kind in "fiu"
+    try:
+        items = np.asarray(raw, dtype=object).ravel().tolist()
+    except (TypeError, ValueError):
+        return False
+    return all(isinstance(x, int | float | np.integer | np.floating)
+               and not isinstance(x, bool | np.bool_) for x in items)
+
+
+def _start_capacity(poly: Sequence[Point], edges: np.ndarray, bseg: np.ndarray,
+                    margin: float, spacing: float) -> int:
+    """How many start positions a hexagonal lattice of pitch ``spacing`` puts in ``poly`` at
+    least ``margin`` from its edges and every boundary: the figure the start-placement error
+    gives (the densest packing of equal discs, so rejection sampling seldom does better)."""
+    xs, ys = zip(*poly, strict=True)
+    row_h = spacing * math.sqrt(3.0) / 2.0
+    gy = np.arange(min(ys), max(ys) + row_h, row_h)
+    pts = [(x, y) for k, y in enumerate(gy)
+           for x in np.arange(min(xs) + (spacing / 2.0 if k % 2 else 0.0), max(xs) + spacing,
+                              spacing)]
+    pts = [p for p in pts if point_in_polygon(p, poly)]
+    if not pts:
+        return 0
+    p = np.array(pts, dtype=float)
+    ok = point_segment_distance(p, edges).min(axis=1) >= margin
+    if bseg.size:
+        ok &= point_segment_distance(p, bseg).min(axis=1) >= margin
+    return int(ok.sum())
 
 
 def _segments_of(vertices: Sequence[Point], closed: bool) -> list[tuple[float, ...]]:

@@ -102,10 +102,18 @@ class ScenarioError(ValueError):
         return (_scenario_error, (type(self), self.source, self.reason, self.agent, self.field))
 
 
+class StartPlacementError(ScenarioError, RuntimeError):
+    """A scenario whose agents do not fit their start areas (raised by ``env.reset``).
+
+    A :class:`ScenarioError` (so ``semnav run`` and sweeps report it like any bad scenario)
+    and a ``RuntimeError`` (what ``reset`` raised for it before).
+    """
+
+
 def _scenario_error(cls: type[ScenarioError], source: str, reason: str, agent: str | None,
                     field: str | None) -> ScenarioError:
     """Rebuild a pickled :class:`ScenarioError` (its keyword-only arguments included)."""
     return cls(source, reason, agent=agent, field=field)
 
 
-__all__ = ["MAX_REPORTED", "MapError", "Problem", "ScenarioError"]
+__all__ = ["MAX_REPORTED", "MapError", "Problem", "ScenarioError", "StartPlacementError"]
