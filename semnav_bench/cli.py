@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -41,6 +42,7 @@ def _run(args: argparse.Namespace) -> int:
     from semnav_env.plot import save_map_png
     from semnav_env.render import Overlay, save_video
 
+    out_dir = _output_folder(args.out)  # before the episode: a bad --out must not lose it
     render_mode = "rgb_array" if args.video else None
     env = semnav_env.parallel_env(args.scenario, render_mode=render_mode)
     policy = SemanticMPC(coordination=args.coordination, formulation=args.formulation)
@@ -62,8 +64,9 @@ def _run(args: argparse.Namespace) -> int:
     summary = summarise_episode(record)
     for key, value in summary.items():
         print(f"{key:>28}: {value}")
-    out_dir = Path(args.out)
-    stem = f"{args.scenario}_{args.coordination}_seed{args.seed}"
+    # A scenario given as a path names the files by its stem: the path itself joined onto
+    # out_dir would put them beside the scenario file (an absolute path replaces out_dir).
+    stem = f"{Path(args.scenario).stem}_{args.coordination}_seed{args.seed}"
     view_world = env.world_view.world
     png = save_map_png(view_world, out_dir / f"{stem}.png",
                        routes=env.world_view.scenario.routes,
@@ -75,6 +78,21 @@ def _run(args: argparse.Namespace) -> int:
         video = save_video(frames, out_dir / f"{stem}.mp4", fps=env.metadata["render_fps"])
         print(f"wrote {video}")
     return 0
+
+
+def _output_folder(path: str) -> Path:
+    """``path`` as a writable folder (created if missing), or a ValueError saying why not."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {path}: exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"--out {path}: cannot create the folder ({exc.strerror or exc})") \
+            from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise ValueError(f"--out {path}: the folder is not writable")
+    return out
 
 
 # Options of one suite that the other does not take (argparse defaults are None to tell).
@@ -253,6 +271,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, KeyError, FileNotFoundError) as exc:
         print(f"semnav: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        # A sweep has recorded every finished run by now; running it again resumes.
+        print("semnav: interrupted" + ("; every finished run is recorded, run the same command "
+                                       "again to resume" if args.command == "bench" else ""),
+              file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":
