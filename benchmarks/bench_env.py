@@ -26,6 +26,7 @@ and repeat, are the robust figures.
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import sys
 import time
@@ -160,8 +161,9 @@ def run(argv: Sequence[str] | None = None) -> list[list[Result]]:
         import torch
 
         torch.set_num_threads(args.torch_threads)
-    print(f"machine: {platform.processor() or platform.machine()}, Python "
-          f"{platform.python_version()}, {platform.system()}; {agents} agents; "
+    load = "/".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "?"
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"load {load}, Python {platform.python_version()}, {platform.system()}; {agents} agents; "
           f"{args.seconds:g} s per measurement" +
           (f"; torch threads {args.torch_threads}" if "vmas" in args.baselines else ""))
     runs: list[list[Result]] = []

@@ -27,6 +27,8 @@ from semnav_env.semantics.model import Scenario
 from semnav_env.single_agent import Brake, SingleAgentEnv
 from semnav_env.world_view import WorldView
 
+__version__ = "0.1.0"  # the package version (pyproject reads it here); see CHANGELOG.md
+
 _DEFAULT = EnvConfig()
 
 
