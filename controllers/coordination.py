@@ -96,17 +96,63 @@ def closure(agents: Sequence[str], pairs: Iterable[tuple[str, str]]) -> Partitio
 
 class Dynamic:
     """Algorithm 2 with route horizon ``P_i[m_i .. m_i + N_hA]`` (``N_hA = 1``: this area and
-    the next), the reading of ``semnav_env/semantics/api_contract.md``."""
+    the next), the reading of ``semnav_env/semantics/api_contract.md``.
+
+    ``min_depth_m > 0`` (our addition; 0 is the paper's reading): an area thinner than this
+    (largest inscribed circle), such as a door area 0.2 m deep, does not count towards
+    ``N_hA``: the horizon reaches through it to the next area. Counted in areas, a horizon
+    ending in a door sees 0.2 m ahead, and two robots heading for facing doors met in one set
+    only 2.3 m apart, too late for a feasible joint plan.
+
+    Example:
+        >>> from controllers.mpc.sandbox import corridor_case
+        >>> Dynamic(horizon=1, min_depth_m=0.9)(corridor_case())
+        (frozenset({'robot_0'}),)
+    """
 
     name, per_step = "dynamic", False
 
-    def __init__(self, horizon: int = 1) -> None:
+    def __init__(self, horizon: int = 1, min_depth_m: float = 0.0) -> None:
         self.horizon = horizon
+        self.min_depth_m = min_depth_m
+        self._thin: dict[str, bool] = {}
+        self._version: int | None = None
 
     def __call__(self, view: Any) -> Partition:
         routes = {a: tuple(view.route(a)) for a in view.agents}
         modes = {a: int(view.mode(a)) for a in view.agents}
-        return normalise(coordinating_sets(routes, modes, horizon=self.horizon), view.agents)
+        if self.min_depth_m <= 0.0:
+            return normalise(coordinating_sets(routes, modes, horizon=self.horizon), view.agents)
+        world = view.world
+        if world.version != self._version:
+            self._thin.clear()
+            self._version = world.version
+        first: dict[str, str] = {}
+        pairs = []
+        for a in sorted(routes):
+            for area in self._route_horizon(world, routes[a], modes[a]):
+                other = first.setdefault(area, a)
+                if other != a:
+                    pairs.append((a, other))
+        return closure(sorted(routes), pairs)
+
+    def _route_horizon(self, world: Any, route: tuple[str, ...], mode: int) -> list[str]:
+        """``P[m ..]`` up to ``N_hA`` areas past the current one, thin areas not counted."""
+        out, counted, k = [route[mode]], 0, mode + 1
+        while k < len(route) and (counted < self.horizon or self._is_thin(world, out[-1])):
+            out.append(route[k])
+            counted += not self._is_thin(world, route[k])
+            k += 1
+        return out
+
+    def _is_thin(self, world: Any, area: str) -> bool:
+        hit = self._thin.get(area)
+        if hit is None:
+            from controllers.mpc.traffic import inscribed_diameter
+
+            hit = inscribed_diameter(world.areas[area].polygon) < self.min_depth_m
+            self._thin[area] = hit
+        return hit
 
 
 class Distance:

@@ -181,11 +181,9 @@ def test_a_robot_parks_at_its_goal_pose_and_another_avoids_it(tmp_path: Path) ->
     scenario.write_text('map = "bay.ttl"\nmax_cycles = 300\nfinish = "park"\n' + agents)
     env, record = _run(scenario, 0)
     _assert_arrived(record, 2)
-    x, y = np.asarray(record.trajectories["robot_0"])[-1]
-    assert math.dist((x, y), (10.55, 4.0)) <= 0.2 + 0.1  # recorded before the last step
     parked = env.world_view.world.boundaries["parked_robot_0"]
     centre = np.mean(np.asarray(parked.vertices), axis=0)
-    assert math.dist(centre, (10.55, 4.0)) <= 0.2
+    assert math.dist(centre, (10.55, 4.0)) <= 0.2  # it stopped within the goal's tolerance
     # The parked robot narrows V_1_0 to one lane: robot_1 passes it (no contact above).
     assert free_width(env.world_view.world, "V_1_0") < 2.0 - 0.6
     env.reset(seed=0)  # parked robots are cleared with the episode

@@ -498,10 +498,11 @@ def open_hyperplanes(
     half-plane along which progress is possible, so the plan slides round the piece.
 
     A piece stands across the way when its normal (piece -> robot) opposes the direction of
-    travel, ``n·f < -cos_ahead``. It is passed on the side of the opening the robot is heading
-    for (the midpoint of the first objective line the piece is not beyond), measured across
-    ``f``; where the opening is in line with the piece, on the side the plan is on. The largest
-    angle of ``angles_rad`` whose hyperplane keeps both ends of the segment at least
+    travel, ``n·f < -cos_ahead``, and the opening the robot heads for (the midpoint of the first
+    objective line the piece is not beyond) lies no nearer along ``f`` than the piece's near
+    side: the robot has to get past it. It is passed on the side of that opening, measured
+    across ``f``; where the opening is in line with the piece, on the side the plan is on. The
+    largest angle of ``angles_rad`` whose hyperplane keeps both ends of the segment at least
     ``min(separation, r_min)`` away wins (no turn when none does).
 
     Args:
@@ -544,6 +545,12 @@ def open_hyperplanes(
     last = np.sum(~np.isnan(op[..., 0]), axis=1) - 1
     first = np.where(before.any(axis=1), np.argmax(before, axis=1), np.maximum(last, 0))
     mid = op[np.arange(len(b_idx)), first, 3:5]
+    # Only a piece the robot must get past to reach the opening is turned: the opening lies
+    # no nearer along f than the piece's near side. The far wall of a turn is not passed.
+    near_side = np.einsum("mvi,mi->mv", pv, travel[b_idx]).min(axis=1)
+    past = np.sum(mid * travel[b_idx], axis=-1) >= near_side - 0.05
+    b_idx, k_idx, s_idx = b_idx[past], k_idx[past], s_idx[past]
+    lat, pv, centre, mid = lat[past], pv[past], centre[past], mid[past]
     across = np.sum((mid - centre) * lat, axis=-1)
     own = np.sum((positions[b_idx, k_idx] - centre) * lat, axis=-1)
     side = np.where(np.abs(across) > 0.05, np.sign(across), np.where(own >= 0.0, 1.0, -1.0))

@@ -32,6 +32,9 @@ class MPCConfig:
     q_linear: float = 10.0  # q of the terminal progress cost, eq. (9)
     semantic_horizon: int = 2  # N_h (Algorithm 1)
     coordination_horizon: int = 1  # N_hA (Algorithm 2)
+    # Not in the paper: areas thinner than this (a door area) do not count towards N_hA
+    # (controllers.coordination.Dynamic); None: 2 r_soft; 0: the paper's reading.
+    coordination_min_depth_m: float | None = None
     ipopt_max_iter: int = 150  # the paper's IPOPT setting (Implementation)
 
     # Eq. (7) sums n_i inside the sum over k, the text calls it a final cost: "terminal"
@@ -147,6 +150,10 @@ class MPCConfig:
     # An area with two interfaces whose free width is below this is a narrow passage, granted
     # like a junction (traffic.free_width); None: 4 r_soft, two robots abreast. 0 disables.
     passing_width_m: float | None = None
+    # An area with >= junction_min_interfaces interfaces is a junction only when its largest
+    # inscribed circle is narrower than this (None: 1.5 passing widths, 6 r_soft): robots can
+    # go round each other in an open hall's cells.
+    junction_max_size_m: float | None = None
     junction_commit_margin_m: float = 0.3  # closer than braking distance + r_soft + this: go
     precompile: bool = True  # compile the shapes the scenario can need at reset
     # Set sizes compiled at reset; larger sets (big fleets) compile when first formed, since

@@ -49,7 +49,7 @@ from controllers.mpc.model import rk4_numpy, rk4_rollout, wrap_angle
 from controllers.mpc.params import FORMULATIONS, MPCConfig
 from controllers.mpc.traffic import JunctionArbiter
 from semnav_env.robot import RobotParams
-from semnav_env.semantics.model import GoalPose, RelevantElements, WorldModel
+from semnav_env.semantics.model import Boundary, GoalPose, RelevantElements, WorldModel
 
 
 @dataclass
@@ -61,6 +61,7 @@ class AgentSetup:
     relevant: RelevantElements
     pieces: list[np.ndarray]  # convex pieces of W_i = B_i ∪ V_i
     piece_sources: list[str]  # element name of each piece
+    piece_physical: list[bool]  # whether each piece is a wall or an obstacle
     obj_normal: np.ndarray  # (n_obj, 2)
     obj_offset: np.ndarray  # (n_obj,)
     obj_area: list[np.ndarray]  # polygon of the area each objective leaves (weights rule)
@@ -122,7 +123,14 @@ class SemanticMPC:
             raise ValueError(f"unknown formulation {formulation!r}; use one of {FORMULATIONS}")
         self.config = config or MPCConfig()
         self.formulation = formulation
-        kw = {"horizon": self.config.coordination_horizon} if coordination == "dynamic" else {}
+        kw = {}
+        if coordination == "dynamic":
+            depth = self.config.coordination_min_depth_m
+            kw = {
+                "horizon": self.config.coordination_horizon,
+                # 2 r_soft of the default robot (the MPC's robot is known only at reset)
+                "min_depth_m": 2.0 * RobotParams().soft_radius_m if depth is None else depth,
+            }
         self.strategy: Strategy = make_strategy(coordination, **kw)
         self._cache = cache
         self._robot: RobotParams | None = None
@@ -156,13 +164,19 @@ class SemanticMPC:
         self._robot = robot
         timing = getattr(view, "timing", None)
         self.control_period_s = timing.control_period_s if timing is not None else 0.25
+        passing = (
+            self.config.passing_width_m
+            if self.config.passing_width_m is not None
+            else 4.0 * robot.soft_radius_m
+        )
         self._arbiter = JunctionArbiter(
             self.config.junction_min_interfaces,
             robot.a_min_mps2,
             self.config.junction_commit_margin_m,
-            self.config.passing_width_m
-            if self.config.passing_width_m is not None
-            else 4.0 * robot.soft_radius_m,
+            passing,
+            self.config.junction_max_size_m
+            if self.config.junction_max_size_m is not None
+            else 1.5 * passing,
         )
         self.precompile_time_s = 0.0
         if self.config.precompile:
@@ -363,10 +377,12 @@ class SemanticMPC:
             rel = view.relevant_elements(agent, horizon=self.config.semantic_horizon)
         pieces: list[np.ndarray] = []
         sources: list[str] = []
+        physical: list[bool] = []
         for el in rel.constraints:  # W_i = B_i ∪ V_i (Algorithm 1)
             for p in element_pieces(el):
                 pieces.append(p)
                 sources.append(el.name)
+                physical.append(isinstance(el, Boundary) and el.kind.physical)
         # Objectives in route order, one per crossing of the horizon (Algorithm 1: O_{i,j}),
         # oriented from the area the crossing leaves. They end at the first interface crossed a
         # second time (a turn-back: into a bay and out again): the two crossings' costs would
@@ -401,6 +417,7 @@ class SemanticMPC:
             relevant=rel,
             pieces=pieces,
             piece_sources=sources,
+            piece_physical=physical,
             obj_normal=np.array(normals, dtype=float).reshape(-1, 2),
             obj_offset=np.array(offsets, dtype=float),
             obj_area=areas,
@@ -687,9 +704,16 @@ class SemanticMPC:
                 f = g - gx[i, 0, :2]
                 travel[i] = f / max(float(np.linalg.norm(f)), 1e-9)
                 openings[i, 0] = (*travel[i], float(travel[i] @ g), *g)
-        if offsets is not None:  # moving pieces keep their planes: no static gap to pass by
-            moving = np.any(offsets != 0.0, axis=(1, 3))  # (A,S)
-            pieces = np.where(moving[:, :, None, None], np.nan, pieces)
+        # Only walls and obstacles are passed round: virtual boundaries, inactive interfaces
+        # and stop lines bound the way by design. Moving pieces keep their planes too.
+        keep = np.ones(pieces.shape[:2], dtype=bool)
+        for i, a in enumerate(names):
+            keep[i, : len(self._setups[a].piece_physical)] = ~np.asarray(
+                self._setups[a].piece_physical, dtype=bool
+            )
+        if offsets is not None:
+            keep |= np.any(offsets != 0.0, axis=(1, 3))  # (A,S)
+        pieces = np.where(keep[:, :, None, None], np.nan, pieces)
         return open_hyperplanes(gx[:, :, :2], pieces, wn, sup, travel, openings, r_soft)
 
     def _piece_offsets(self, names: Sequence[str], n_slots: int) -> np.ndarray | None:

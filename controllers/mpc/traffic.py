@@ -6,12 +6,18 @@ problem then form a cycle -- everybody waits for somebody -- and with ``v >= 0``
 off once inside). The rule is the usual one of multi-robot traffic management (a junction is a
 mutually exclusive resource, granted in arrival order), stated on the semantic map only:
 
-* a *junction* is an area with at least ``MPCConfig.junction_min_interfaces`` (3) interfaces,
-  or a *narrow passage*: an area whose free width (the narrowest of its interfaces and of its
+* a *junction* is an area with at least ``MPCConfig.junction_min_interfaces`` (3) interfaces
+  whose largest inscribed circle is narrower than ``junction_max_size_m`` (by default
+  ``6 r_soft``: a confluence too small for robots to go round each other, not an open hall's
+  cell), or a *narrow passage*: an area whose free width (the narrowest of its interfaces and of its
   span across the way between them, less what obstacles in it take) is below
   ``passing_width_m`` (by default ``4 r_soft``: two robots abreast), such as a door, or a
   corridor narrowed by a pallet or a parked robot to one lane. Robots from opposite sides
   cannot pass each other there, so it is granted like a junction, one side at a time;
+* an agent asks for the *chain* of exclusive areas it is about to enter (consecutive on its
+  route: a door, the corridor junction behind it, the door across), granted whole or not at
+  all. Granted one at a time, two agents each holding one area of the other's chain wait for
+  each other for good (a door and the corridor of an office floor);
 * agent ``a`` *approaches* junction ``X`` when ``X`` is the next area of its route; its *entry*
   is the interface between its current area and ``X``, its distance is the distance to that
   interface's line;
@@ -39,6 +45,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
+import shapely
+from shapely.geometry import Polygon
 
 from semnav_env.semantics.model import BoundaryKind, WorldModel
 
@@ -69,11 +77,15 @@ class JunctionArbiter:
         a_brake: float,
         margin: float,
         passing_width_m: float = 0.0,
+        junction_max_size_m: float = float("inf"),
+        chain_max: int = 4,
     ) -> None:
         self.min_interfaces = min_interfaces
         self.a_brake = abs(a_brake)
         self.margin = margin
         self.passing_width_m = passing_width_m
+        self.junction_max_size_m = junction_max_size_m
+        self.chain_max = chain_max
         self._exclusive: dict[str, bool] = {}  # per area, for the world version below
         self._version = -1
         self.queues: dict[str, list[str]] = {}
@@ -93,9 +105,10 @@ class JunctionArbiter:
     ) -> dict[str, np.ndarray]:
         """``agent -> (2, 2)`` stop line for every approaching agent without the grant."""
         set_of = {a: s for s in sets for a in s}
-        # Where is everybody with respect to the junctions?
+        # Where is everybody with respect to the exclusive areas?
         inside: dict[str, list[str]] = {}
-        approach: dict[str, list[tuple[float, str, bool]]] = {}
+        chain: dict[str, list[str]] = {}  # agent -> the exclusive areas it is about to enter
+        dist: dict[str, float] = {}  # agent -> distance to the entry of its chain
         for a in states:
             route, m = view.route(a), int(view.mode(a))
             cur = route[m]
@@ -105,56 +118,71 @@ class JunctionArbiter:
                     itf = world.interface_between(route[m - 1], cur)
                     if itf is not None:
                         self.entry[(a, cur)] = itf.name
-            if m + 1 < len(route) and self._is_junction(world, route[m + 1]):
-                x = route[m + 1]
-                itf = world.interface_between(cur, x)
+            ahead: list[str] = []
+            k = m + 1
+            while k < len(route) and len(ahead) < self.chain_max:
+                x = route[k]
+                if x == cur or x in ahead or not self._is_junction(world, x):
+                    break
+                itf = world.interface_between(route[k - 1], x)
                 if itf is None:
-                    continue
+                    break
                 self.entry[(a, x)] = itf.name
-                p0, p1 = (np.asarray(p, dtype=float) for p in itf.line)
-                s = np.asarray(states[a], dtype=float)
-                d = _seg_distance(s[:2], p0, p1)
-                committed = d < self._braking_m(s) + r_soft[a] + self.margin
-                approach.setdefault(x, []).append((d, a, committed))
-        lines: dict[str, np.ndarray] = {}
-        for x in set(self.queues) | set(inside) | set(approach):
-            here = set(inside.get(x, [])) | {a for _, a, _ in approach.get(x, [])}
-            q = [a for a in self.queues.get(x, []) if a in here]
-            for a in sorted(inside.get(x, [])):
-                if a not in q:
-                    q.append(a)
-            # Strictly first come, first served: a committed agent (it can no longer stop before
-            # the line) does *not* jump the queue when an agent of its set holds the junction
-            # from another side -- it gets the stop line and brakes (the hard radius then yields
-            # to the relaxed solution / fallback braking); letting it in jammed scenario 4.
-            waiting = sorted(approach.get(x, []))
-            # Agents waiting at one entry queue up, r_soft + r_soft apart. With one line for
-            # all, the joint problem pushes the front one aside to bring the next one nearer
-            # the line, and two abreast block the corridor that the holders leave by.
-            # (side, set) -> (line shift, agent) of the last one queued there
-            last: dict[tuple[str, frozenset], tuple[float, str]] = {}
-            for d, a, _c in waiting:
-                if a in q:
-                    continue
-                side = self.entry.get((a, x))
-                conflict = any(b in set_of.get(a, ()) and self.entry.get((b, x)) != side for b in q)
-                if not conflict:
-                    q.append(a)
-                    continue
-                line = np.asarray(world.interfaces[side].line, dtype=float)
-                key = (side, set_of[a])  # a conflict needs a set: a holder of it
-                shift = 0.0
-                if key in last:  # stop behind the one in front (where it stops), not beside it
-                    s_ahead, b = last[key]
-                    room = d - self._braking_m(states[a]) - r_soft[a]  # where it can stop
-                    shift = max(min(s_ahead + 2.0 * r_soft[b], room), 0.0)
-                    line = line + shift * self._away(line, states[a])
-                lines[a] = line
-                last[key] = (shift, a)
+                ahead.append(x)
+                k += 1
+            if ahead:
+                chain[a] = ahead
+                line = world.interfaces[self.entry[(a, ahead[0])]].line
+                p0, p1 = (np.asarray(p, dtype=float) for p in line)
+                dist[a] = _seg_distance(np.asarray(states[a], dtype=float)[:2], p0, p1)
+        for x in list(self.queues):
+            here = set(inside.get(x, ())) | {a for a, c in chain.items() if x in c}
+            q = [a for a in self.queues[x] if a in here]
             if q:
                 self.queues[x] = q
             else:
-                self.queues.pop(x, None)
+                del self.queues[x]
+        for x in sorted(inside):
+            q = self.queues.setdefault(x, [])
+            q.extend(a for a in sorted(inside[x]) if a not in q)
+        lines: dict[str, np.ndarray] = {}
+        # Strictly first come, first served, nearest first: a committed agent (it can no longer
+        # stop before the line) does *not* jump the queue when an agent of its set holds an
+        # area of its chain from another side -- it gets the stop line and brakes (the hard
+        # radius then yields to the relaxed solution / fallback braking); letting it in jammed
+        # scenario 4. A chain is granted whole or not at all.
+        # Agents waiting at one entry queue up, r_soft + r_soft apart. With one line for all,
+        # the joint problem pushes the front one aside to bring the next one nearer the line,
+        # and two abreast block the corridor that the holders leave by.
+        # (side, set) -> (line shift, agent) of the last one queued there
+        last: dict[tuple[str, frozenset], tuple[float, str]] = {}
+        for d, a in sorted((dist[a], a) for a in chain):
+            areas = chain[a]
+            if all(a in self.queues.get(x, ()) for x in areas):
+                continue
+            mine = set_of.get(a, ())
+            conflict = any(
+                b != a and b in mine and self.entry.get((b, x)) != self.entry[(a, x)]
+                for x in areas
+                for b in self.queues.get(x, ())
+            )
+            if not conflict:
+                for x in areas:
+                    q = self.queues.setdefault(x, [])
+                    if a not in q:
+                        q.append(a)
+                continue
+            side = self.entry[(a, areas[0])]
+            line = np.asarray(world.interfaces[side].line, dtype=float)
+            key = (side, set_of[a])  # a conflict needs a set: a holder of it
+            shift = 0.0
+            if key in last:  # stop behind the one in front (where it stops), not beside it
+                s_ahead, b = last[key]
+                room = d - self._braking_m(states[a]) - r_soft[a]  # where it can stop
+                shift = max(min(s_ahead + 2.0 * r_soft[b], room), 0.0)
+                line = line + shift * self._away(line, states[a])
+            lines[a] = line
+            last[key] = (shift, a)
         return lines
 
     def _braking_m(self, state: np.ndarray) -> float:
@@ -177,11 +205,28 @@ class JunctionArbiter:
         hit = self._exclusive.get(area)
         if hit is None:
             a = world.areas[area]
-            hit = len(a.interfaces) >= self.min_interfaces or (
-                len(a.interfaces) == 2 and free_width(world, area) < self.passing_width_m
-            )
+            if len(a.interfaces) >= self.min_interfaces:
+                # A confluence too small for robots to go round each other: an open hall's
+                # cells, where they can, are no junctions.
+                hit = (
+                    self.junction_max_size_m == float("inf")
+                    or inscribed_diameter(a.polygon) < self.junction_max_size_m
+                )
+            else:
+                hit = len(a.interfaces) == 2 and free_width(world, area) < self.passing_width_m
             self._exclusive[area] = hit
         return hit
+
+
+def inscribed_diameter(polygon) -> float:
+    """Diameter of the largest circle inside ``polygon`` (a ring of points), metres.
+
+    Example:
+        >>> round(inscribed_diameter([(0, 0), (2, 0), (2, 3), (0, 3)]), 2)
+        2.0
+    """
+    poly = Polygon(polygon)
+    return 2.0 * float(shapely.maximum_inscribed_circle(poly, 1e-3).length)
 
 
 def free_width(world: WorldModel, area: str) -> float:
