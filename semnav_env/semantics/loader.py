@@ -64,6 +64,9 @@ OVERLAP_TOLERANCE_M2 = 1e-6  # interior intersection of two areas allowed (float
 # is unreachable by every robot and almost always a typo (90000 for 9), which would also make
 # every map-sized structure (plots, observation bounds) absurdly large.
 BOUNDARY_MARGIN_M = 10.0
+# The largest sn:speedLimit a map may give [m/s]. A limit binds only below a robot's own top
+# speed (1 m/s by default); far above every mobile robot's (36 km/h here) it can only be a typo.
+MAX_SPEED_LIMIT_MPS = 10.0
 
 TERMS: frozenset[str] = frozenset(SEMNAV_IRI + n for n in SEMNAV.__annotations__)
 
@@ -361,6 +364,32 @@ def _number(lit: Node | None, name: str, what: str, problems: list[Problem]) -> 
     return f
 
 
+def speed_limit_problem(speed: float) -> str | None:
+    """Why ``speed`` [m/s] cannot be an area's sn:speedLimit, or None if it can."""
+    if not 0.0 < speed <= MAX_SPEED_LIMIT_MPS:
+        return (f"sn:speedLimit must be > 0 and at most {MAX_SPEED_LIMIT_MPS:g} m/s (above any "
+                f"robot's top speed), got {speed:g}")
+    return None
+
+
+def clearance_problem(clearance: float, polygon: tuple[Point, ...] | None) -> str | None:
+    """Why ``clearance`` [m] cannot be the sn:clearance of the area ``polygon``, or None.
+
+    The clearance is the distance robots keep from walls and each other in the area (the
+    MPC's soft radius, centre to wall). One wider than the area's narrower side (of its
+    bounding box) could not be kept from the walls on both sides of it by any robot.
+    """
+    if clearance < 0.0:
+        return f"sn:clearance must be >= 0 m, got {clearance:g}"
+    if polygon is not None:
+        xs, ys = [p[0] for p in polygon], [p[1] for p in polygon]
+        width = min(max(xs) - min(xs), max(ys) - min(ys))
+        if clearance > width:
+            return (f"sn:clearance {clearance:g} m is wider than the area (its narrower side "
+                    f"is {width:g} m): no robot in it could keep that distance from its walls")
+    return None
+
+
 def derive_world(
     graph: Graph, source: str, version: int = 0
 ) -> tuple[WorldModel | None, list[Problem]]:
@@ -468,7 +497,9 @@ def derive_world(
                     Problem(name, f"sn:hasInterface {local_name(i)} is not an Interface")
                 )
             else:
-                iface_names.append(names[i])
+                # .get: a node whose name another namespace already took has no entry (its
+                # clash is reported as a problem above).
+                iface_names.append(names.get(i, local_name(i)))
         for b in graph.objects(node, _T.hasBoundary):
             if not any(c in BOUNDARY_CLASSES for c in classes.get(b, ())):
                 problems.append(
@@ -479,23 +510,27 @@ def derive_world(
                     )
                 )
             else:
-                boundary_names.append(names[b])
+                boundary_names.append(names.get(b, local_name(b)))
         speed = _number(
             _one(graph, node, _T.speedLimit, "sn:speedLimit", name, problems),
             name,
             "sn:speedLimit",
             problems,
         )
-        if speed is not None and speed <= 0:
-            problems.append(Problem(name, f"sn:speedLimit must be > 0 m/s, got {speed}"))
+        if speed is not None:
+            why = speed_limit_problem(speed)
+            if why:
+                problems.append(Problem(name, why))
         clearance = _number(
             _one(graph, node, _T.clearance, "sn:clearance", name, problems),
             name,
             "sn:clearance",
             problems,
         )
-        if clearance is not None and clearance < 0:
-            problems.append(Problem(name, f"sn:clearance must be >= 0 m, got {clearance}"))
+        if clearance is not None:
+            why = clearance_problem(clearance, g[1] if g is not None else None)
+            if why:
+                problems.append(Problem(name, why))
         keep = _one(graph, node, _T.keepOut, "sn:keepOut", name, problems)
         keep_value = keep.toPython() if isinstance(keep, Literal) else None
         if keep is not None and not isinstance(keep_value, bool):
@@ -743,12 +778,18 @@ def load_map(path: str | Path, *, shacl: bool = True) -> SemanticMap:
         raise MapError(
             str(p), [Problem("", f"cannot read map file: {exc.strerror or exc}")]
         ) from None
+    except UnicodeDecodeError as exc:
+        byte = exc.object[exc.start]
+        raise MapError(str(p), [Problem("", f"not a Turtle text file: byte 0x{byte:02x} at "
+                                            f"offset {exc.start} is not UTF-8 (a binary file?)")]
+                       ) from None
     return load_map_from_string(text, str(p), shacl=shacl)
 
 
 __all__ = [
     "BOUNDARY_MARGIN_M",
     "EDGE_TOLERANCE_M",
+    "MAX_SPEED_LIMIT_MPS",
     "OVERLAP_TOLERANCE_M2",
     "areas_bbox",
     "boundary_extent_problem",
@@ -757,6 +798,7 @@ __all__ = [
     "check_interface_geometry",
     "check_shapes",
     "check_terms",
+    "clearance_problem",
     "derive_world",
     "linestring_wkt",
     "load_map",
@@ -766,5 +808,6 @@ __all__ = [
     "parse_turtle",
     "parse_wkt",
     "polygon_wkt",
+    "speed_limit_problem",
     "validate_graph",
 ]

@@ -41,6 +41,9 @@ _REQUIRED_TOP = ("map", "agents")
 _AGENT_KEYS = {"name": str, "route": list, "goal": dict}
 _OPTIONAL_AGENT_KEYS = ("goal",)
 _GOAL_KEYS = ("position", "heading_rad", "tolerance_m", "heading_tolerance_rad")
+# Agent names become dict keys, file names, plot labels and (PettingZoo) agent ids: keep them
+# plain identifiers, like the map's node names.
+_AGENT_NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_.\-]{0,63}$")
 # Clearance a goal needs from every wall and obstacle: the default robot's footprint radius.
 _GOAL_CLEARANCE_M = 0.3
 
@@ -122,6 +125,9 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except OSError as exc:
         raise ScenarioError(src, f"cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(src, f"not a TOML text file: byte at offset {exc.start} is not "
+                                 "UTF-8 (a binary file?)") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(src, f"not valid TOML: {exc}") from None
 
@@ -159,6 +165,10 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                     continue
                 raise ScenarioError(src, "missing required field", agent=who, field=key)
             _check_type(src, entry[key], t, field=key, agent=who)
+        if not _AGENT_NAME_RE.fullmatch(agent):
+            raise ScenarioError(src, "agent name must be a letter or '_' then letters, digits, "
+                                     f"'_', '.' or '-' (at most 64), got {agent!r}",
+                                agent=label, field="name")
         if agent in seen:
             raise ScenarioError(src, "duplicate agent name", agent=agent, field="name")
         seen.add(agent)

@@ -21,11 +21,13 @@ from semnav_env.semantics.loader import (
     LEAF_CLASSES,
     areas_bbox,
     boundary_extent_problem,
+    clearance_problem,
     derive_world,
     linestring_wkt,
     local_name,
     parse_wkt,
     polygon_wkt,
+    speed_limit_problem,
 )
 from semnav_env.semantics.model import (
     Boundary,
@@ -210,6 +212,11 @@ class SemanticMap:
             if not math.isfinite(v) or v < low or (v == low and not inclusive):
                 bound = ">=" if inclusive else ">"
                 self._fail(area, f"{label} must be finite and {bound} {low}, got {value!r}")
+            # The loader's bounds too: no edit can make a map that would not load.
+            why = (speed_limit_problem(v) if pred == SEMNAV.speedLimit
+                   else clearance_problem(v, self._world.areas[area].polygon))
+            if why:
+                self._fail(area, why)
             additions.append((node, pred, Literal(v, datatype=XSD.double)))
         if not isinstance(keep_out, _Unset):
             if not isinstance(keep_out, bool):
@@ -246,7 +253,7 @@ class SemanticMap:
             >>> w.areas["S0"].boundaries, w.version
             (('Box', 'W0', 'W1'), 1)
         """
-        if not isinstance(name, str) or not _NAME_RE.match(name):
+        if not isinstance(name, str) or not _NAME_RE.fullmatch(name):
             self._fail(str(name), "boundary name must match [A-Za-z_][A-Za-z0-9_.-]*")
         if name in self._iris:
             self._fail(name, "a node with this name already exists")
