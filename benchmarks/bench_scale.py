@@ -216,7 +216,8 @@ def plot(summary: list[dict[str, Any]], path: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
     fig.suptitle("median over steps (median over runs); " + platform.processor()[:40], fontsize=8)
-    fig.tight_layout()
+    # tight_layout ignores the suptitle: leave it the top 6% so the title is not cut off.
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     return path

@@ -268,6 +268,7 @@ def _plot(csv_path: Path, png_path: Path) -> None:
         a.plot(t, v / 10.0 if key == "return_per_pair" else v, label=label)
     for a in ax:
         a.set_xlabel("fleet steps (MPC in the loop)")
+        a.set_xlim(left=0)  # training starts at 0 fleet steps
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
     fig.suptitle("learned coordination: PPO over pair decisions, scenarios 3-4 "

@@ -107,7 +107,21 @@ def _seeded_wrapper_class() -> type:
 
 
 def sb3_vec_env(vec: Any) -> Any:
-    """A SuperSuit vector env (``ConcatVecEnv``) as an SB3 ``VecEnv`` that accepts ``seed``."""
+    """A SuperSuit vector env (``ConcatVecEnv``) as an SB3 ``VecEnv`` that accepts ``seed``.
+
+    The one helper for ``PPO(seed=...)`` (or any SB3 algorithm's seed) on SuperSuit's vector
+    envs: SB3 seeds its env by calling ``VecEnv.seed``, which SuperSuit's ``ConcatVecEnv``
+    lacks; this wrapper keeps the seed and passes it to the next reset.
+
+    Example:
+        >>> import supersuit as ss, semnav_env
+        >>> from stable_baselines3 import PPO
+        >>> par = semnav_env.parallel_env("scenario1", max_cycles=20)
+        >>> vec = ss.pettingzoo_env_to_vec_env_v1(ss.black_death_v3(par))
+        >>> venv = sb3_vec_env(ss.concat_vec_envs_v1(vec, 1, num_cpus=0))
+        >>> PPO("MlpPolicy", venv, n_steps=16, batch_size=16, seed=0, device="cpu").seed
+        0
+    """
     return _seeded_wrapper_class()(vec)
 
 
@@ -172,6 +186,8 @@ def _plot(csv_path: Path, png_path: Path) -> None:
     ax[1].set_ylabel("fraction of eval runs (scenario 1)")
     ax[1].legend()
     ax[1].grid(alpha=0.3)
+    for a in ax:
+        a.set_xlim(left=0)  # the curve starts at 0 steps (the untrained policy's evaluation)
     fig.suptitle("PPO navigation (parameter sharing), scenario 1 evaluation, seeds 10000+")
     fig.tight_layout()
     fig.savefig(png_path, dpi=110)

@@ -26,15 +26,16 @@ def main(argv: Sequence[str] | None = None) -> dict:
     import supersuit as ss
     import torch
     from stable_baselines3 import PPO
-    from stable_baselines3.common.utils import set_random_seed
+
+    from controllers.train_navigation import sb3_vec_env
 
     torch.set_num_threads(1)
-    set_random_seed(args.seed)  # PPO(seed=...) would call ConcatVecEnv.seed, which SuperSuit lacks
     train_env = semnav_env.parallel_env(args.scenario, max_cycles=args.max_cycles)
     # Agents leave the env when done; black_death keeps the vector env's width fixed.
     vec = ss.pettingzoo_env_to_vec_env_v1(ss.black_death_v3(train_env))
-    vec = ss.concat_vec_envs_v1(vec, 1, num_cpus=0, base_class="stable_baselines3")
-    model = PPO("MlpPolicy", vec, n_steps=256, batch_size=64, verbose=0)
+    # sb3_vec_env: SuperSuit's vector env as an SB3 VecEnv that takes PPO(seed=...).
+    vec = sb3_vec_env(ss.concat_vec_envs_v1(vec, 1, num_cpus=0))
+    model = PPO("MlpPolicy", vec, n_steps=256, batch_size=64, verbose=0, seed=args.seed)
     model.learn(total_timesteps=args.timesteps)
     vec.close()
 

@@ -59,6 +59,11 @@ def _run(args: argparse.Namespace) -> int:
 
         record = run_episode(env, policy, seed=args.seed, scenario=args.scenario,
                              configuration=args.coordination, on_step=on_step)
+        # The total was max_cycles, an upper bound: an episode that ended early would show a
+        # bar stopped at 20% as if aborted. It ends at the episode's end, at 100%.
+        bar.total = bar.n
+        bar.set_postfix_str("done" if record.completed else "truncated")
+        bar.refresh()
     env.close()
 
     summary = summarise_episode(record)

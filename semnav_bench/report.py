@@ -176,10 +176,13 @@ def write_plots(records: Sequence[EpisodeRecord], out: Path) -> list[Path]:
     configurations = sorted({r.configuration for r in records},
                             key=lambda c: _config_order(("", c)))
     scenarios = sorted(by_scenario)
-    for name, attr, scale, unit in (("solve_time", "solve_time_max_s", 1e3, "ms"),
-                                    ("config_time", "config_time_s", 1e3, "ms")):
-        fig = Figure(figsize=(3.2 * len(scenarios), 3.2), dpi=120)
-        axes = fig.subplots(1, len(scenarios), squeeze=False)[0]
+    for name, attr, scale, label in (
+        ("solve_time", "solve_time_max_s", 1e3, "MPC solve time per step,\nmax over sets [ms]"),
+        ("config_time", "config_time_s", 1e3, "configuration time at\nreconfiguration [ms]"),
+    ):
+        fig = Figure(figsize=(3.2 * len(scenarios), 3.4), dpi=120)
+        # One y-scale for all panels, so scenarios compare at a glance.
+        axes = fig.subplots(1, len(scenarios), squeeze=False, sharey=True)[0]
         for ax, s in zip(axes, scenarios, strict=True):
             data = [[v * scale for r in by_scenario[s] if r.configuration == c
                      for v in getattr(r, attr)] or [math.nan] for c in configurations]
@@ -187,23 +190,30 @@ def write_plots(records: Sequence[EpisodeRecord], out: Path) -> list[Path]:
             ax.set_title(s)
             ax.set_yscale("log")
             ax.tick_params(axis="x", labelrotation=30)
-        axes[0].set_ylabel(f"{name.replace('_', ' ')} [{unit}]")
+        axes[0].set_ylabel(label)
         fig.tight_layout()
         path = out / f"{name}.png"
         fig.savefig(path)
         written.append(path)
 
-    fig = Figure(figsize=(3.2 * len(scenarios), 3.0), dpi=120)
-    axes = fig.subplots(1, len(scenarios), squeeze=False)[0]
+    fig = Figure(figsize=(3.2 * len(scenarios), 3.2), dpi=120)
+    axes = fig.subplots(1, len(scenarios), squeeze=False, sharey=True)[0]
+    styles = ("-", "--", ":", "-.")
+    # Configurations often have the same set count for long stretches (never and dynamic in
+    # scenario 1): each line is nudged by a small vertical offset and drawn in its own dash
+    # style, so no line hides another; the ticks stay on the integer counts.
+    offsets = np.linspace(-0.12, 0.12, len(configurations)) if len(configurations) > 1 else [0.0]
     for ax, s in zip(axes, scenarios, strict=True):
-        for c in configurations:
+        for k, c in enumerate(configurations):
             rs = sorted((r for r in by_scenario[s] if r.configuration == c), key=lambda r: r.seed)
             if rs and rs[0].set_count:
-                ax.step(range(1, len(rs[0].set_count) + 1), rs[0].set_count, where="post",
-                        label=c)
+                ax.step(range(1, len(rs[0].set_count) + 1),
+                        np.asarray(rs[0].set_count, dtype=float) + offsets[k], where="post",
+                        ls=styles[k % len(styles)], lw=1.4, label=f"{c} (seed {rs[0].seed})")
         ax.set_title(s)
         ax.set_xlabel("control step")
-    axes[0].set_ylabel("coordinating sets")
+        ax.yaxis.get_major_locator().set_params(integer=True)
+    axes[0].set_ylabel("coordinating sets\n(lines offset ±0.12 to stay visible)")
     axes[-1].legend(fontsize=7)
     fig.tight_layout()
     path = out / "sets_over_time.png"

@@ -17,8 +17,14 @@ from semnav_env.semantics.model import BoundaryKind, Route, WorldModel
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
-AGENT_COLOURS = ("tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:brown",
-                 "tab:pink", "tab:olive", "tab:cyan", "tab:gray")
+# One palette for a robot everywhere: this module's PNGs, the pygame frames and MP4s
+# (``semnav_env.render`` imports it), the report's plots. matplotlib's tab10 in its order, without
+# brown and grey, which the pictures use for obstacles and walls.
+AGENT_RGB: tuple[tuple[int, int, int], ...] = (
+    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40),
+    (148, 103, 189), (227, 119, 194), (188, 189, 34), (23, 190, 207),
+)
+AGENT_COLOURS = tuple(f"#{r:02x}{g:02x}{b:02x}" for r, g, b in AGENT_RGB)
 _BOUNDARY_STYLE = {
     BoundaryKind.WALL: {"facecolor": "0.35", "edgecolor": "0.2"},
     BoundaryKind.OBSTACLE: {"facecolor": "tab:brown", "edgecolor": "0.2"},
@@ -27,6 +33,12 @@ _BOUNDARY_STYLE = {
 
 
 def agent_colour(index: int) -> str:
+    """The colour of the robot at ``index`` of ``possible_agents`` (hex, the palette repeats).
+
+    Example:
+        >>> agent_colour(0), agent_colour(len(AGENT_COLOURS))
+        ('#1f77b4', '#1f77b4')
+    """
     return AGENT_COLOURS[index % len(AGENT_COLOURS)]
 
 

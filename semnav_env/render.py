@@ -27,13 +27,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from semnav_env.plot import AGENT_RGB
+
 if TYPE_CHECKING:
     from semnav_env.env import SemnavParallelEnv
 
-AGENT_COLOURS = (
-    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40),
-    (148, 103, 189), (140, 86, 75), (227, 119, 194), (23, 190, 207),
-)
+AGENT_COLOURS = AGENT_RGB  # the same colour per robot as in the PNGs (semnav_env.plot)
 SET_COLOURS = ((0, 0, 0), (120, 0, 160), (0, 120, 120), (160, 90, 0))
 
 
