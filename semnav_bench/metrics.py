@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from semnav_bench.rollout import EpisodeRecord
+from semnav_env.api import SolveStatus
 from semnav_env.robot import RobotParams
 
 
@@ -41,8 +42,24 @@ def collided(record: EpisodeRecord) -> bool:
     return bool(record.collisions)
 
 
+def solver_failures(record: EpisodeRecord) -> list[dict[str, Any]]:
+    """The record's failed set-solves, by :class:`SolveStatus`: every entry whose status is not
+    ok or inexact (a record written by any version, with any status spelling, counts alike)."""
+    return [f for f in record.solver_failures if SolveStatus.parse(f.get("status")).failed]
+
+
+def failures_by_status(records: Iterable[EpisodeRecord]) -> dict[SolveStatus, int]:
+    """Failed set-solves over ``records`` per failure status (every failure status present)."""
+    counts = dict.fromkeys((s for s in SolveStatus if s.failed), 0)
+    for r in records:
+        for f in solver_failures(r):
+            counts[SolveStatus.parse(f.get("status"))] += 1
+    return counts
+
+
 def infeasible(record: EpisodeRecord) -> bool:
-    return bool(record.solver_failures)
+    """Table II's "infeasible" run: some set-solve failed (any status but ok and inexact)."""
+    return bool(solver_failures(record))
 
 
 def summarise_episode(record: EpisodeRecord) -> dict[str, Any]:
@@ -57,7 +74,7 @@ def summarise_episode(record: EpisodeRecord) -> dict[str, Any]:
         "completed agents": f"{len(record.completion_step)}/{len(record.agents)}",
         "task time [steps]": record.task_time_steps,
         "collisions (contacts)": len(record.collisions),
-        "failed set-solves": len(record.solver_failures),
+        "failed set-solves": len(solver_failures(record)),
         "min agent-agent gap [m]": _gap(record.min_agent_distance_m, 2 * radius),
         "min agent-wall gap [m]": _gap(record.min_wall_clearance_m, radius),
         "T_mpc [ms] min/avg/max": solve.fmt(1e3),
@@ -113,7 +130,7 @@ def cell_metrics(records: Sequence[EpisodeRecord]) -> CellMetrics:
         min_agent_distance_m=min((r.min_agent_distance_m for r in records), default=math.inf),
         min_wall_clearance_m=min((r.min_wall_clearance_m for r in records), default=math.inf),
         completed_runs=len(completed),
-        failed_solve_fraction=sum(len(r.solver_failures) for r in records)
+        failed_solve_fraction=sum(len(solver_failures(r)) for r in records)
         / max(1, sum(len(r.solve_time_max_s) for r in records)),
     )
 
@@ -178,8 +195,8 @@ def deadlocked(record: EpisodeRecord) -> bool:
 
 
 def failed_solve_steps(record: EpisodeRecord) -> int:
-    """Control steps with at least one set-solve ``infeasible`` or ``solver_failed``."""
-    return len({f["step"] for f in record.solver_failures})
+    """Control steps with at least one failed set-solve (``infeasible``, ``solver_failed``)."""
+    return len({f["step"] for f in solver_failures(record)})
 
 
 @dataclass(frozen=True, kw_only=True)

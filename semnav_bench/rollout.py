@@ -14,12 +14,14 @@ from typing import Any
 import numpy as np
 import shapely
 
+from semnav_env.api import SolveStatus, Telemetry
 from semnav_env.semantics.model import WorldModel
 
 # Statuses a policy's telemetry reports per set that count as a solver failure (paper, Table II:
-# "the solver concluding that the problem is infeasible"); "ok" and "inexact" (stopped at the
-# iteration cap with a usable plan) do not.
-FAILURE_STATUSES = frozenset({"infeasible", "solver_failed"})
+# "the solver concluding that the problem is infeasible"): every SolveStatus but "ok" and
+# "inexact" (stopped at the iteration cap with a usable plan). Telemetry is read through
+# SolveStatus.parse, so "solver_failed: <exception>" and unknown strings count too.
+FAILURE_STATUSES = frozenset(s for s in SolveStatus if s.failed)
 
 
 @dataclass(kw_only=True)
@@ -33,7 +35,8 @@ class EpisodeRecord:
     steps: int = 0  # control steps taken
     completion_step: dict[str, int] = field(default_factory=dict)  # agent -> step it reached goal
     collisions: list[dict[str, Any]] = field(default_factory=list)  # step, agent, with, kind, depth
-    solver_failures: list[dict[str, Any]] = field(default_factory=list)  # step, set, status
+    # step, set, status (a SolveStatus value) and, when the policy said more, its raw "detail"
+    solver_failures: list[dict[str, Any]] = field(default_factory=list)
     solve_time_max_s: list[float] = field(default_factory=list)  # per step: max over sets
     solve_time_sum_s: list[float] = field(default_factory=list)  # per step: sum over sets
     config_time_s: list[float] = field(default_factory=list)  # at steps that reconfigured
@@ -160,7 +163,8 @@ def run_episode(
     return record
 
 
-def _record_telemetry(record: EpisodeRecord, step: int, telemetry: Mapping[str, Any]) -> None:
+def _record_telemetry(record: EpisodeRecord, step: int, telemetry: Telemetry | Mapping[str, Any]
+                      ) -> None:
     solve = telemetry.get("solve_time_s") or {}
     if solve:
         record.solve_time_max_s.append(max(solve.values()))
@@ -172,9 +176,13 @@ def _record_telemetry(record: EpisodeRecord, step: int, telemetry: Mapping[str, 
     if sets:
         record.set_count.append(len(sets))
         record.set_mean_size.append(float(np.mean([len(s) for s in sets])))
-    for key, status in (telemetry.get("status") or {}).items():
-        if status in FAILURE_STATUSES:
-            record.solver_failures.append({"step": step, "set": str(key), "status": str(status)})
+    for key, raw in (telemetry.get("status") or {}).items():
+        status = SolveStatus.parse(raw)
+        if status.failed:
+            entry: dict[str, Any] = {"step": step, "set": str(key), "status": status.value}
+            if str(raw) != status.value:  # e.g. "solver_failed: <exception>": keep the why
+                entry["detail"] = str(raw)
+            record.solver_failures.append(entry)
 
 
 def _record_positions(record: EpisodeRecord, view: Any, walls: _WallDistance) -> None:
