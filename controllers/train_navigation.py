@@ -194,9 +194,50 @@ def _plot(csv_path: Path, png_path: Path) -> None:
     plt.close(fig)
 
 
+def sb3_tools(results: Path, *, eval_every: int, n_envs: int, max_cycles: int,
+              eval_episodes: int) -> tuple[Any, list[Any]]:
+    """SB3's own logger and callbacks for a training run, so its curves show in the usual tools.
+
+    * logger: ``results/sb3/progress.csv`` and, when ``tensorboard`` is installed, TensorBoard
+      event files in ``results/sb3`` (``tensorboard --logdir results/sb3``);
+    * ``CheckpointCallback``: ``results/checkpoints/rl_navigation_<steps>_steps.zip`` every
+      ``eval_every`` agent steps;
+    * ``EvalCallback``: mean episode return of the deterministic policy on scenario 1 every
+      ``eval_every`` agent steps (``results/eval/evaluations.npz``, ``best_model.zip``).
+
+    The completion-rate evaluation through the bench's loop (which picks the shipped model) logs
+    into the same logger (``eval/completion``, ``eval/collision_runs``, ``eval/agents_goal``).
+    """
+    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+    from stable_baselines3.common.logger import configure
+
+    formats = ["csv"]  # the run prints its own one line per evaluation
+    try:
+        import tensorboard  # noqa: F401  (SB3's TensorBoard writer needs it)
+
+        formats.append("tensorboard")
+    except ImportError:
+        pass
+    logger = configure(str(results / "sb3"), formats)
+    every = max(1, eval_every // n_envs)  # SB3 counts callback calls, one per vector step
+    callbacks = [
+        CheckpointCallback(save_freq=every, save_path=str(results / "checkpoints"),
+                           name_prefix="rl_navigation"),
+        EvalCallback(make_vec_env(["scenario1"], max_cycles=max_cycles), eval_freq=every,
+                     n_eval_episodes=eval_episodes, deterministic=True,
+                     log_path=str(results / "eval"), best_model_save_path=str(results / "eval"),
+                     verbose=0),
+    ]
+    return logger, callbacks
+
+
 def train(*, steps: int, seed: int, output: Path, results: Path, eval_every: int,
           eval_runs: int, smoke: bool = False) -> Path:
     """Train PPO; save the best checkpoint (scenario-1 completion) to ``output``.
+
+    SB3's logger (CSV, TensorBoard when installed), ``CheckpointCallback`` and ``EvalCallback``
+    run alongside (:func:`sb3_tools`); ``results/rl_navigation.csv`` / ``.png`` keep the
+    completion curve of the bench's loop.
 
     Example:
         >>> train(steps=256, seed=0, output=Path("/tmp/nav.zip"), results=Path("/tmp/r"),
@@ -204,7 +245,7 @@ def train(*, steps: int, seed: int, output: Path, results: Path, eval_every: int
     """
     import torch
     from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
     torch.set_num_threads(1)
     torch.manual_seed(seed)
@@ -255,6 +296,10 @@ def train(*, steps: int, seed: int, output: Path, results: Path, eval_every: int
                 "eval_agents_goal": row["agents_reached_goal"],
             })
             sink.flush()
+            for key, value in (("eval/completion", row["completion_rate"]),
+                               ("eval/collision_runs", row["collision_runs"] / eval_runs),
+                               ("eval/agents_goal", row["agents_reached_goal"])):
+                self.logger.record(key, value)
             score = (row["completion_rate"], row["agents_reached_goal"])
             if score >= (best["completion"], best["goal"]):
                 best["completion"], best["goal"] = score
@@ -263,7 +308,10 @@ def train(*, steps: int, seed: int, output: Path, results: Path, eval_every: int
                   f"completion {row['completion_rate']:.2f} goal {row['agents_reached_goal']:.2f}"
                   f" collisions {row['collision_runs']}/{eval_runs}", flush=True)
 
-    model.learn(total_timesteps=steps, callback=Eval())
+    logger, sb3_callbacks = sb3_tools(results, eval_every=eval_every, n_envs=venv.num_envs,
+                                      max_cycles=max_cycles, eval_episodes=max(1, eval_runs))
+    model.set_logger(logger)
+    model.learn(total_timesteps=steps, callback=CallbackList([Eval(), *sb3_callbacks]))
     sink.close()
     if best["completion"] < 0:  # no evaluation happened (tiny smoke run)
         model.save(output)
