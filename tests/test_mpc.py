@@ -678,3 +678,24 @@ def test_a_plan_through_a_new_stop_line_is_replaced_by_braking_before_it() -> No
     r_soft = mpc.setup("robot_0").r_soft
     assert not cold and gap.min() > r_soft - 0.02 and xs[-1, 0] < line[0, 0]
     assert xs[-1, 3] < 1e-6 and u[:, 0].min() >= RobotParams().a_min_mps2 - 1e-12  # stops
+
+
+def test_a_set_larger_than_max_set_size_is_solved_as_groups_that_avoid_earlier_ones() -> None:
+    view = intersection_case()  # four agents, one set under "dynamic"
+    mpc = SemanticMPC(coordination="always", config=MPCConfig(max_set_size=2))
+    mpc.reset(view)
+    _, tel = mpc.predict({}, view)
+    assert tel["solve_groups"] == tel["sets"]  # "always" is one MPC by definition
+    mpc = SemanticMPC(coordination="dynamic", config=MPCConfig(max_set_size=2))
+    mpc.reset(view)
+    _, tel = mpc.predict({}, view)
+    assert len(tel["sets"]) == 1 and len(tel["sets"][0]) == 4
+    groups = tel["solve_groups"]
+    assert sorted(len(g) for g in groups) == [2, 2]
+    assert set().union(*groups) == set(view.agents)
+    first, second = groups
+    assert all(mpc._peers[a] == [] for a in first)  # the first group sees no peers
+    assert all(1 <= len(mpc._peers[a]) <= 2 for a in second)  # the second avoids the first
+    assert set(tel["solve_time_s"]) == {"+".join(sorted(g)) for g in groups}
+    res = run_closed_loop(mpc, view, max_steps=30)
+    assert all(t["status"] for t in res["telemetry"])

@@ -155,6 +155,13 @@ class MPCConfig:
     # go round each other in an open hall's cells.
     junction_max_size_m: float | None = None
     junction_commit_margin_m: float = 0.3  # closer than braking distance + r_soft + this: go
+    # Not in the paper: a coordinating set larger than this is solved as groups of at most
+    # this size, each avoiding the nearest robots of earlier groups along their shifted plans
+    # (SemanticMPC._solve_groups, measured there; not under "always"). None (default): every
+    # set is one problem.
+    max_set_size: int | None = None
+    peer_slots: int = 3  # robots of earlier groups a robot avoids as moving discs
+    peer_range_m: float = 6.0  # ... within this distance
     precompile: bool = True  # compile the shapes the scenario can need at reset
     # Set sizes compiled at reset; larger sets (big fleets) compile when first formed, since
     # compiling every size 1..N at reset takes minutes at 16-32 agents.
@@ -177,6 +184,8 @@ class MPCConfig:
             "ipopt_max_iter >= 1": self.ipopt_max_iter >= 1,
             "rk4_substeps >= 1": self.rk4_substeps >= 1,
             "precompile_max_set_size >= 1": self.precompile_max_set_size >= 1,
+            "max_set_size is None or >= 1": self.max_set_size is None or self.max_set_size >= 1,
+            "peer_slots >= 0": self.peer_slots >= 0,
             "first_solve_rounds >= 1": self.first_solve_rounds >= 1,
             "sqp_iter_per_call >= 1": self.sqp_iter_per_call >= 1,
             "qp_budget >= sqp_iter_per_call": self.qp_budget >= self.sqp_iter_per_call,

@@ -150,6 +150,7 @@ class SemanticMPC:
         self._warm: dict[tuple[str, ProblemShape], SetSolution] = {}
         self._step = 0
         self._stop_lines: dict[str, np.ndarray] = {}
+        self._peers: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
         self._motion: dict[str, np.ndarray] = {}  # moving obstacles' displacements (predict)
         self._last_compile = 0.0
         if hasattr(self, "_arbiter"):
@@ -211,8 +212,12 @@ class SemanticMPC:
         cfg = self.config
         largest = min(len(agents), cfg.precompile_max_set_size)
         sizes = [1] if getattr(self.strategy, "name", "") == "never" else range(1, largest + 1)
-        reserve = 1 if cfg.junction_yield else 0
-        slots = sorted({_pad(n + reserve, cfg.slot_multiple) for n, _, _ in per_agent})
+        reserves = [1 if cfg.junction_yield else 0]
+        if self._splits(len(agents)):  # groups of split sets carry their peers' discs
+            reserves.append(reserves[0] + cfg.peer_slots)
+        slots = sorted(
+            {_pad(n + r, cfg.slot_multiple) for n, _, _ in per_agent for r in reserves}
+        )
         n_obj = _pad(max(o for _, o, _ in per_agent), cfg.objective_multiple)
         n_vert = _pad(max(v for _, _, v in per_agent), 4) if self.formulation == "paper" else 0
         shapes = [ProblemShape(self.formulation, k, s, n_obj, n_vert) for k in sizes for s in slots]
@@ -256,9 +261,11 @@ class SemanticMPC:
             self._stop_lines = self._arbiter.stop_lines(
                 view.world, view, states, self._sets, {a: self._setups[a].r_soft for a in agents}
             )
+        groups = self._solve_groups(states)
         actions: dict[str, np.ndarray] = {}
         tel: dict[str, Any] = {
             "sets": self._sets,
+            "solve_groups": groups,
             "solve_time_s": {},
             "iterations": {},
             "status": {},
@@ -269,7 +276,7 @@ class SemanticMPC:
             "compile_time_s": self._last_compile if config_time is not None else None,
             "yielding": sorted(self._stop_lines),
         }
-        for members in self._sets:
+        for members in groups:
             names = sorted(members)
             key = _set_key(names)
             t0 = time.perf_counter()
@@ -288,6 +295,75 @@ class SemanticMPC:
         tel["solve_time_sum_s"] = float(sum(times))
         self._step += 1
         return actions, tel
+
+    def _solve_groups(self, states: Mapping[str, np.ndarray]) -> Partition:
+        """The problems solved this step: each coordinating set, or, for a set larger than
+        ``MPCConfig.max_set_size`` (not under ``always``), groups of at most that size.
+
+        Not in the paper: a joint problem's cost grows faster than its size (measured: 7
+        robots of an office floor in one set, 300 ms median per step and infeasible joint
+        plans). The groups are formed in priority order (robots holding a junction or passage
+        grant first, then by name), each from its first robot and its nearest ungrouped
+        neighbours. A robot of a later group avoids the nearest robots of earlier groups of its
+        set (``peer_slots`` of them within ``peer_range_m``) as discs moving along their
+        shifted previous plans (prioritised planning), so the groups of a step are
+        independent problems: solved in parallel, the step costs the largest one.
+
+        Off by default (``max_set_size=None``): measured on single layouts it is no general
+        fix. An office floor's set of 7 went from 3 to 7 of 7 robots arriving (groups of 4,
+        no contact), but a corridor with one-lane obstacles from 6 to 5 of 6, and groups of 2
+        had contacts there and on a ring (a robot that could not get out of the way was driven
+        into; with both sides avoiding each other's plans instead, the office did worse).
+        """
+        self._peers = {}
+        if not any(self._splits(len(m)) for m in self._sets):
+            return self._sets
+        k = self.config.max_set_size
+        out: list[frozenset[str]] = []
+        held = {a for q in self._arbiter.queues.values() for a in q}
+        for members in self._sets:
+            if not self._splits(len(members)):
+                out.append(members)
+                continue
+            left = sorted(members, key=lambda a: (a not in held, a))
+            done: list[str] = []
+            while left:
+                seed = np.asarray(states[left[0]][:2], dtype=float)
+                near = sorted(left, key=lambda a: float(np.linalg.norm(states[a][:2] - seed)))
+                group = [left[0], *[a for a in near if a != left[0]][: k - 1]]
+                for a in group:
+                    self._peers[a] = self._nearest(a, done, states)
+                done += group
+                left = [a for a in left if a not in group]
+                out.append(frozenset(group))
+        return tuple(out)
+
+    def _splits(self, size: int) -> bool:
+        """Is a set of ``size`` robots solved as smaller groups (see :meth:`_solve_groups`)?"""
+        k = self.config.max_set_size
+        return k is not None and size > k and getattr(self.strategy, "name", "") != "always"
+
+    def _nearest(
+        self, agent: str, others: Sequence[str], states: Mapping[str, np.ndarray]
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Up to ``peer_slots`` robots of ``others`` within ``peer_range_m`` of ``agent``, as
+        (disc polygon now, displacement ``(N+1, 2)`` along their shifted plans)."""
+        cfg, robot = self.config, self._robot
+        p = np.asarray(states[agent][:2], dtype=float)
+        dist = sorted(
+            (float(np.linalg.norm(states[b][:2] - p)), b) for b in others
+        )
+        out = []
+        ang = np.arange(8) * np.pi / 4
+        rc = robot.mpc_radius_m / np.cos(np.pi / 8)  # octagon around the disc of radius r_v
+        disc = rc * np.column_stack([np.cos(ang), np.sin(ang)])
+        for d, b in dist[: cfg.peer_slots]:
+            if d > cfg.peer_range_m:
+                break
+            xb = np.asarray(states[b], dtype=float)
+            path = self._guess(b, xb)[0][:, :2]
+            out.append((disc + xb[:2], path - path[0]))
+        return out
 
     def _obstacle_motion(self, view: Any) -> dict[str, np.ndarray]:
         """Displacement ``(N+1, 2)`` of each moving obstacle at the prediction times, from
@@ -319,7 +395,8 @@ class SemanticMPC:
         self._sets = sets
         # Set-up of one problem per set: shapes and compiled solvers (cached by shape).
         for members in sets:
-            self.cache.get(self._shape(sorted(members)))
+            if not self._splits(len(members)):  # a split set is solved as smaller groups
+                self.cache.get(self._shape(sorted(members)))
         for a in list(self._plans):
             if a not in agents:
                 del self._plans[a]
@@ -459,11 +536,13 @@ class SemanticMPC:
     def _shape(self, names: Sequence[str]) -> ProblemShape:
         cfg = self.config
         reserve = 1 if cfg.junction_yield else 0  # the stop line (controllers.mpc.traffic)
+        if any(a in self._peers for a in names):  # a group of a split set: its peers' discs
+            reserve += cfg.peer_slots
         n_pieces = max((len(self._setups[a].pieces) for a in names), default=0) + reserve
         n_obj = max((len(self._setups[a].obj_offset) for a in names), default=0)
         n_vert = 0
         if self.formulation == "paper":
-            nv = max((len(p) for a in names for p in self._setups[a].pieces), default=2)
+            nv = max((len(p) for a in names for p in self._pieces_of(a)), default=2)
             n_vert = _pad(nv, 4)
         return ProblemShape(
             self.formulation,
@@ -585,7 +664,7 @@ class SemanticMPC:
         N, A, S, n_obj = cfg.horizon_steps, shape.n_agents, shape.n_slots, shape.n_objectives
         V = max(
             shape.n_vertices,
-            max((len(p) for a in names for p in self._setups[a].pieces), default=2),
+            max((len(p) for a in names for p in self._pieces_of(a)), default=2),
         )
         x0 = np.array([states[a] for a in names], dtype=float)
         gx = np.stack([g[0] for g in guesses])
@@ -720,7 +799,8 @@ class SemanticMPC:
         """``(A, N+1, S, 2)``: where each constrained piece will have moved at the prediction
         times (moving obstacles; the fast formulation constrains each step against that), or
         None when nothing in the set's pieces moves."""
-        if not self._motion:
+        peers = [self._peers.get(a, ()) for a in names]
+        if not self._motion and not any(peers):
             return None
         out = np.zeros((len(names), self.config.horizon_steps + 1, n_slots, 2))
         moves = False
@@ -730,12 +810,20 @@ class SemanticMPC:
                 if d is not None:
                     out[i, :, s] = d
                     moves = True
+            first = len(self._setups[a].pieces) + (a in self._stop_lines)
+            for j, (_disc, disp) in enumerate(peers[i]):
+                out[i, :, first + j] = disp
+                moves = True
         return out if moves else None
 
     def _pieces_of(self, agent: str) -> list[np.ndarray]:
+        """The agent's constrained pieces: Algorithm 1's, its stop line, its peers' discs."""
         stop = self._stop_lines.get(agent)
-        base = self._setups[agent].pieces
-        return base if stop is None else [*base, stop]
+        pieces = list(self._setups[agent].pieces)
+        if stop is not None:
+            pieces.append(stop)
+        pieces += [disc for disc, _ in self._peers.get(agent, ())]
+        return pieces
 
     def _solve_set(
         self, names: list[str], states: Mapping[str, np.ndarray], view: Any
