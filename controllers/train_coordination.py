@@ -55,6 +55,7 @@ from controllers.learned import (
     closure,
 )
 from semnav_bench.outputs import OUT, add_update_flag, choose_output
+from semnav_env.api import SolveStatus
 
 RESULTS_DIR = OUT / "training"  # default; the committed curves are in results/training
 WEIGHTS_OUT = OUT / "models" / "coordination.npz"  # default; the shipped one is DEFAULT_WEIGHTS
@@ -175,7 +176,7 @@ class PairCoordinationEnv(ParallelEnv):
         st["solve_max_s"].append(max(times.values(), default=0.0))
         st["set_size"].append(float(np.mean([len(s) for s in partition])) if partition else 1.0)
         failed_sets = {k for k, v in (tel.get("status") or {}).items()
-                       if v in ("infeasible", "solver_failed") or str(v).startswith("solver")}
+                       if SolveStatus.parse(v).failed}
         st["failures"] += len(failed_sets)
         touched: set[tuple[str, str]] = set()
         for a, info in infos.items():

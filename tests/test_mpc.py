@@ -27,6 +27,7 @@ from controllers.mpc.sandbox import (
 )
 from controllers.mpc.semantic_mpc import SemanticMPC
 from controllers.policy import Policy
+from semnav_env.api import SolveStatus
 from semnav_env.robot import RobotParams
 
 
@@ -347,7 +348,8 @@ def test_solver_exception_is_a_status() -> None:
     for prob in mpc.cache._problems.values():
         prob.solve = boom
     actions, tel = mpc.predict({}, view)
-    assert tel["status"]["robot_0"].startswith("solver_failed")
+    assert tel["status"]["robot_0"] is SolveStatus.SOLVER_FAILED
+    assert tel["errors"]["robot_0"] == "RuntimeError: boom"
     assert tel["fallback"]["robot_0"]
     assert np.all(np.isfinite(actions["robot_0"]))
 

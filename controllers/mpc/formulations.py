@@ -48,6 +48,7 @@ import numpy as np
 from controllers.mpc.geometry import hard_radius_violation
 from controllers.mpc.model import rk4_numpy, rk4_rollout, rk4_step
 from controllers.mpc.params import MPCConfig
+from semnav_env.api import SolveStatus
 from semnav_env.robot import RobotParams
 
 _INF = np.inf
@@ -108,7 +109,7 @@ class SetSolution:
 
     x: np.ndarray
     u: np.ndarray
-    status: str  # "ok" | "inexact" | "infeasible" | "solver_failed"
+    status: SolveStatus
     solver_status: str
     iterations: int
     solve_time_s: float
@@ -710,15 +711,15 @@ class CompiledProblem:
         # (dynamics defect, walls, agents) to MPCConfig.inexact_tol is "inexact" and still
         # applied; the rest goes to the caller's fallback.
         if not finite:
-            status = "solver_failed"
+            status = SolveStatus.SOLVER_FAILED
         elif hard > self.cfg.hard_violation_tol_m or "nfeasible" in solver_status:
-            status = "infeasible"
+            status = SolveStatus.INFEASIBLE
         elif ok and viol <= tol:
-            status = "ok"
+            status = SolveStatus.OK
         elif viol <= tol:
-            status = "inexact"
+            status = SolveStatus.INEXACT
         else:
-            status = "solver_failed"
+            status = SolveStatus.SOLVER_FAILED
             if sh.formulation == "fast":
                 # Out of iterations with a dynamics defect or a linearised constraint still
                 # violated: the iterate's inputs, rolled out through the model, give a plan
@@ -733,13 +734,13 @@ class CompiledProblem:
                     offsets=inp.piece_offsets,
                 )
                 if hard_r <= self.cfg.hard_violation_tol_m:
-                    xs, hard, status = rolled, hard_r, "inexact"
+                    xs, hard, status = rolled, hard_r, SolveStatus.INEXACT
                     solver_status += " (inputs rolled out)"
                 else:  # still the better point to re-linearise around (a repair round)
                     xs, hard = rolled, hard_r
                     solver_status += " (rolled-out inputs not clear)"
         start = 0.0
-        if status == "infeasible":  # how far inside the agents are already (x0 as position 1)
+        if status is SolveStatus.INFEASIBLE:  # how far inside the agents are already (x0: pos. 1)
             start = hard_radius_violation(
                 np.repeat(inp.x0[:, None, :2], 2, axis=1),
                 inp.pieces,

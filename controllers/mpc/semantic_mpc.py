@@ -48,6 +48,7 @@ from controllers.mpc.geometry import (
 from controllers.mpc.model import rk4_numpy, rk4_rollout, wrap_angle
 from controllers.mpc.params import FORMULATIONS, MPCConfig
 from controllers.mpc.traffic import JunctionArbiter
+from semnav_env.api import SolveStatus
 from semnav_env.robot import RobotParams
 from semnav_env.semantics.model import Boundary, GoalPose, RelevantElements, WorldModel
 
@@ -107,8 +108,8 @@ class SemanticMPC:
         >>> mpc = SemanticMPC(coordination="never")
         >>> mpc.reset(view)
         >>> actions, tel = mpc.predict({}, view)
-        >>> sorted(actions), tel["status"]
-        (['robot_0'], {'robot_0': 'ok'})
+        >>> sorted(actions), tel["status"] == {"robot_0": "ok"}
+        (['robot_0'], True)
     """
 
     def __init__(
@@ -147,6 +148,7 @@ class SemanticMPC:
         # Real-time iteration: the last iterate of a solve that was not applied (still violating
         # the constraints) is where the next step's SQP continues from (not applied: fallback).
         self._iterates: dict[str, Plan] = {}
+        self._errors: dict[str, str] = {}
         self._warm: dict[tuple[str, ProblemShape], SetSolution] = {}
         self._step = 0
         self._stop_lines: dict[str, np.ndarray] = {}
@@ -262,6 +264,7 @@ class SemanticMPC:
                 view.world, view, states, self._sets, {a: self._setups[a].r_soft for a in agents}
             )
         groups = self._solve_groups(states)
+        self._errors = {}
         actions: dict[str, np.ndarray] = {}
         tel: dict[str, Any] = {
             "sets": self._sets,
@@ -269,6 +272,7 @@ class SemanticMPC:
             "solve_time_s": {},
             "iterations": {},
             "status": {},
+            "errors": self._errors,  # set key -> the exception a solve raised (status failed)
             "config_time_s": config_time,
             "predicted": {},
             "fallback": {},
@@ -827,7 +831,7 @@ class SemanticMPC:
 
     def _solve_set(
         self, names: list[str], states: Mapping[str, np.ndarray], view: Any
-    ) -> tuple[SetSolution | None, str, int]:
+    ) -> tuple[SetSolution | None, SolveStatus, int]:
         shape = self._shape(names)
         prob = self.cache.get(shape)
         guesses, cold = [], False
@@ -868,7 +872,8 @@ class SemanticMPC:
             try:
                 sol = prob.solve(inp, warm, max_qp=left)
             except Exception as exc:  # never crash the episode (DESIGN 5)
-                return None, f"solver_failed: {exc}", iters + solo_qps
+                self._errors[_set_key(names)] = f"{type(exc).__name__}: {exc}"
+                return None, SolveStatus.SOLVER_FAILED, iters + solo_qps
             iters += max(sol.iterations, 0)
             r += 1
             finite = np.all(np.isfinite(sol.x)) and np.all(np.isfinite(sol.u))
@@ -878,14 +883,15 @@ class SemanticMPC:
             if (rank, -sol.hard_violation_m) >= best_rank:  # the better, then the clearer
                 best, best_rank = sol, (rank, -sol.hard_violation_m)
             guesses = [(sol.x[i], sol.u[i]) for i in range(len(names))]
-            if sol.status in ("ok", "inexact"):
+            if not sol.status.failed:
                 paths = [sol.x[i, :, :2] for i in range(len(names))]
                 warm = sol
             if r >= rounds and rank >= 2:
                 break  # converged or inexact: apply it (real-time iteration)
-        if best is not None and (sol is None or sol.status == "solver_failed" or best_rank[0] > 0):
+        failed = sol is None or sol.status is SolveStatus.SOLVER_FAILED
+        if best is not None and (failed or best_rank[0] > 0):
             sol = best
-        if sol is not None and sol.status in ("ok", "inexact"):
+        if sol is not None and not sol.status.failed:
             self._warm[wkey] = sol
         else:
             self._warm.pop(wkey, None)
@@ -893,7 +899,7 @@ class SemanticMPC:
         if finite and fast and not self._usable(sol, sol.status):
             for i, a in enumerate(names):
                 self._iterates[a] = Plan(sol.x[i].copy(), sol.u[i].copy(), self._step, "iterate")
-        return sol, (sol.status if sol is not None else "solver_failed"), iters + solo_qps
+        return sol, (sol.status if sol is not None else SolveStatus.SOLVER_FAILED), iters + solo_qps
 
     def _solo_guesses(
         self,
@@ -918,7 +924,7 @@ class SemanticMPC:
                 paths[i] = sol.x[0, :, :2]
         return guesses, paths, qps
 
-    def _usable(self, sol: SetSolution | None, status: str) -> bool:
+    def _usable(self, sol: SetSolution | None, status: SolveStatus) -> bool:
         """Can ``sol`` be applied? Converged or inexact; or a relaxed ("infeasible") solution
         whose hard-radius violation stays inside the margin r_v - footprint (still
         collision-free, and it moves the agent out of the violation, typically a start inside
@@ -928,22 +934,22 @@ class SemanticMPC:
             return False
         margin = self._robot.mpc_radius_m - self._robot.footprint_radius_m
         allowed = max(margin, sol.start_violation_m + self.config.hard_violation_tol_m)
-        return status in ("ok", "inexact") or (
-            status == "infeasible"
+        return not status.failed or (
+            status is SolveStatus.INFEASIBLE
             and sol.hard_violation_m < allowed
             and sol.constraint_violation <= self.config.inexact_tol
         )
 
     def _rank(self, sol: SetSolution) -> int:
         """ok 3 > inexact 2 > usable relaxed 1 > unusable 0."""
-        if sol.status == "ok":
+        if sol.status is SolveStatus.OK:
             return 3
-        if sol.status == "inexact":
+        if sol.status is SolveStatus.INEXACT:
             return 2
         return 1 if self._usable(sol, sol.status) else 0
 
     def _action(
-        self, agent: str, k: int, sol: SetSolution | None, status: str, state: np.ndarray
+        self, agent: str, k: int, sol: SetSolution | None, status: SolveStatus, state: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, bool]:
         robot = self._robot
         if sol is not None and self._usable(sol, status):  # anything worse falls back
