@@ -196,12 +196,22 @@ def _stand_in_layouts(tag: str = "") -> types.ModuleType:
     return module
 
 
+def _use(patch: pytest.MonkeyPatch, module: types.ModuleType) -> None:
+    """Make ``module`` the layouts module for ``from semnav_env.semantics import layouts``:
+    once the real one has been imported (by another test in this process), that import reads
+    the package's attribute, not ``sys.modules``."""
+    import semnav_env.semantics
+
+    patch.setitem(sys.modules, "semnav_env.semantics.layouts", module)
+    patch.setattr(semnav_env.semantics, "layouts", module, raising=False)
+
+
 @pytest.fixture(scope="module")
 def suite_run(tmp_path_factory):
     """``semnav bench --suite layouts`` on the stand-in's one layout x dynamic x 1 seed."""
     results = tmp_path_factory.mktemp("layouts")
     patch = pytest.MonkeyPatch()
-    patch.setitem(sys.modules, "semnav_env.semantics.layouts", _stand_in_layouts())
+    _use(patch, _stand_in_layouts())
     argv = ["bench", "--suite", "layouts", "--families", "tiny", "--seeds", "1",
             "--configurations", "dynamic", "--workers", "1", "--results", str(results)]
     try:
@@ -250,7 +260,7 @@ def test_rerunning_the_suite_runs_nothing_and_report_regenerates(suite_run, monk
 
     results, argv = suite_run
     before = (results / RECORDS_FILE).read_text()
-    monkeypatch.setitem(sys.modules, "semnav_env.semantics.layouts", _stand_in_layouts())
+    _use(monkeypatch, _stand_in_layouts())
     monkeypatch.setattr(sweep, "run_job", lambda job: pytest.fail(f"{job} ran again"))
     assert cli.main(argv) == 0
     assert (results / RECORDS_FILE).read_text() == before
@@ -263,15 +273,14 @@ def test_rerunning_the_suite_runs_nothing_and_report_regenerates(suite_run, monk
 def test_a_changed_generator_does_not_overwrite_recorded_layouts(suite_run, monkeypatch):
     results, _ = suite_run
     before = (results / "maps" / "tiny_s0.ttl").read_text()
-    monkeypatch.setitem(sys.modules, "semnav_env.semantics.layouts",
-                        _stand_in_layouts(tag="\n# changed\n"))
+    _use(monkeypatch, _stand_in_layouts(tag="\n# changed\n"))
     with pytest.raises(ValueError, match="differ from the ones their recorded runs used"):
         layouts.prepare(results, family_names=["tiny"], seeds=1, configurations=["dynamic"])
     assert (results / "maps" / "tiny_s0.ttl").read_text() == before
 
 
 def test_unknown_family_and_configuration_fail_before_any_run(tmp_path, monkeypatch):
-    monkeypatch.setitem(sys.modules, "semnav_env.semantics.layouts", _stand_in_layouts())
+    _use(monkeypatch, _stand_in_layouts())
     with pytest.raises(ValueError, match="unknown layout families"):
         layouts.prepare(tmp_path, family_names=["nope"], seeds=1)
     with pytest.raises(ValueError, match="unknown coordination"):
