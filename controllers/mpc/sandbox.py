@@ -73,6 +73,10 @@ class SandboxView:
     def route(self, agent: str) -> tuple[str, ...]:
         return self.routes[agent]
 
+    def goal(self, agent: str) -> None:
+        """Sandbox routes end on entering their last area (no goal poses)."""
+        return None
+
     def mode(self, agent: str) -> int:
         return self.modes[agent]
 

@@ -484,10 +484,8 @@ class SemanticMPC:
                 ends = np.asarray(world.objectives[name].line, dtype=float)
                 mids.append(ends.mean(axis=0))
                 halves.append(0.5 * float(np.linalg.norm(ends[1] - ends[0])))
-        goal_of = getattr(view, "goal", None)
-        goal = goal_of(agent) if goal_of is not None else None
-        if mode + len(rel.horizon_areas) < len(route):
-            goal = None  # the route's end is beyond the semantic horizon
+        # The route's goal pose, once its end is inside the semantic horizon.
+        goal = view.goal(agent) if mode + len(rel.horizon_areas) >= len(route) else None
         robot = self._robot or RobotParams()
         cur = world.areas[rel.horizon_areas[0]]
         r_soft = cur.clearance_m if cur.clearance_m is not None else robot.soft_radius_m
