@@ -36,8 +36,10 @@ from dataclasses import dataclass
 import numpy as np
 
 BASELINES = ("mpe2", "vmas")
-INSTALL = {"mpe2": "pip install mpe2  (or pip install -e '.[test]')",
-           "vmas": "pip install vmas  (needs torch; install the CPU build first)"}
+INSTALL = {
+    "mpe2": "pip install mpe2  (or pip install -e '.[test]')",
+    "vmas": "pip install vmas  (needs torch; install the CPU build first)",
+}
 
 
 class MissingBaseline(RuntimeError):
@@ -77,8 +79,13 @@ def _pettingzoo(env, seconds: float, seed: int) -> float:
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     space = {a: env.action_space(a) for a in env.possible_agents}
-    pool = [{a: rng.uniform(space[a].low, space[a].high).astype(space[a].dtype)
-             for a in env.possible_agents} for _ in range(256)]
+    pool = [
+        {
+            a: rng.uniform(space[a].low, space[a].high).astype(space[a].dtype)
+            for a in env.possible_agents
+        }
+        for _ in range(256)
+    ]
 
     def step(k: int) -> None:
         if not env.agents:
@@ -101,8 +108,9 @@ def bench_mpe2(agents: int, seconds: float, seed: int) -> Result:
     try:
         from mpe2 import simple_spread_v4
     except ImportError as err:
-        raise MissingBaseline(f"baseline mpe2 (simple_spread_v4) is not installed: "
-                              f"{INSTALL['mpe2']}") from err
+        raise MissingBaseline(
+            f"baseline mpe2 (simple_spread_v4) is not installed: {INSTALL['mpe2']}"
+        ) from err
     env = simple_spread_v4.parallel_env(N=agents, max_cycles=10**9, continuous_actions=True)
     return Result("MPE2 simple_spread_v4", agents, 1, _pettingzoo(env, seconds, seed))
 
@@ -112,14 +120,20 @@ def bench_vmas(agents: int, batch: int, seconds: float, seed: int) -> Result:
         import torch
         import vmas
     except ImportError as err:
-        raise MissingBaseline(f"baseline vmas (navigation) is not installed: "
-                              f"{INSTALL['vmas']}") from err
-    env = vmas.make_env("navigation", num_envs=batch, device="cpu", continuous_actions=True,
-                        seed=seed, n_agents=agents)
+        raise MissingBaseline(
+            f"baseline vmas (navigation) is not installed: {INSTALL['vmas']}"
+        ) from err
+    env = vmas.make_env(
+        "navigation",
+        num_envs=batch,
+        device="cpu",
+        continuous_actions=True,
+        seed=seed,
+        n_agents=agents,
+    )
     env.reset()
     gen = torch.Generator().manual_seed(seed)
-    pool = [[torch.rand(batch, 2, generator=gen) * 2 - 1 for _ in range(agents)]
-            for _ in range(64)]
+    pool = [[torch.rand(batch, 2, generator=gen) * 2 - 1 for _ in range(agents)] for _ in range(64)]
 
     def step(k: int) -> None:
         _obs, _rew, dones, _info = env.step(pool[k % 64])
@@ -162,10 +176,12 @@ def run(argv: Sequence[str] | None = None) -> list[list[Result]]:
 
         torch.set_num_threads(args.torch_threads)
     load = "/".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "?"
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"load {load}, Python {platform.python_version()}, {platform.system()}; {agents} agents; "
-          f"{args.seconds:g} s per measurement" +
-          (f"; torch threads {args.torch_threads}" if "vmas" in args.baselines else ""))
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"load {load}, Python {platform.python_version()}, {platform.system()}; {agents} agents; "
+        f"{args.seconds:g} s per measurement"
+        + (f"; torch threads {args.torch_threads}" if "vmas" in args.baselines else "")
+    )
     runs: list[list[Result]] = []
     for rep in range(args.repeat):
         results = [bench_semnav(args.scenario, s, args.seconds, args.seed) for s in args.substeps]
@@ -181,8 +197,10 @@ def run(argv: Sequence[str] | None = None) -> list[list[Result]]:
         for k, r in enumerate(runs[0]):
             values = [run[k].agent_steps_per_s for run in runs]
             ratios = [run[0].agent_steps_per_s / run[k].agent_steps_per_s for run in runs]
-            print(f"  {_label(r)}: {min(values):,.0f}..{max(values):,.0f}; "
-                  f"semnav ratio {min(ratios):.2f}..{max(ratios):.2f}")
+            print(
+                f"  {_label(r)}: {min(values):,.0f}..{max(values):,.0f}; "
+                f"semnav ratio {min(ratios):.2f}..{max(ratios):.2f}"
+            )
     return runs
 
 
@@ -193,10 +211,15 @@ def _label(r: Result) -> str:
 def table(results: Sequence[Result]) -> str:
     """Markdown table; the ratio column is the first (semnav) row's agent-steps/s over each."""
     ref = results[0].agent_steps_per_s
-    rows = ["| env | agents | batch | env-steps/s | agent-steps/s | semnav / this |",
-            "|---|---|---|---|---|---|"]
-    rows += [f"| {r.env} | {r.agents} | {r.batch} | {r.env_steps_per_s:,.0f} | "
-             f"{r.agent_steps_per_s:,.0f} | {ref / r.agent_steps_per_s:.2f} |" for r in results]
+    rows = [
+        "| env | agents | batch | env-steps/s | agent-steps/s | semnav / this |",
+        "|---|---|---|---|---|---|",
+    ]
+    rows += [
+        f"| {r.env} | {r.agents} | {r.batch} | {r.env_steps_per_s:,.0f} | "
+        f"{r.agent_steps_per_s:,.0f} | {ref / r.agent_steps_per_s:.2f} |"
+        for r in results
+    ]
     return "\n".join(rows)
 
 

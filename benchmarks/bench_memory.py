@@ -90,17 +90,24 @@ def _child(root: Path, scenario: Path) -> None:
     for _ in range(20):
         if not env.agents:
             break
-        env.step({a: rng.uniform([-0.5, -1.0], [1.0, 1.0]).astype(np.float32)
-                  for a in env.agents})
+        env.step({a: rng.uniform([-0.5, -1.0], [1.0, 1.0]).astype(np.float32) for a in env.agents})
         steps += 1
     step_ms = (time.perf_counter() - t0) / max(steps, 1) * 1e3
     rss_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
-    print(json.dumps({"load_s": load_s, "reset_s": reset_s, "reset_mib": reset_peak / 2**20,
-                      "peak_rss_mib": rss_kib / 1024, "step_ms": step_ms}))
+    print(
+        json.dumps(
+            {
+                "load_s": load_s,
+                "reset_s": reset_s,
+                "reset_mib": reset_peak / 2**20,
+                "peak_rss_mib": rss_kib / 1024,
+                "step_ms": step_ms,
+            }
+        )
+    )
 
 
-def _measure(root: Path, scenario: Path, limit_gib: float | None, timeout_s: float
-             ) -> dict | str:
+def _measure(root: Path, scenario: Path, limit_gib: float | None, timeout_s: float) -> dict | str:
     """The child's figures, or why the version could not run within the limits (a string);
     any other failure raises :class:`BenchmarkError`."""
 
@@ -112,8 +119,15 @@ def _measure(root: Path, scenario: Path, limit_gib: float | None, timeout_s: flo
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", str(root), str(scenario)]
     env = dict(os.environ, PYTHONPATH=str(root), NUMBA_NUM_THREADS="1")
     try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s,
-                              preexec_fn=limit, env=env, check=False)
+        proc = subprocess.run(
+            cmd,
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+            preexec_fn=limit,
+            env=env,
+            check=False,
+        )
     except subprocess.TimeoutExpired:
         return f"timed out after {timeout_s:.0f} s"
     if proc.returncode == 0:
@@ -128,9 +142,9 @@ def _measure(root: Path, scenario: Path, limit_gib: float | None, timeout_s: flo
 
 def _worktree(path: Path, rev: str) -> Path:
     """A checkout of ``rev`` at ``path`` (``git worktree add``; reused if it is at ``rev``)."""
+
     def git(*args: str, cwd: Path = ROOT) -> str:
-        out = subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True,
-                             check=False)
+        out = subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, check=False)
         if out.returncode != 0:
             raise BenchmarkError(f"git {' '.join(args)} failed: {out.stderr.strip()}")
         return out.stdout.strip()
@@ -139,8 +153,10 @@ def _worktree(path: Path, rev: str) -> Path:
     if path.exists():
         have = git("rev-parse", "HEAD", cwd=path)
         if have != want:
-            raise BenchmarkError(f"{path} is at {have[:10]}, not the baseline {want[:10]}; "
-                                 f"remove it or pass another --worktree")
+            raise BenchmarkError(
+                f"{path} is at {have[:10]}, not the baseline {want[:10]}; "
+                f"remove it or pass another --worktree"
+            )
         return path
     git("worktree", "add", "--detach", str(path), want)
     return path
@@ -154,8 +170,10 @@ def _scenario(maps: Path, n: int) -> Path:
     ttl = maps / f"warehouse{n}x{n}.ttl"
     if not ttl.exists():
         # The generator CLI's defaults: columns 9 m apart, rows 7 m apart.
-        world = GridWarehouse(columns_x_m=tuple(1.0 + 9.0 * c for c in range(n)),
-                              rows_y_m=tuple(1.0 + 7.0 * r for r in range(n)))
+        world = GridWarehouse(
+            columns_x_m=tuple(1.0 + 9.0 * c for c in range(n)),
+            rows_y_m=tuple(1.0 + 7.0 * r for r in range(n)),
+        )
         tmp = ttl.with_suffix(".tmp")
         tmp.write_text(world.to_turtle())
         tmp.replace(ttl)
@@ -167,19 +185,26 @@ def _scenario(maps: Path, n: int) -> Path:
 def _fmt(row: dict | str) -> str:
     if isinstance(row, str):
         return row
-    return (f"{row['load_s']:6.1f} s load, {row['reset_s']:6.2f} s reset, "
-            f"{row['reset_mib']:7.1f} MiB reset, {row['peak_rss_mib']:7.0f} MiB peak RSS, "
-            f"{row['step_ms']:5.2f} ms/step")
+    return (
+        f"{row['load_s']:6.1f} s load, {row['reset_s']:6.2f} s reset, "
+        f"{row['reset_mib']:7.1f} MiB reset, {row['peak_rss_mib']:7.0f} MiB peak RSS, "
+        f"{row['step_ms']:5.2f} ms/step"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[10, 20, 30, 60])
-    parser.add_argument("--maps", type=Path,
-                        default=Path(tempfile.gettempdir()) / "semnav_bench_memory")
+    parser.add_argument(
+        "--maps", type=Path, default=Path(tempfile.gettempdir()) / "semnav_bench_memory"
+    )
     parser.add_argument("--baseline", default=BASELINE_REV, help="git revision of the baseline")
-    parser.add_argument("--worktree", type=Path, default=None,
-                        help="where the baseline is checked out (default: under --maps)")
+    parser.add_argument(
+        "--worktree",
+        type=Path,
+        default=None,
+        help="where the baseline is checked out (default: under --maps)",
+    )
     parser.add_argument("--no-baseline", action="store_true", help="measure this tree only")
     parser.add_argument("--baseline-limit-gib", type=float, default=8.0)
     parser.add_argument("--baseline-timeout-s", type=float, default=300.0)
@@ -204,8 +229,7 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(row["new"], str):
             raise BenchmarkError(f"this tree failed on {n}x{n}: {row['new']}")
         if base is not None:
-            row["baseline"] = _measure(base, toml, args.baseline_limit_gib,
-                                       args.baseline_timeout_s)
+            row["baseline"] = _measure(base, toml, args.baseline_limit_gib, args.baseline_timeout_s)
         results[n] = row
         print(f"{n:3d}x{n:<3d} new:      {_fmt(row['new'])}", flush=True)
         if base is not None:

@@ -87,11 +87,14 @@ def run_one(
     step_limit_s: float | None,
 ) -> dict[str, Any]:
     """One episode; returns its row of ``scale.json`` (times in seconds)."""
-    routes = random_scenario(world, agents=agents, seed=seed, min_length_m=min_route_m,
-                             max_length_m=max_route_m)
+    routes = random_scenario(
+        world, agents=agents, seed=seed, min_length_m=min_route_m, max_length_m=max_route_m
+    )
     toml = folder / f"k{agents}_s{seed}.toml"
-    toml.write_text(scenario_toml(toml.stem, f"{agents} random routes", "map.ttl", routes,
-                                  max_cycles), encoding="utf-8")
+    toml.write_text(
+        scenario_toml(toml.stem, f"{agents} random routes", "map.ttl", routes, max_cycles),
+        encoding="utf-8",
+    )
     env = semnav_env.parallel_env(str(toml), max_cycles=max_cycles)
     policy = SemanticMPC(coordination=strategy, config=config)
     extra: dict[str, list] = {"max_set": [], "compile": [], "config_nocompile": []}
@@ -105,54 +108,67 @@ def run_one(
             extra["compile"].append(comp)
             extra["config_nocompile"].append(tel["config_time_s"] - comp)
         if step % 25 == 0:
-            print(f"    step {step}: {len(env.agents)} live, "
-                  f"solve max {tel.get('solve_time_max_s', 0) * 1e3:.0f} ms", flush=True)
+            print(
+                f"    step {step}: {len(env.agents)} live, "
+                f"solve max {tel.get('solve_time_max_s', 0) * 1e3:.0f} ms",
+                flush=True,
+            )
         if step_limit_s is not None and tel.get("solve_time_max_s", 0.0) > step_limit_s:
             raise _StepLimitExceeded
 
     t0 = time.perf_counter()
     try:
-        record: EpisodeRecord = run_episode(env, policy, seed=seed, scenario=toml.stem,
-                                            configuration=strategy, on_step=on_step)
+        record: EpisodeRecord = run_episode(
+            env, policy, seed=seed, scenario=toml.stem, configuration=strategy, on_step=on_step
+        )
     except _StepLimitExceeded:
         aborted = True
         record = None
     wall = time.perf_counter() - t0
     route_m = [_route_length(world, r.areas) for r in routes]
     row: dict[str, Any] = {
-        "agents": agents, "strategy": strategy, "seed": seed, "max_cycles": max_cycles,
-        "route_length_m": [round(x, 1) for x in route_m], "wall_time_s": wall,
+        "agents": agents,
+        "strategy": strategy,
+        "seed": seed,
+        "max_cycles": max_cycles,
+        "route_length_m": [round(x, 1) for x in route_m],
+        "wall_time_s": wall,
         "aborted_step_too_slow": aborted,
     }
     if record is None:
         row["first_step_solve_s"] = None
         return row
     solve_max, solve_sum = record.solve_time_max_s, record.solve_time_sum_s
-    row.update({
-        "steps": record.steps,
-        "completed": record.completed,
-        "completed_agents": len(record.completion_step),
-        "task_time_steps": record.task_time_steps,
-        "collision_contacts": len(record.collisions),
-        "collided_agents": len({c["agent"] for c in record.collisions}),
-        "collision_kinds": sorted({c["kind"] for c in record.collisions}),
-        "solver_failure_steps": len({f["step"] for f in record.solver_failures}),
-        "solver_failures": len(record.solver_failures),
-        "solve_max_median_s": _pct(solve_max, 50), "solve_max_p95_s": _pct(solve_max, 95),
-        "solve_max_max_s": max(solve_max, default=None),
-        "solve_sum_median_s": _pct(solve_sum, 50), "solve_sum_max_s": max(solve_sum, default=None),
-        "config_median_s": _pct(record.config_time_s, 50),
-        "config_max_s": max(record.config_time_s, default=None),
-        "config_nocompile_median_s": _pct(extra["config_nocompile"], 50),
-        "config_nocompile_max_s": max(extra["config_nocompile"], default=None),
-        "compile_total_s": float(sum(extra["compile"])),
-        "reconfigurations": len(record.config_time_s),
-        "set_count_mean": float(np.mean(record.set_count)) if record.set_count else None,
-        "set_size_mean": float(np.mean(record.set_mean_size)) if record.set_mean_size else None,
-        "set_size_max": max(extra["max_set"], default=0),
-        "min_agent_distance_m": (None if math.isinf(record.min_agent_distance_m)
-                                 else record.min_agent_distance_m),
-    })
+    row.update(
+        {
+            "steps": record.steps,
+            "completed": record.completed,
+            "completed_agents": len(record.completion_step),
+            "task_time_steps": record.task_time_steps,
+            "collision_contacts": len(record.collisions),
+            "collided_agents": len({c["agent"] for c in record.collisions}),
+            "collision_kinds": sorted({c["kind"] for c in record.collisions}),
+            "solver_failure_steps": len({f["step"] for f in record.solver_failures}),
+            "solver_failures": len(record.solver_failures),
+            "solve_max_median_s": _pct(solve_max, 50),
+            "solve_max_p95_s": _pct(solve_max, 95),
+            "solve_max_max_s": max(solve_max, default=None),
+            "solve_sum_median_s": _pct(solve_sum, 50),
+            "solve_sum_max_s": max(solve_sum, default=None),
+            "config_median_s": _pct(record.config_time_s, 50),
+            "config_max_s": max(record.config_time_s, default=None),
+            "config_nocompile_median_s": _pct(extra["config_nocompile"], 50),
+            "config_nocompile_max_s": max(extra["config_nocompile"], default=None),
+            "compile_total_s": float(sum(extra["compile"])),
+            "reconfigurations": len(record.config_time_s),
+            "set_count_mean": float(np.mean(record.set_count)) if record.set_count else None,
+            "set_size_mean": float(np.mean(record.set_mean_size)) if record.set_mean_size else None,
+            "set_size_max": max(extra["max_set"], default=0),
+            "min_agent_distance_m": (
+                None if math.isinf(record.min_agent_distance_m) else record.min_agent_distance_m
+            ),
+        }
+    )
     env.close()
     return row
 
@@ -175,19 +191,25 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             vals = [r[key] for r in runs if r.get(key) is not None]
             return float(np.median(vals)) if vals else None
 
-        out.append({
-            "strategy": strategy, "agents": agents, "runs": len(rs), "aborted": len(rs) - len(ok),
-            "full_runs": len(full),
-            "completed_runs": sum(bool(r["completed"]) for r in full),
-            "collision_runs": sum(r["collision_contacts"] > 0 for r in ok),
-            "solver_failure_runs": sum(r["solver_failures"] > 0 for r in ok),
-            "solve_max_median_s": med("solve_max_median_s"),
-            "solve_sum_median_s": med("solve_sum_median_s"),
-            "config_median_s": med("config_median_s"),
-            "config_nocompile_median_s": med("config_nocompile_median_s"),
-            "set_size_mean": med("set_size_mean"), "set_size_max": med("set_size_max"),
-            "task_time_steps": med("task_time_steps", full),
-        })
+        out.append(
+            {
+                "strategy": strategy,
+                "agents": agents,
+                "runs": len(rs),
+                "aborted": len(rs) - len(ok),
+                "full_runs": len(full),
+                "completed_runs": sum(bool(r["completed"]) for r in full),
+                "collision_runs": sum(r["collision_contacts"] > 0 for r in ok),
+                "solver_failure_runs": sum(r["solver_failures"] > 0 for r in ok),
+                "solve_max_median_s": med("solve_max_median_s"),
+                "solve_sum_median_s": med("solve_sum_median_s"),
+                "config_median_s": med("config_median_s"),
+                "config_nocompile_median_s": med("config_nocompile_median_s"),
+                "set_size_mean": med("set_size_mean"),
+                "set_size_max": med("set_size_max"),
+                "task_time_steps": med("task_time_steps", full),
+            }
+        )
     return out
 
 
@@ -197,13 +219,18 @@ def plot(summary: list[dict[str, Any]], path: Path) -> Path:
 
     fig = Figure(figsize=(11, 3.6), dpi=130)
     axes = fig.subplots(1, 3)
-    panels = (("solve_max_median_s", "solve time per step, max over sets [ms]"),
-              ("solve_sum_median_s", "solve time per step, sum over sets [ms]"),
-              ("config_nocompile_median_s", "configuration time (no compile) [ms]"))
+    panels = (
+        ("solve_max_median_s", "solve time per step, max over sets [ms]"),
+        ("solve_sum_median_s", "solve time per step, sum over sets [ms]"),
+        ("config_nocompile_median_s", "configuration time (no compile) [ms]"),
+    )
     for ax, (key, label) in zip(axes, panels, strict=True):
         for strategy in sorted({s["strategy"] for s in summary}):
-            pts = [(s["agents"], s[key]) for s in summary
-                   if s["strategy"] == strategy and s[key] is not None]
+            pts = [
+                (s["agents"], s[key])
+                for s in summary
+                if s["strategy"] == strategy and s[key] is not None
+            ]
             if pts:
                 xs, ys = zip(*sorted(pts), strict=True)
                 ax.plot(xs, np.asarray(ys) * 1e3, marker="o", label=strategy)
@@ -231,20 +258,33 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--strategies", nargs="+", default=["dynamic", "distance", "never", "always"])
     p.add_argument("--grid", type=int, default=7)
     p.add_argument("--max-cycles", type=int, default=400)
-    p.add_argument("--steps", nargs="*", default=[], metavar="STRATEGY=N",
-                   help="cap a strategy's episodes at N control steps (timing only)")
+    p.add_argument(
+        "--steps",
+        nargs="*",
+        default=[],
+        metavar="STRATEGY=N",
+        help="cap a strategy's episodes at N control steps (timing only)",
+    )
     p.add_argument("--min-route-m", type=float, default=15.0)
     p.add_argument("--max-route-m", type=float, default=60.0)
     p.add_argument("--always-step-limit-s", type=float, default=5.0)
     # MPCConfig.fast_hessian (the SQP loop's Hessian); None keeps MPCConfig's default.
     p.add_argument("--hessian", default=None, help="MPCConfig.fast_hessian (default: its own)")
-    p.add_argument("--out", type=Path, default=None,
-                   help="folder for scale.json / scale.png (default: out/scale)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="folder for scale.json / scale.png (default: out/scale)",
+    )
     add_update_flag(p, "figures (results/scale, quoted in the README)")
     p.add_argument("--quick", action="store_true", help="8 agents, 10 steps per strategy")
     args = p.parse_args(argv)
-    args.out = choose_output(args.out, default=OUT / "scale", committed=ROOT / "results" / "scale",
-                             update_committed=args.update_committed)
+    args.out = choose_output(
+        args.out,
+        default=OUT / "scale",
+        committed=ROOT / "results" / "scale",
+        update_committed=args.update_committed,
+    )
     caps = {k: int(v) for k, v in (s.split("=") for s in args.steps)}
     if args.quick:
         args.sizes, caps = [8], dict.fromkeys(args.strategies, 10)
@@ -264,38 +304,61 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                     continue
                 for seed in args.seeds:
                     cycles = caps.get(strategy, args.max_cycles)
-                    print(f"[{time.perf_counter() - t_start:6.0f} s] {strategy} K={agents} "
-                          f"seed={seed} (<= {cycles} steps)", flush=True)
+                    print(
+                        f"[{time.perf_counter() - t_start:6.0f} s] {strategy} K={agents} "
+                        f"seed={seed} (<= {cycles} steps)",
+                        flush=True,
+                    )
                     limit = args.always_step_limit_s if strategy == "always" else None
-                    row = run_one(folder, world, agents=agents, strategy=strategy, seed=seed,
-                                  max_cycles=cycles, min_route_m=args.min_route_m,
-                                  max_route_m=args.max_route_m, config=config,
-                                  step_limit_s=limit)
+                    row = run_one(
+                        folder,
+                        world,
+                        agents=agents,
+                        strategy=strategy,
+                        seed=seed,
+                        max_cycles=cycles,
+                        min_route_m=args.min_route_m,
+                        max_route_m=args.max_route_m,
+                        config=config,
+                        step_limit_s=limit,
+                    )
                     rows.append(row)
-                    brief = {k: row.get(k) for k in (
-                        "steps", "completed_agents", "collision_contacts", "solve_max_median_s",
-                        "solve_sum_median_s", "config_median_s", "set_size_max", "wall_time_s",
-                        "aborted_step_too_slow")}
+                    brief = {
+                        k: row.get(k)
+                        for k in (
+                            "steps",
+                            "completed_agents",
+                            "collision_contacts",
+                            "solve_max_median_s",
+                            "solve_sum_median_s",
+                            "config_median_s",
+                            "set_size_max",
+                            "wall_time_s",
+                            "aborted_step_too_slow",
+                        )
+                    }
                     print(f"    -> {json.dumps(brief)}", flush=True)
                     if row["aborted_step_too_slow"]:
                         infeasible_from[strategy] = agents
                         break
     summary = summarise(rows)
     result = {
-        "machine": {"processor": platform.processor(), "python": platform.python_version(),
-                    "platform": platform.platform()},
-        "settings": {**vars(args), "out": str(args.out), "caps": caps,
-                     "mpc_config": repr(config)},
+        "machine": {
+            "processor": platform.processor(),
+            "python": platform.python_version(),
+            "platform": platform.platform(),
+        },
+        "settings": {**vars(args), "out": str(args.out), "caps": caps, "mpc_config": repr(config)},
         "infeasible_from": infeasible_from,
         "summary": summary,
         "runs": rows,
     }
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "scale.json").write_text(json.dumps(result, indent=1, default=str),
-                                         encoding="utf-8")
+    (args.out / "scale.json").write_text(
+        json.dumps(result, indent=1, default=str), encoding="utf-8"
+    )
     plot(summary, args.out / "scale.png")
-    print(f"wrote {args.out / 'scale.json'} and scale.png "
-          f"({time.perf_counter() - t_start:.0f} s)")
+    print(f"wrote {args.out / 'scale.json'} and scale.png ({time.perf_counter() - t_start:.0f} s)")
     return result
 
 

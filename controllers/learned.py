@@ -230,8 +230,9 @@ class PairNetwork:
         self.hidden: list[tuple[np.ndarray, np.ndarray]] = []
         k = 0
         while f"W{k}" in weights:
-            self.hidden.append((np.asarray(weights[f"W{k}"], float),
-                                np.asarray(weights[f"b{k}"], float)))
+            self.hidden.append(
+                (np.asarray(weights[f"W{k}"], float), np.asarray(weights[f"b{k}"], float))
+            )
             k += 1
         self.out = (np.asarray(weights["Wout"], float), np.asarray(weights["bout"], float))
 

@@ -105,9 +105,7 @@ def interface_waypoint(
     return p0 + d * (s / length)
 
 
-def lane_waypoint(
-    p0: np.ndarray, p1: np.ndarray, normal: np.ndarray, offset: float
-) -> np.ndarray:
+def lane_waypoint(p0: np.ndarray, p1: np.ndarray, normal: np.ndarray, offset: float) -> np.ndarray:
     """The point of the interface ``p0``–``p1`` ``offset`` from its right end, seen crossing it
     along ``normal`` (the midpoint if the interface is shorter than ``2 * offset``).
 
@@ -347,8 +345,9 @@ class ReactivePolicy:
                 continue
             half = math.sqrt(max(self.wall_range_m**2 - d0**2, 0.0))
             s0 = t0 * length
-            k = np.arange(-math.floor(half / self.wall_sample_m),
-                          math.floor(half / self.wall_sample_m) + 1)
+            k = np.arange(
+                -math.floor(half / self.wall_sample_m), math.floor(half / self.wall_sample_m) + 1
+            )
             s = s0 + k * self.wall_sample_m
             s = s[(s >= 0.0) & (s <= length)]
             for si in s:

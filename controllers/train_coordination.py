@@ -91,8 +91,11 @@ class PairCoordinationEnv(ParallelEnv):
         (6, (14,))
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"name": "semnav_pairs_v0", "render_modes": [],
-                                          "is_parallelizable": True}
+    metadata: ClassVar[dict[str, Any]] = {
+        "name": "semnav_pairs_v0",
+        "render_modes": [],
+        "is_parallelizable": True,
+    }
 
     def __init__(
         self,
@@ -109,8 +112,10 @@ class PairCoordinationEnv(ParallelEnv):
         from controllers.mpc import SemanticMPC
 
         self.scenarios = tuple(scenarios)
-        self.robot_envs = {s: semnav_env.parallel_env(s, max_cycles=max_cycles)
-                           for s in dict.fromkeys(self.scenarios)}
+        self.robot_envs = {
+            s: semnav_env.parallel_env(s, max_cycles=max_cycles)
+            for s in dict.fromkeys(self.scenarios)
+        }
         for s, e in self.robot_envs.items():
             if len(e.possible_agents) > max_robots:
                 raise ValueError(f"{s} has {len(e.possible_agents)} robots > max_robots")
@@ -147,9 +152,16 @@ class PairCoordinationEnv(ParallelEnv):
         self.mpc.reset(self.view)
         self._coordinated: set[tuple[str, str]] = set()
         self.agents = list(self.possible_agents)
-        self._stats = {"scenario": scenario, "steps": 0, "collision_steps": 0,
-                       "solve_max_s": [], "set_size": [], "failures": 0,
-                       "reached": 0, "robots": len(self.env.possible_agents)}
+        self._stats = {
+            "scenario": scenario,
+            "steps": 0,
+            "collision_steps": 0,
+            "solve_max_s": [],
+            "set_size": [],
+            "failures": 0,
+            "reached": 0,
+            "robots": len(self.env.possible_agents),
+        }
         return self._observe(), {a: {} for a in self.agents}
 
     def _observe(self) -> dict[str, np.ndarray]:
@@ -175,8 +187,9 @@ class PairCoordinationEnv(ParallelEnv):
         times = tel.get("solve_time_s") or {}
         st["solve_max_s"].append(max(times.values(), default=0.0))
         st["set_size"].append(float(np.mean([len(s) for s in partition])) if partition else 1.0)
-        failed_sets = {k for k, v in (tel.get("status") or {}).items()
-                       if SolveStatus.parse(v).failed}
+        failed_sets = {
+            k for k, v in (tel.get("status") or {}).items() if SolveStatus.parse(v).failed
+        }
         st["failures"] += len(failed_sets)
         touched: set[tuple[str, str]] = set()
         for a, info in infos.items():
@@ -220,7 +233,8 @@ class PairCoordinationEnv(ParallelEnv):
             "steps": st["steps"],
             "collision": int(st["collision_steps"] > 0),
             "completed": int(st["reached"] == st["robots"]),
-            "solve_mean_ms": 1000.0 * float(np.mean(st["solve_max_s"])) if st["solve_max_s"]
+            "solve_mean_ms": 1000.0 * float(np.mean(st["solve_max_s"]))
+            if st["solve_max_s"]
             else 0.0,
             "set_size_mean": float(np.mean(st["set_size"])) if st["set_size"] else 1.0,
             "failures": st["failures"],
@@ -260,11 +274,13 @@ def _plot(csv_path: Path, png_path: Path) -> None:
         return t[len(kern) - 1 :], np.convolve(v, kern, mode="valid")
 
     fig, ax = plt.subplots(1, 3, figsize=(13, 3.5))
-    for a, key, label in ((ax[0], "collision", "episodes with a collision"),
-                          (ax[0], "completed", "episodes completed"),
-                          (ax[1], "solve_mean_ms", "mean solve time per step [ms]"),
-                          (ax[2], "set_size_mean", "mean set size"),
-                          (ax[2], "return_per_pair", "return per pair / 10")):
+    for a, key, label in (
+        (ax[0], "collision", "episodes with a collision"),
+        (ax[0], "completed", "episodes completed"),
+        (ax[1], "solve_mean_ms", "mean solve time per step [ms]"),
+        (ax[2], "set_size_mean", "mean set size"),
+        (ax[2], "return_per_pair", "return per pair / 10"),
+    ):
         t, v = smooth(key)
         a.plot(t, v / 10.0 if key == "return_per_pair" else v, label=label)
     for a in ax:
@@ -272,8 +288,10 @@ def _plot(csv_path: Path, png_path: Path) -> None:
         a.set_xlim(left=0)  # training starts at 0 fleet steps
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
-    fig.suptitle("learned coordination: PPO over pair decisions, scenarios 3-4 "
-                 "(stochastic policy, 10-episode moving average)")
+    fig.suptitle(
+        "learned coordination: PPO over pair decisions, scenarios 3-4 "
+        "(stochastic policy, 10-episode moving average)"
+    )
     fig.tight_layout()
     fig.savefig(png_path, dpi=110)
     plt.close(fig)
@@ -288,12 +306,19 @@ def make_vec_env(env: PairCoordinationEnv) -> Any:
     from controllers.train_navigation import sb3_vec_env
 
     vec = ss.pettingzoo_env_to_vec_env_v1(env)
-    return VecMonitor(sb3_vec_env(ConcatVecEnv([lambda: vec], vec.observation_space,
-                                               vec.action_space)))
+    return VecMonitor(
+        sb3_vec_env(ConcatVecEnv([lambda: vec], vec.observation_space, vec.action_space))
+    )
 
 
-def warm_start(model: Any, env: PairCoordinationEnv, *, episodes: int, confidence: float = 0.85,
-               epochs: int = 300) -> dict[str, float]:
+def warm_start(
+    model: Any,
+    env: PairCoordinationEnv,
+    *,
+    episodes: int,
+    confidence: float = 0.85,
+    epochs: int = 300,
+) -> dict[str, float]:
     """Behaviour-clone the paper's Algorithm 2 (``dynamic``) into the policy, softly.
 
     Runs ``episodes`` robot episodes in which each pair's action is what ``dynamic`` decides
@@ -320,15 +345,20 @@ def warm_start(model: Any, env: PairCoordinationEnv, *, episodes: int, confidenc
             obs, _r, terms, truncs, _i = env.step(acts)
             if all(terms.values()) or all(truncs.values()):
                 st = env.episode_stats[-1]
-                print(f"warm start episode {e}: {st['scenario']} {st['steps']} steps, "
-                      f"collision {st['collision']}, completed {st['completed']}", flush=True)
+                print(
+                    f"warm start episode {e}: {st['scenario']} {st['steps']} steps, "
+                    f"collision {st['collision']}, completed {st['completed']}",
+                    flush=True,
+                )
                 break
     env.episode_stats.clear()
     x = torch.as_tensor(np.array(xs), dtype=torch.float32)
     y = torch.as_tensor(np.array(ys), dtype=torch.float32)
     target = torch.stack([1 - y, y], dim=1) * (2 * confidence - 1) + (1 - confidence)
-    params = [*model.policy.mlp_extractor.policy_net.parameters(),
-              *model.policy.action_net.parameters()]
+    params = [
+        *model.policy.mlp_extractor.policy_net.parameters(),
+        *model.policy.action_net.parameters(),
+    ]
     opt = torch.optim.Adam(params, lr=3e-3)
     for _ in range(epochs):
         logits = model.policy.get_distribution(x).distribution.logits
@@ -339,14 +369,25 @@ def warm_start(model: Any, env: PairCoordinationEnv, *, episodes: int, confidenc
     with torch.no_grad():
         logits = model.policy.get_distribution(x).distribution.logits
         agree = float(((logits[:, 1] > logits[:, 0]).float() == y).float().mean())
-    print(f"warm start: {len(xs)} pair samples, {float(y.mean()):.2f} coordinated, "
-          f"agreement with dynamic {agree:.3f}", flush=True)
+    print(
+        f"warm start: {len(xs)} pair samples, {float(y.mean()):.2f} coordinated, "
+        f"agreement with dynamic {agree:.3f}",
+        flush=True,
+    )
     return {"samples": float(len(xs)), "agreement": agree}
 
 
-def train(*, steps: int, seed: int, output: Path, results: Path,
-          scenarios: Sequence[str] = TRAIN_SCENARIOS, smoke: bool = False,
-          warm_episodes: int = 4, max_minutes: float | None = None) -> Path:
+def train(
+    *,
+    steps: int,
+    seed: int,
+    output: Path,
+    results: Path,
+    scenarios: Sequence[str] = TRAIN_SCENARIOS,
+    smoke: bool = False,
+    warm_episodes: int = 4,
+    max_minutes: float | None = None,
+) -> Path:
     """Train PPO on pair decisions (``steps`` = fleet control steps) and export the policy head.
 
     Example:
@@ -363,14 +404,22 @@ def train(*, steps: int, seed: int, output: Path, results: Path,
     venv = make_vec_env(env)
     n_steps = 16 if smoke else 128  # per slot: 6 slots x 128 = 768 pair samples per update
     model = PPO(
-        "MlpPolicy", venv, n_steps=n_steps, batch_size=min(256, n_steps * venv.num_envs),
-        n_epochs=1 if smoke else 10, learning_rate=1e-3 if not smoke else 3e-4, gamma=0.97,
-        gae_lambda=0.9, ent_coef=0.01, policy_kwargs={"net_arch": [32, 32]},
-        device="cpu", verbose=0, seed=seed,
+        "MlpPolicy",
+        venv,
+        n_steps=n_steps,
+        batch_size=min(256, n_steps * venv.num_envs),
+        n_epochs=1 if smoke else 10,
+        learning_rate=1e-3 if not smoke else 3e-4,
+        gamma=0.97,
+        gae_lambda=0.9,
+        ent_coef=0.01,
+        policy_kwargs={"net_arch": [32, 32]},
+        device="cpu",
+        verbose=0,
+        seed=seed,
     )
     if warm_episodes > 0:
-        warm_start(model, env, episodes=1 if smoke else warm_episodes,
-                   epochs=20 if smoke else 300)
+        warm_start(model, env, episodes=1 if smoke else warm_episodes, epochs=20 if smoke else 300)
     else:
         # Start cautious: P(coordinate) ~ 0.2 per pair, else the closure of 6 random pairs
         # makes almost every step an all-robot set.
@@ -378,8 +427,19 @@ def train(*, steps: int, seed: int, output: Path, results: Path,
             model.policy.action_net.bias[:] = torch.tensor([0.7, -0.7])
     results.mkdir(parents=True, exist_ok=True)
     csv_path = results / ("coordination_smoke.csv" if smoke else "coordination.csv")
-    fields = ["episode", "fleet_steps", "wall_s", "scenario", "steps", "collision", "completed",
-              "solve_mean_ms", "set_size_mean", "failures", "return_per_pair"]
+    fields = [
+        "episode",
+        "fleet_steps",
+        "wall_s",
+        "scenario",
+        "steps",
+        "collision",
+        "completed",
+        "solve_mean_ms",
+        "set_size_mean",
+        "failures",
+        "return_per_pair",
+    ]
     sink = csv_path.open("w", newline="")
     writer = csv.DictWriter(sink, fieldnames=fields)
     writer.writeheader()
@@ -393,20 +453,25 @@ def train(*, steps: int, seed: int, output: Path, results: Path,
         def _on_step(self) -> bool:
             while self.logged < len(env.episode_stats):
                 st = env.episode_stats[self.logged]
-                eps = list(self.model.ep_info_buffer)[-env.n_slots:]
+                eps = list(self.model.ep_info_buffer)[-env.n_slots :]
                 self.logged += 1
-                writer.writerow({
-                    "episode": self.logged,
-                    "fleet_steps": self.num_timesteps // venv.num_envs,
-                    "wall_s": round(time.perf_counter() - start, 1),
-                    **st,
-                    "return_per_pair": float(np.mean([e["r"] for e in eps])) if eps else 0.0,
-                })
+                writer.writerow(
+                    {
+                        "episode": self.logged,
+                        "fleet_steps": self.num_timesteps // venv.num_envs,
+                        "wall_s": round(time.perf_counter() - start, 1),
+                        **st,
+                        "return_per_pair": float(np.mean([e["r"] for e in eps])) if eps else 0.0,
+                    }
+                )
                 sink.flush()
-                print(f"[{time.perf_counter() - start:7.1f}s] ep {self.logged} "
-                      f"{st['scenario']} steps {st['steps']} coll {st['collision']} "
-                      f"done {st['completed']} solve {st['solve_mean_ms']:.1f} ms "
-                      f"set {st['set_size_mean']:.2f}", flush=True)
+                print(
+                    f"[{time.perf_counter() - start:7.1f}s] ep {self.logged} "
+                    f"{st['scenario']} steps {st['steps']} coll {st['collision']} "
+                    f"done {st['completed']} solve {st['solve_mean_ms']:.1f} ms "
+                    f"set {st['set_size_mean']:.2f}",
+                    flush=True,
+                )
             # The wall-clock budget ends training at an update boundary's next step.
             return max_minutes is None or time.perf_counter() - start < 60.0 * max_minutes
 
@@ -424,33 +489,55 @@ def train(*, steps: int, seed: int, output: Path, results: Path,
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Command line of the trainer."""
-    p = argparse.ArgumentParser(prog="python -m controllers.train_coordination",
-                                description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m controllers.train_coordination", description=__doc__.splitlines()[0]
+    )
     p.add_argument("--steps", type=int, default=20_000, help="fleet control steps")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--output", type=Path, default=None,
-                   help=f"exported weights (default: {WEIGHTS_OUT})")
-    p.add_argument("--results", type=Path, default=None,
-                   help=f"folder for the curves and full model (default: {RESULTS_DIR})")
-    add_update_flag(p, "weights and curves (controllers/models/coordination.npz, "
-                       "results/training)")
+    p.add_argument(
+        "--output", type=Path, default=None, help=f"exported weights (default: {WEIGHTS_OUT})"
+    )
+    p.add_argument(
+        "--results",
+        type=Path,
+        default=None,
+        help=f"folder for the curves and full model (default: {RESULTS_DIR})",
+    )
+    add_update_flag(p, "weights and curves (controllers/models/coordination.npz, results/training)")
     p.add_argument("--scenarios", nargs="+", default=list(TRAIN_SCENARIOS))
-    p.add_argument("--warm-episodes", type=int, default=4,
-                   help="episodes of Algorithm 2 to behaviour-clone first (0: none)")
-    p.add_argument("--max-minutes", type=float, default=None,
-                   help="stop training after this wall-clock time (the weights are exported)")
+    p.add_argument(
+        "--warm-episodes",
+        type=int,
+        default=4,
+        help="episodes of Algorithm 2 to behaviour-clone first (0: none)",
+    )
+    p.add_argument(
+        "--max-minutes",
+        type=float,
+        default=None,
+        help="stop training after this wall-clock time (the weights are exported)",
+    )
     p.add_argument("--smoke", action="store_true", help="a few hundred pair steps")
     args = p.parse_args(argv)
     update = args.update_committed
-    args.output = choose_output(args.output, default=WEIGHTS_OUT, committed=DEFAULT_WEIGHTS,
-                                update_committed=update)
-    args.results = choose_output(args.results, default=RESULTS_DIR,
-                                 committed="results/training", update_committed=update)
+    args.output = choose_output(
+        args.output, default=WEIGHTS_OUT, committed=DEFAULT_WEIGHTS, update_committed=update
+    )
+    args.results = choose_output(
+        args.results, default=RESULTS_DIR, committed="results/training", update_committed=update
+    )
     if args.smoke:
         args.steps = 48
-    train(steps=args.steps, seed=args.seed, output=args.output, results=args.results,
-          scenarios=args.scenarios, smoke=args.smoke, warm_episodes=args.warm_episodes,
-          max_minutes=args.max_minutes)
+    train(
+        steps=args.steps,
+        seed=args.seed,
+        output=args.output,
+        results=args.results,
+        scenarios=args.scenarios,
+        smoke=args.smoke,
+        warm_episodes=args.warm_episodes,
+        max_minutes=args.max_minutes,
+    )
 
 
 if __name__ == "__main__":

@@ -45,12 +45,17 @@ TRAIN_SCENARIOS = ("scenario1", "scenario1", "scenario1", "scenario2")
 # costs as much as 2 m of progress, so sliding along walls never pays; the goal bonus makes
 # finishing worth more than loitering near the last interface; a small time cost breaks ties
 # towards fast routes.
-REWARD_WEIGHTS = RewardWeights(progress=1.0, goal=10.0, collision=2.0, control_effort=0.01,
-                               time=0.01)
+REWARD_WEIGHTS = RewardWeights(
+    progress=1.0, goal=10.0, collision=2.0, control_effort=0.01, time=0.01
+)
 
 
-def make_vec_env(scenarios: Sequence[str], *, max_cycles: int = 400,
-                 reward_weights: RewardWeights = REWARD_WEIGHTS) -> Any:
+def make_vec_env(
+    scenarios: Sequence[str],
+    *,
+    max_cycles: int = 400,
+    reward_weights: RewardWeights = REWARD_WEIGHTS,
+) -> Any:
     """An SB3 vector env with one slot per agent of every copy in ``scenarios``.
 
     All scenarios must have the same number of agents (SuperSuit concatenates fixed slots).
@@ -70,12 +75,15 @@ def make_vec_env(scenarios: Sequence[str], *, max_cycles: int = 400,
 
     def one(scenario: str):
         def build():
-            env = semnav_env.parallel_env(scenario, max_cycles=max_cycles,
-                                          reward_weights=reward_weights)
-            env = ss.observation_lambda_v0(env, lambda obs, _space: nav_features(obs),
-                                           lambda _space: space)
+            env = semnav_env.parallel_env(
+                scenario, max_cycles=max_cycles, reward_weights=reward_weights
+            )
+            env = ss.observation_lambda_v0(
+                env, lambda obs, _space: nav_features(obs), lambda _space: space
+            )
             env = ss.black_death_v3(env)
             return ss.pettingzoo_env_to_vec_env_v1(env)
+
         return build
 
     fns = [one(s) for s in scenarios]
@@ -125,8 +133,13 @@ def sb3_vec_env(vec: Any) -> Any:
     return _seeded_wrapper_class()(vec)
 
 
-def evaluate(model: Any, scenarios: Sequence[str], runs: int, *, base_seed: int = 0,
-             ) -> list[dict[str, Any]]:
+def evaluate(
+    model: Any,
+    scenarios: Sequence[str],
+    runs: int,
+    *,
+    base_seed: int = 0,
+) -> list[dict[str, Any]]:
     """Deterministic runs of ``model`` through the bench's loop; one summary row per scenario.
 
     Example:
@@ -141,24 +154,31 @@ def evaluate(model: Any, scenarios: Sequence[str], runs: int, *, base_seed: int 
     for scenario in scenarios:
         env = semnav_env.parallel_env(scenario)
         policy = RLNavigationPolicy(model)
-        recs = [run_episode(env, policy, seed=base_seed + k, scenario=scenario,
-                            configuration="rl") for k in range(runs)]
+        recs = [
+            run_episode(env, policy, seed=base_seed + k, scenario=scenario, configuration="rl")
+            for k in range(runs)
+        ]
         env.close()
         done = [r for r in recs if r.completed]
         agents_done = sum(len(r.completion_step) for r in recs)
         times = [r.task_time_steps for r in done]
-        rows.append({
-            "scenario": scenario,
-            "runs": runs,
-            "completed_runs": len(done),
-            "completion_rate": len(done) / runs,
-            "agents_reached_goal": agents_done / sum(len(r.agents) for r in recs),
-            "collision_runs": sum(1 for r in recs if r.collisions),
-            "agent_collision_runs": sum(
-                1 for r in recs if any(c["kind"] == "agent" for c in r.collisions)),
-            "task_time_steps": [min(times), float(np.mean(times)), max(times)] if times else None,
-            "min_wall_clearance_m": float(min(r.min_wall_clearance_m for r in recs)),
-        })
+        rows.append(
+            {
+                "scenario": scenario,
+                "runs": runs,
+                "completed_runs": len(done),
+                "completion_rate": len(done) / runs,
+                "agents_reached_goal": agents_done / sum(len(r.agents) for r in recs),
+                "collision_runs": sum(1 for r in recs if r.collisions),
+                "agent_collision_runs": sum(
+                    1 for r in recs if any(c["kind"] == "agent" for c in r.collisions)
+                ),
+                "task_time_steps": [min(times), float(np.mean(times)), max(times)]
+                if times
+                else None,
+                "min_wall_clearance_m": float(min(r.min_wall_clearance_m for r in recs)),
+            }
+        )
     return rows
 
 
@@ -179,8 +199,9 @@ def _plot(csv_path: Path, png_path: Path) -> None:
     ax[0].set_ylabel("return per agent")
     ax[0].grid(alpha=0.3)
     ax[1].plot(t, [float(r["eval_completion"]) for r in rows], "o-", label="runs completed")
-    ax[1].plot(t, [float(r["eval_collision_runs"]) for r in rows], "x--",
-               label="runs with a collision")
+    ax[1].plot(
+        t, [float(r["eval_collision_runs"]) for r in rows], "x--", label="runs with a collision"
+    )
     ax[1].set_ylim(-0.05, 1.05)
     ax[1].set_xlabel("agent steps [thousands]")
     ax[1].set_ylabel("fraction of eval runs (scenario 1)")
@@ -194,8 +215,9 @@ def _plot(csv_path: Path, png_path: Path) -> None:
     plt.close(fig)
 
 
-def sb3_tools(results: Path, *, eval_every: int, n_envs: int, max_cycles: int,
-              eval_episodes: int) -> tuple[Any, list[Any]]:
+def sb3_tools(
+    results: Path, *, eval_every: int, n_envs: int, max_cycles: int, eval_episodes: int
+) -> tuple[Any, list[Any]]:
     """SB3's own logger and callbacks for a training run, so its curves show in the usual tools.
 
     * logger: ``results/sb3/progress.csv`` and, when ``tensorboard`` is installed, TensorBoard
@@ -221,18 +243,32 @@ def sb3_tools(results: Path, *, eval_every: int, n_envs: int, max_cycles: int,
     logger = configure(str(results / "sb3"), formats)
     every = max(1, eval_every // n_envs)  # SB3 counts callback calls, one per vector step
     callbacks = [
-        CheckpointCallback(save_freq=every, save_path=str(results / "checkpoints"),
-                           name_prefix="rl_navigation"),
-        EvalCallback(make_vec_env(["scenario1"], max_cycles=max_cycles), eval_freq=every,
-                     n_eval_episodes=eval_episodes, deterministic=True,
-                     log_path=str(results / "eval"), best_model_save_path=str(results / "eval"),
-                     verbose=0),
+        CheckpointCallback(
+            save_freq=every, save_path=str(results / "checkpoints"), name_prefix="rl_navigation"
+        ),
+        EvalCallback(
+            make_vec_env(["scenario1"], max_cycles=max_cycles),
+            eval_freq=every,
+            n_eval_episodes=eval_episodes,
+            deterministic=True,
+            log_path=str(results / "eval"),
+            best_model_save_path=str(results / "eval"),
+            verbose=0,
+        ),
     ]
     return logger, callbacks
 
 
-def train(*, steps: int, seed: int, output: Path, results: Path, eval_every: int,
-          eval_runs: int, smoke: bool = False) -> Path:
+def train(
+    *,
+    steps: int,
+    seed: int,
+    output: Path,
+    results: Path,
+    eval_every: int,
+    eval_runs: int,
+    smoke: bool = False,
+) -> Path:
     """Train PPO; save the best checkpoint (scenario-1 completion) to ``output``.
 
     SB3's logger (CSV, TensorBoard when installed), ``CheckpointCallback`` and ``EvalCallback``
@@ -250,20 +286,35 @@ def train(*, steps: int, seed: int, output: Path, results: Path, eval_every: int
     torch.set_num_threads(1)
     torch.manual_seed(seed)
     max_cycles = 40 if smoke else 400
-    venv = make_vec_env(TRAIN_SCENARIOS[:1] if smoke else TRAIN_SCENARIOS,
-                        max_cycles=max_cycles)
+    venv = make_vec_env(TRAIN_SCENARIOS[:1] if smoke else TRAIN_SCENARIOS, max_cycles=max_cycles)
     n_steps = 64 if smoke else 512
     model = PPO(
-        "MlpPolicy", venv, n_steps=n_steps, batch_size=min(512, n_steps * venv.num_envs),
-        n_epochs=1 if smoke else 10, learning_rate=3e-4, gamma=0.99, gae_lambda=0.95,
-        clip_range=0.2, ent_coef=0.0, policy_kwargs={"net_arch": [64, 64]},
-        device="cpu", verbose=0, seed=seed,
+        "MlpPolicy",
+        venv,
+        n_steps=n_steps,
+        batch_size=min(512, n_steps * venv.num_envs),
+        n_epochs=1 if smoke else 10,
+        learning_rate=3e-4,
+        gamma=0.99,
+        gae_lambda=0.95,
+        clip_range=0.2,
+        ent_coef=0.0,
+        policy_kwargs={"net_arch": [64, 64]},
+        device="cpu",
+        verbose=0,
+        seed=seed,
     )
     results.mkdir(parents=True, exist_ok=True)
     output.parent.mkdir(parents=True, exist_ok=True)
     csv_path = results / "rl_navigation.csv"
-    fields = ["timesteps", "wall_s", "train_ep_return", "eval_completion",
-              "eval_collision_runs", "eval_agents_goal"]
+    fields = [
+        "timesteps",
+        "wall_s",
+        "train_ep_return",
+        "eval_completion",
+        "eval_collision_runs",
+        "eval_agents_goal",
+    ]
     sink = csv_path.open("w", newline="")
     writer = csv.DictWriter(sink, fieldnames=fields)
     writer.writeheader()
@@ -287,29 +338,41 @@ def train(*, steps: int, seed: int, output: Path, results: Path, eval_every: int
         def _evaluate(self) -> None:
             row = evaluate(self.model, ["scenario1"], eval_runs, base_seed=10_000)[0]
             eps = [e["r"] for e in self.model.ep_info_buffer]
-            writer.writerow({
-                "timesteps": self.num_timesteps,
-                "wall_s": round(time.perf_counter() - start, 1),
-                "train_ep_return": float(np.mean(eps)) if eps else 0.0,
-                "eval_completion": row["completion_rate"],
-                "eval_collision_runs": row["collision_runs"] / eval_runs,
-                "eval_agents_goal": row["agents_reached_goal"],
-            })
+            writer.writerow(
+                {
+                    "timesteps": self.num_timesteps,
+                    "wall_s": round(time.perf_counter() - start, 1),
+                    "train_ep_return": float(np.mean(eps)) if eps else 0.0,
+                    "eval_completion": row["completion_rate"],
+                    "eval_collision_runs": row["collision_runs"] / eval_runs,
+                    "eval_agents_goal": row["agents_reached_goal"],
+                }
+            )
             sink.flush()
-            for key, value in (("eval/completion", row["completion_rate"]),
-                               ("eval/collision_runs", row["collision_runs"] / eval_runs),
-                               ("eval/agents_goal", row["agents_reached_goal"])):
+            for key, value in (
+                ("eval/completion", row["completion_rate"]),
+                ("eval/collision_runs", row["collision_runs"] / eval_runs),
+                ("eval/agents_goal", row["agents_reached_goal"]),
+            ):
                 self.logger.record(key, value)
             score = (row["completion_rate"], row["agents_reached_goal"])
             if score >= (best["completion"], best["goal"]):
                 best["completion"], best["goal"] = score
                 self.model.save(output)
-            print(f"[{time.perf_counter() - start:7.1f}s] {self.num_timesteps} steps: "
-                  f"completion {row['completion_rate']:.2f} goal {row['agents_reached_goal']:.2f}"
-                  f" collisions {row['collision_runs']}/{eval_runs}", flush=True)
+            print(
+                f"[{time.perf_counter() - start:7.1f}s] {self.num_timesteps} steps: "
+                f"completion {row['completion_rate']:.2f} goal {row['agents_reached_goal']:.2f}"
+                f" collisions {row['collision_runs']}/{eval_runs}",
+                flush=True,
+            )
 
-    logger, sb3_callbacks = sb3_tools(results, eval_every=eval_every, n_envs=venv.num_envs,
-                                      max_cycles=max_cycles, eval_episodes=max(1, eval_runs))
+    logger, sb3_callbacks = sb3_tools(
+        results,
+        eval_every=eval_every,
+        n_envs=venv.num_envs,
+        max_cycles=max_cycles,
+        eval_episodes=max(1, eval_runs),
+    )
     model.set_logger(logger)
     model.learn(total_timesteps=steps, callback=CallbackList([Eval(), *sb3_callbacks]))
     sink.close()
@@ -317,34 +380,46 @@ def train(*, steps: int, seed: int, output: Path, results: Path, eval_every: int
         model.save(output)
     _plot(csv_path, results / "rl_navigation.png")
     venv.close()
-    print(f"trained {steps} steps in {time.perf_counter() - start:.0f} s; best completion "
-          f"{best['completion']:.2f}; model -> {output}")
+    print(
+        f"trained {steps} steps in {time.perf_counter() - start:.0f} s; best completion "
+        f"{best['completion']:.2f}; model -> {output}"
+    )
     return output
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Command line: train (default) or ``--evaluate`` a model."""
-    p = argparse.ArgumentParser(prog="python -m controllers.train_navigation",
-                                description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m controllers.train_navigation", description=__doc__.splitlines()[0]
+    )
     p.add_argument("--steps", type=int, default=1_500_000, help="agent steps (all slots)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--output", type=Path, default=None,
-                   help=f"model file (default: {MODEL_OUT}; --evaluate: the shipped model)")
-    p.add_argument("--results", type=Path, default=None,
-                   help=f"folder for the curve and evaluation (default: {RESULTS_DIR})")
-    add_update_flag(p, "model and curves (controllers/models/rl_navigation.zip, "
-                       "results/training)")
+    p.add_argument(
+        "--output",
+        type=Path,
+        default=None,
+        help=f"model file (default: {MODEL_OUT}; --evaluate: the shipped model)",
+    )
+    p.add_argument(
+        "--results",
+        type=Path,
+        default=None,
+        help=f"folder for the curve and evaluation (default: {RESULTS_DIR})",
+    )
+    add_update_flag(p, "model and curves (controllers/models/rl_navigation.zip, results/training)")
     p.add_argument("--eval-every", type=int, default=50_000)
     p.add_argument("--eval-runs", type=int, default=10)
     p.add_argument("--smoke", action="store_true", help="a few hundred steps, tiny episodes")
     p.add_argument("--evaluate", action="store_true", help="evaluate --output, do not train")
     p.add_argument("--runs", type=int, default=25)
-    p.add_argument("--scenarios", nargs="+",
-                   default=["scenario1", "scenario2", "scenario3", "scenario4"])
+    p.add_argument(
+        "--scenarios", nargs="+", default=["scenario1", "scenario2", "scenario3", "scenario4"]
+    )
     args = p.parse_args(argv)
     update = args.update_committed
-    args.results = choose_output(args.results, default=RESULTS_DIR,
-                                 committed="results/training", update_committed=update)
+    args.results = choose_output(
+        args.results, default=RESULTS_DIR, committed="results/training", update_committed=update
+    )
     if args.evaluate:
         from controllers.rl_navigation import load_model
 
@@ -357,12 +432,20 @@ def main(argv: Sequence[str] | None = None) -> None:
         for r in rows:
             print(json.dumps(r))
         return
-    args.output = choose_output(args.output, default=MODEL_OUT, committed=DEFAULT_MODEL,
-                                update_committed=update)
+    args.output = choose_output(
+        args.output, default=MODEL_OUT, committed=DEFAULT_MODEL, update_committed=update
+    )
     if args.smoke:
         args.steps, args.eval_every, args.eval_runs = 256, 256, 1
-    train(steps=args.steps, seed=args.seed, output=args.output, results=args.results,
-          eval_every=args.eval_every, eval_runs=args.eval_runs, smoke=args.smoke)
+    train(
+        steps=args.steps,
+        seed=args.seed,
+        output=args.output,
+        results=args.results,
+        eval_every=args.eval_every,
+        eval_runs=args.eval_runs,
+        smoke=args.smoke,
+    )
 
 
 if __name__ == "__main__":

@@ -43,8 +43,9 @@ class PurePursuit:
             v = float(parts["own_state"][4])
             target_v = self.cruise_mps * max(0.0, np.cos(bearing))
             a = np.clip(2.0 * (target_v - v), self._robot.a_min_mps2, self._robot.a_max_mps2)
-            omega = np.clip(self.gain * bearing, self._robot.omega_min_radps,
-                            self._robot.omega_max_radps)
+            omega = np.clip(
+                self.gain * bearing, self._robot.omega_min_radps, self._robot.omega_max_radps
+            )
             actions[agent] = np.array([a, omega], dtype=np.float32)
         return actions, {}
 
@@ -56,8 +57,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
     parser.add_argument("--max-cycles", type=int, default=None)
     args = parser.parse_args(argv)
     env = semnav_env.parallel_env(args.scenario, max_cycles=args.max_cycles)
-    record = run_episode(env, PurePursuit(), seed=args.seed, scenario=args.scenario,
-                         configuration="pure-pursuit")
+    record = run_episode(
+        env, PurePursuit(), seed=args.seed, scenario=args.scenario, configuration="pure-pursuit"
+    )
     summary = summarise_episode(record)
     for key, value in summary.items():
         print(f"{key:>28}: {value}")

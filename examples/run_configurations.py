@@ -1,6 +1,6 @@
 """Run one scenario with each coordination configuration of the semantic MPC and compare.
 
-    python examples/run_configurations.py --scenario scenario2 --seed 0
+python examples/run_configurations.py --scenario scenario2 --seed 0
 """
 
 from __future__ import annotations
@@ -27,12 +27,22 @@ def main(argv: Sequence[str] | None = None) -> dict[str, dict]:
     summaries = {}
     for coordination in args.configurations:
         env = semnav_env.parallel_env(args.scenario, max_cycles=args.max_cycles)
-        record = run_episode(env, SemanticMPC(coordination=coordination), seed=args.seed,
-                             scenario=args.scenario, configuration=coordination)
+        record = run_episode(
+            env,
+            SemanticMPC(coordination=coordination),
+            seed=args.seed,
+            scenario=args.scenario,
+            configuration=coordination,
+        )
         env.close()
         summaries[coordination] = summarise_episode(record)
-    keys = ("completed agents", "task time [steps]", "collisions (contacts)",
-            "T_mpc median [ms]", "sets (avg count / size)")
+    keys = (
+        "completed agents",
+        "task time [steps]",
+        "collisions (contacts)",
+        "T_mpc median [ms]",
+        "sets (avg count / size)",
+    )
     print(f"{'configuration':>14} | " + " | ".join(keys))
     for coordination, s in summaries.items():
         print(f"{coordination:>14} | " + " | ".join(str(s[k]) for k in keys))

@@ -60,8 +60,9 @@ def _run(edits: dict[int, str], max_cycles: int, seed: int, config: MPCConfig) -
             out["edits"].append(e)
             pending.append(e)
 
-    record = run_episode(env, mpc, seed=seed, scenario="scenario1",
-                         configuration="dynamic", on_step=on_step)
+    record = run_episode(
+        env, mpc, seed=seed, scenario="scenario1", configuration="dynamic", on_step=on_step
+    )
     out.update(
         world=out.pop("world_with_crate") or env.world_view.world,
         trajectories={a: np.asarray(p) for a, p in record.trajectories.items()},
@@ -85,23 +86,36 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--remove", type=int, default=60)
     p.add_argument("--max-cycles", type=int, default=250)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=None,
-                   help="folder for the two pictures (default: out/pictures)")
+    p.add_argument(
+        "--out", type=Path, default=None, help="folder for the two pictures (default: out/pictures)"
+    )
     add_update_flag(p, "pictures (maps/pictures, shown in the README)")
     args = p.parse_args(argv)
-    args.out = choose_output(args.out, default=OUT / "pictures", committed=PICTURES,
-                             update_committed=args.update_committed)
+    args.out = choose_output(
+        args.out,
+        default=OUT / "pictures",
+        committed=PICTURES,
+        update_committed=args.update_committed,
+    )
     config = MPCConfig()
     routes = semnav_env.parallel_env("scenario1").scenario.routes
     edits = {args.add: "add", args.move: "move", args.remove: "remove"}
     data: dict[str, Any] = {}
     for label, plan in (("before", {}), ("after", edits)):
         run = _run(plan, args.max_cycles, args.seed, config)
-        title = ("scenario 1, no edit" if not plan else
-                 f"scenario 1, crate added (step {args.add}), moved ({args.move}), "
-                 f"removed ({args.remove})")
-        save_map_png(run.pop("world"), args.out / f"runtime_obstacle_{label}.png",
-                     routes=routes, trajectories=run.pop("trajectories"), title=title)
+        title = (
+            "scenario 1, no edit"
+            if not plan
+            else f"scenario 1, crate added (step {args.add}), moved ({args.move}), "
+            f"removed ({args.remove})"
+        )
+        save_map_png(
+            run.pop("world"),
+            args.out / f"runtime_obstacle_{label}.png",
+            routes=routes,
+            trajectories=run.pop("trajectories"),
+            title=title,
+        )
         data[label] = run
         print(label, run)
     return data

@@ -47,8 +47,9 @@ def _run(edit_step: int | None, max_cycles: int, seed: int, config: MPCConfig) -
         if step == edit_step:
             env.set_area_label(AREA, speed_limit_mps=LIMIT)  # the run-time edit
 
-    record = run_episode(env, mpc, seed=seed, scenario="scenario1",
-                         configuration="dynamic", on_step=on_step)
+    record = run_episode(
+        env, mpc, seed=seed, scenario="scenario1", configuration="dynamic", on_step=on_step
+    )
     out.update(
         world=env.world_view.world,
         trajectories={a: np.asarray(p) for a, p in record.trajectories.items()},
@@ -72,22 +73,35 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--edit-step", type=int, default=5)
     p.add_argument("--max-cycles", type=int, default=250)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=None,
-                   help="folder for the two pictures (default: out/pictures)")
+    p.add_argument(
+        "--out", type=Path, default=None, help="folder for the two pictures (default: out/pictures)"
+    )
     add_update_flag(p, "pictures (maps/pictures, shown in the README)")
     args = p.parse_args(argv)
-    args.out = choose_output(args.out, default=OUT / "pictures", committed=PICTURES,
-                             update_committed=args.update_committed)
+    args.out = choose_output(
+        args.out,
+        default=OUT / "pictures",
+        committed=PICTURES,
+        update_committed=args.update_committed,
+    )
     config = MPCConfig()
     env = semnav_env.parallel_env("scenario1")
     routes = env.scenario.routes
     data: dict[str, Any] = {}
     for label, edit in (("before", None), ("after", args.edit_step)):
         run = _run(edit, args.max_cycles, args.seed, config)
-        title = ("scenario 1, no edit" if edit is None else
-                 f"scenario 1, {AREA} speed limit {LIMIT} m/s from step {edit}")
-        save_map_png(run.pop("world"), args.out / f"runtime_speed_limit_{label}.png",
-                     routes=routes, trajectories=run.pop("trajectories"), title=title)
+        title = (
+            "scenario 1, no edit"
+            if edit is None
+            else f"scenario 1, {AREA} speed limit {LIMIT} m/s from step {edit}"
+        )
+        save_map_png(
+            run.pop("world"),
+            args.out / f"runtime_speed_limit_{label}.png",
+            routes=routes,
+            trajectories=run.pop("trajectories"),
+            title=title,
+        )
         run.pop("speeds_in_area")
         data[label] = run
         print(label, {k: v for k, v in run.items()})

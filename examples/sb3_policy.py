@@ -40,8 +40,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
     vec.close()
 
     env = semnav_env.parallel_env(args.scenario, max_cycles=args.max_cycles)
-    record = run_episode(env, SB3Policy(model), seed=args.seed, scenario=args.scenario,
-                         configuration="ppo")
+    record = run_episode(
+        env, SB3Policy(model), seed=args.seed, scenario=args.scenario, configuration="ppo"
+    )
     summary = summarise_episode(record)
     for key, value in summary.items():
         print(f"{key:>28}: {value}")

@@ -47,18 +47,32 @@ def _run(args: argparse.Namespace) -> int:
     env = semnav_env.parallel_env(args.scenario, render_mode=render_mode)
     policy = SemanticMPC(coordination=args.coordination, formulation=args.formulation)
     frames: list = []
-    with tqdm(total=env.unwrapped.max_cycles, desc=f"{args.scenario} {args.coordination}",
-              unit="step", file=sys.stderr) as bar:
+    with tqdm(
+        total=env.unwrapped.max_cycles,
+        desc=f"{args.scenario} {args.coordination}",
+        unit="step",
+        file=sys.stderr,
+    ) as bar:
 
         def on_step(_step: int, telemetry: dict) -> None:
             bar.update(1)
             if args.video:
-                env.set_overlay(Overlay(predicted=telemetry.get("predicted", {}),
-                                        sets=tuple(telemetry.get("sets", ()))))
+                env.set_overlay(
+                    Overlay(
+                        predicted=telemetry.get("predicted", {}),
+                        sets=tuple(telemetry.get("sets", ())),
+                    )
+                )
                 frames.append(env.render())
 
-        record = run_episode(env, policy, seed=args.seed, scenario=args.scenario,
-                             configuration=args.coordination, on_step=on_step)
+        record = run_episode(
+            env,
+            policy,
+            seed=args.seed,
+            scenario=args.scenario,
+            configuration=args.coordination,
+            on_step=on_step,
+        )
         # The total was max_cycles, an upper bound: an episode that ended early would show a
         # bar stopped at 20% as if aborted. It ends at the episode's end, at 100%.
         bar.total = bar.n
@@ -73,10 +87,13 @@ def _run(args: argparse.Namespace) -> int:
     # out_dir would put them beside the scenario file (an absolute path replaces out_dir).
     stem = f"{Path(args.scenario).stem}_{args.coordination}_seed{args.seed}"
     view_world = env.world_view.world
-    png = save_map_png(view_world, out_dir / f"{stem}.png",
-                       routes=env.world_view.scenario.routes,
-                       trajectories={a: p for a, p in record.trajectories.items()},
-                       title=f"{args.scenario}, {args.coordination}, seed {args.seed}")
+    png = save_map_png(
+        view_world,
+        out_dir / f"{stem}.png",
+        routes=env.world_view.scenario.routes,
+        trajectories={a: p for a, p in record.trajectories.items()},
+        title=f"{args.scenario}, {args.coordination}, seed {args.seed}",
+    )
     print(f"wrote {png}")
     (out_dir / f"{stem}.json").write_text(json.dumps(record.to_dict()), encoding="utf-8")
     if args.video:
@@ -93,8 +110,9 @@ def _output_folder(path: str) -> Path:
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ValueError(f"--out {path}: cannot create the folder ({exc.strerror or exc})") \
-            from None
+        raise ValueError(
+            f"--out {path}: cannot create the folder ({exc.strerror or exc})"
+        ) from None
     if not os.access(out, os.W_OK | os.X_OK):
         raise ValueError(f"--out {path}: the folder is not writable")
     return out
@@ -122,27 +140,48 @@ def _bench(args: argparse.Namespace) -> int:
     if args.suite == "layouts":
         results = Path(args.results or layouts.DEFAULT_RESULTS)
         manifest = layouts.prepare(
-            results, family_names=args.families, seeds=10 if args.seeds is None else args.seeds,
+            results,
+            family_names=args.families,
+            seeds=10 if args.seeds is None else args.seeds,
             configurations=args.configurations or layouts.LAYOUT_CONFIGURATIONS,
-            robots=args.robots)
+            robots=args.robots,
+        )
         jobs = manifest.jobs(results)
         for skipped in manifest.skipped():
-            print(f"skipping {skipped.configuration} on {skipped.family} seed {skipped.seed} "
-                  f"({skipped.reason})", file=sys.stderr)
+            print(
+                f"skipping {skipped.configuration} on {skipped.family} seed {skipped.seed} "
+                f"({skipped.reason})",
+                file=sys.stderr,
+            )
     else:
-        results = choose_output(args.results, default=OUT / "bench",
-                                committed="results/bench", update_committed=args.update_committed)
-        jobs = plan(args.scenarios or PAPER_SCENARIOS,
-                    args.configurations or PAPER_CONFIGURATIONS,
-                    25 if args.runs is None else args.runs, base_seed=args.seed or 0)
+        results = choose_output(
+            args.results,
+            default=OUT / "bench",
+            committed="results/bench",
+            update_committed=args.update_committed,
+        )
+        jobs = plan(
+            args.scenarios or PAPER_SCENARIOS,
+            args.configurations or PAPER_CONFIGURATIONS,
+            25 if args.runs is None else args.runs,
+            base_seed=args.seed or 0,
+        )
     start = time.perf_counter()
     with tqdm(total=len(jobs), desc="sweep", unit="run", file=sys.stderr) as bar:
-        records = run_sweep(jobs, results, backend=args.backend, workers=args.workers,
-                            ray_address=args.ray_address, on_record=lambda _record: bar.update(1),
-                            command=command)
+        records = run_sweep(
+            jobs,
+            results,
+            backend=args.backend,
+            workers=args.workers,
+            ray_address=args.ray_address,
+            on_record=lambda _record: bar.update(1),
+            command=command,
+        )
         bar.update(len(jobs) - bar.n)
-    print(f"{len(records)} runs in {results / 'records.jsonl'} "
-          f"(this invocation: {time.perf_counter() - start:.0f} s)")
+    print(
+        f"{len(records)} runs in {results / 'records.jsonl'} "
+        f"(this invocation: {time.perf_counter() - start:.0f} s)"
+    )
     if args.suite == "layouts":
         report = write_layouts_report(records, results, manifest)
     else:
@@ -163,8 +202,11 @@ def _report(args: argparse.Namespace) -> int:
         raise FileNotFoundError(f"no records in {args.results}/records.jsonl")
     out = report_folder(results, args.out, update_committed=args.update_committed)
     if out != results and args.out is None:
-        print(f"{results} holds committed files: writing to {out} "
-              "(--update-committed writes back into it)", file=sys.stderr)
+        print(
+            f"{results} holds committed files: writing to {out} "
+            "(--update-committed writes back into it)",
+            file=sys.stderr,
+        )
     command = "semnav " + " ".join(args.argv)
     manifest = load_manifest(results)  # a layouts suite's folder has one
     if manifest is not None:
@@ -205,8 +247,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="run one episode with the semantic MPC")
     run.add_argument("scenario", help="built-in name (scenario1..scenario4) or a scenario file")
-    run.add_argument("--coordination", default="dynamic",
-                     help="never, always, dynamic, distance or learned (default: dynamic)")
+    run.add_argument(
+        "--coordination",
+        default="dynamic",
+        help="never, always, dynamic, distance or learned (default: dynamic)",
+    )
     run.add_argument("--formulation", default="fast", help="fast (default) or paper")
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("--out", default="out", help="folder for the PNG, JSON record and video")
@@ -214,29 +259,49 @@ def build_parser() -> argparse.ArgumentParser:
     run.set_defaults(func=_run)
 
     bench = sub.add_parser(
-        "bench", help="sweep scenarios x configurations x runs, then report",
+        "bench",
+        help="sweep scenarios x configurations x runs, then report",
         description="--suite paper (default): the paper's scenarios x configurations x seeded "
         "runs, report.md. --suite layouts: generated layouts of each family for seeds "
-        "0..K-1 x configurations, one run per pair with the layout's seed, report_layouts.md.")
+        "0..K-1 x configurations, one run per pair with the layout's seed, report_layouts.md.",
+    )
     bench.add_argument("--suite", choices=("paper", "layouts"), default="paper")
-    bench.add_argument("--scenarios", nargs="+", default=None,
-                       help="paper suite (default: scenario1..scenario4)")
-    bench.add_argument("--configurations", nargs="+", default=None,
-                       help="coordination[/formulation], rl, orca or hrvo (default: always "
-                       "dynamic never; layouts suite: dynamic always orca hrvo)")
-    bench.add_argument("--runs", type=int, default=None,
-                       help="paper suite: seeded runs per cell (default 25)")
-    bench.add_argument("--seed", type=int, default=None,
-                       help="paper suite: seed of the first run (default 0)")
-    bench.add_argument("--families", nargs="+", default=None,
-                       help="layouts suite: layout families (default: all)")
-    bench.add_argument("--seeds", type=int, default=None,
-                       help="layouts suite: layouts per family, seeds 0..K-1 (default 10)")
-    bench.add_argument("--robots", type=int, default=None,
-                       help="layouts suite: robots in every layout (default: each family's)")
-    bench.add_argument("--results", default=None,
-                       help="folder for records and report (default: out/bench; layouts "
-                       "suite: out/bench_layouts)")
+    bench.add_argument(
+        "--scenarios", nargs="+", default=None, help="paper suite (default: scenario1..scenario4)"
+    )
+    bench.add_argument(
+        "--configurations",
+        nargs="+",
+        default=None,
+        help="coordination[/formulation], rl, orca or hrvo (default: always "
+        "dynamic never; layouts suite: dynamic always orca hrvo)",
+    )
+    bench.add_argument(
+        "--runs", type=int, default=None, help="paper suite: seeded runs per cell (default 25)"
+    )
+    bench.add_argument(
+        "--seed", type=int, default=None, help="paper suite: seed of the first run (default 0)"
+    )
+    bench.add_argument(
+        "--families", nargs="+", default=None, help="layouts suite: layout families (default: all)"
+    )
+    bench.add_argument(
+        "--seeds",
+        type=int,
+        default=None,
+        help="layouts suite: layouts per family, seeds 0..K-1 (default 10)",
+    )
+    bench.add_argument(
+        "--robots",
+        type=int,
+        default=None,
+        help="layouts suite: robots in every layout (default: each family's)",
+    )
+    bench.add_argument(
+        "--results",
+        default=None,
+        help="folder for records and report (default: out/bench; layouts suite: out/bench_layouts)",
+    )
     add_update_flag(bench, "sweep (results/bench: records, report, plots)")
     bench.add_argument("--backend", choices=("process", "ray"), default="process")
     bench.add_argument("--workers", type=int, default=None, help="parallel runs (default: cores)")
@@ -244,10 +309,12 @@ def build_parser() -> argparse.ArgumentParser:
     bench.set_defaults(func=_bench)
 
     report = sub.add_parser(
-        "report", help="rewrite the report of a results folder",
+        "report",
+        help="rewrite the report of a results folder",
         description="Reads RESULTS/records.jsonl and writes the report with its plots into "
         "RESULTS, unless git tracks files there (committed results): then into out/RESULTS, "
-        "or --out DIR, or back into RESULTS with --update-committed.")
+        "or --out DIR, or back into RESULTS with --update-committed.",
+    )
     report.add_argument("results")
     report.add_argument("--out", default=None, help="folder for the report and plots")
     add_update_flag(report, "report (write back into a committed RESULTS folder)")
@@ -278,9 +345,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         # A sweep has recorded every finished run by now; running it again resumes.
-        print("semnav: interrupted" + ("; every finished run is recorded, run the same command "
-                                       "again to resume" if args.command == "bench" else ""),
-              file=sys.stderr)
+        print(
+            "semnav: interrupted"
+            + (
+                "; every finished run is recorded, run the same command again to resume"
+                if args.command == "bench"
+                else ""
+            ),
+            file=sys.stderr,
+        )
         return 130
 
 

@@ -81,26 +81,40 @@ class Manifest:
     def skipped(self) -> list[Skipped]:
         """Pairs of the plan not run: ``always`` on layouts with more than
         :data:`ALWAYS_MAX_ROBOTS` robots."""
-        return [Skipped(family=e.family, seed=e.seed, configuration=c,
-                        reason=f"{e.robots} robots > {ALWAYS_MAX_ROBOTS}")
-                for e in self.layouts for c in self.configurations
-                if c.split("/")[0] == "always" and e.robots > ALWAYS_MAX_ROBOTS]
+        return [
+            Skipped(
+                family=e.family,
+                seed=e.seed,
+                configuration=c,
+                reason=f"{e.robots} robots > {ALWAYS_MAX_ROBOTS}",
+            )
+            for e in self.layouts
+            for c in self.configurations
+            if c.split("/")[0] == "always" and e.robots > ALWAYS_MAX_ROBOTS
+        ]
 
     def jobs(self, results: Path) -> list[Job]:
         """Every (layout, configuration) pair not skipped; the episode seed is the layout's."""
         skipped = {(s.family, s.seed, s.configuration) for s in self.skipped()}
-        return [Job(scenario=str(self.scenario_path(results, e)), configuration=c, seed=e.seed)
-                for e in self.layouts for c in self.configurations
-                if (e.family, e.seed, c) not in skipped]
+        return [
+            Job(scenario=str(self.scenario_path(results, e)), configuration=c, seed=e.seed)
+            for e in self.layouts
+            for c in self.configurations
+            if (e.family, e.seed, c) not in skipped
+        ]
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Manifest:
-        return cls(families=tuple(d["families"]), seeds=int(d["seeds"]),
-                   configurations=tuple(d["configurations"]), robots=d.get("robots"),
-                   layouts=tuple(LayoutEntry(**e) for e in d["layouts"]))
+        return cls(
+            families=tuple(d["families"]),
+            seeds=int(d["seeds"]),
+            configurations=tuple(d["configurations"]),
+            robots=d.get("robots"),
+            layouts=tuple(LayoutEntry(**e) for e in d["layouts"]),
+        )
 
 
 def load_manifest(results: Path) -> Manifest | None:
@@ -111,9 +125,14 @@ def load_manifest(results: Path) -> Manifest | None:
     return Manifest.from_dict(json.loads(path.read_text(encoding="utf-8")))
 
 
-def prepare(results: Path, *, family_names: Sequence[str] | None = None, seeds: int = 10,
-            configurations: Sequence[str] = LAYOUT_CONFIGURATIONS,
-            robots: int | None = None) -> Manifest:
+def prepare(
+    results: Path,
+    *,
+    family_names: Sequence[str] | None = None,
+    seeds: int = 10,
+    configurations: Sequence[str] = LAYOUT_CONFIGURATIONS,
+    robots: int | None = None,
+) -> Manifest:
     """Generate the layouts into ``<results>/maps/`` and write the manifest; return it.
 
     Regenerating is deterministic, so a resumed suite rewrites identical files. If a layout's
@@ -150,23 +169,33 @@ def prepare(results: Path, *, family_names: Sequence[str] | None = None, seeds: 
                 layout = layouts.generate_layout(family, seed, robots=robots)
                 toml = Path(layouts.write_layout(layout, scratch_dir))
                 scenario = load_scenario(toml)
-                entries.append(LayoutEntry(
-                    family=family, seed=seed, scenario_file=toml.name,
-                    robots=len(scenario.routes),
-                    sha256=_digest(toml, Path(scenario.map_path))))
+                entries.append(
+                    LayoutEntry(
+                        family=family,
+                        seed=seed,
+                        scenario_file=toml.name,
+                        robots=len(scenario.routes),
+                        sha256=_digest(toml, Path(scenario.map_path)),
+                    )
+                )
         files = [e.scenario_file for e in entries]
         duplicates = sorted({f for f in files if files.count(f) > 1})
         if duplicates:
             raise ValueError(f"layouts of different (family, seed) share file names {duplicates}")
         if previous is not None:
             before = {e.scenario_file: e for e in previous.layouts}
-            changed = [e.scenario_file for e in entries
-                       if e.scenario_file in before and e.scenario_file in recorded
-                       and before[e.scenario_file].sha256 != e.sha256]
+            changed = [
+                e.scenario_file
+                for e in entries
+                if e.scenario_file in before
+                and e.scenario_file in recorded
+                and before[e.scenario_file].sha256 != e.sha256
+            ]
             if changed:
                 raise ValueError(
                     f"{results}: layouts {changed} differ from the ones their recorded runs used "
-                    "(the generator changed?); use a new --results folder or remove those records")
+                    "(the generator changed?); use a new --results folder or remove those records"
+                )
         maps.mkdir(parents=True, exist_ok=True)
         for path in scratch_dir.iterdir():
             shutil.copy2(path, maps / path.name)
@@ -175,10 +204,16 @@ def prepare(results: Path, *, family_names: Sequence[str] | None = None, seeds: 
         map_path = Path(load_scenario(maps / entry.scenario_file).map_path)
         if not map_path.is_file() or map_path.resolve().parent != maps.resolve():
             raise ValueError(f"{maps / entry.scenario_file}: its map {map_path} is not beside it")
-    manifest = Manifest(families=names, seeds=seeds, configurations=tuple(configurations),
-                        robots=robots, layouts=tuple(entries))
-    (maps / MANIFEST_FILE).write_text(json.dumps(manifest.to_dict(), indent=1) + "\n",
-                                      encoding="utf-8")
+    manifest = Manifest(
+        families=names,
+        seeds=seeds,
+        configurations=tuple(configurations),
+        robots=robots,
+        layouts=tuple(entries),
+    )
+    (maps / MANIFEST_FILE).write_text(
+        json.dumps(manifest.to_dict(), indent=1) + "\n", encoding="utf-8"
+    )
     return manifest
 
 

@@ -29,8 +29,13 @@ class Stat:
         v = np.asarray(list(values), dtype=float)
         if v.size == 0:
             return cls(min=math.nan, avg=math.nan, max=math.nan, n=0)
-        return cls(min=float(v.min()), avg=float(v.mean()), max=float(v.max()), n=int(v.size),
-                   median=float(np.median(v)))
+        return cls(
+            min=float(v.min()),
+            avg=float(v.mean()),
+            max=float(v.max()),
+            n=int(v.size),
+            median=float(np.median(v)),
+        )
 
     def fmt(self, scale: float = 1.0, digits: int = 1) -> str:
         if self.n == 0:
@@ -143,8 +148,11 @@ DEADLOCK_WINDOW_STEPS = 40
 DEADLOCK_PROGRESS_M = 0.05
 
 
-def stall_onset(progress_m: Sequence[float], window: int = DEADLOCK_WINDOW_STEPS,
-                epsilon_m: float = DEADLOCK_PROGRESS_M) -> int | None:
+def stall_onset(
+    progress_m: Sequence[float],
+    window: int = DEADLOCK_WINDOW_STEPS,
+    epsilon_m: float = DEADLOCK_PROGRESS_M,
+) -> int | None:
     """The first step ``s`` after which the robot gains at most ``epsilon_m`` along its route
     over the next ``window`` steps, or None.
 
@@ -189,8 +197,10 @@ def deadlocked(record: EpisodeRecord) -> bool:
     """Run-level deadlock: any robot deadlocked (see ``deadlocked_agents``)."""
     agents = deadlocked_agents(record)
     if agents is None:
-        raise ValueError(f"{record.scenario} {record.configuration} seed {record.seed}: the "
-                         "record has no route progress (recorded before it was added)")
+        raise ValueError(
+            f"{record.scenario} {record.configuration} seed {record.seed}: the "
+            "record has no route progress (recorded before it was added)"
+        )
     return bool(agents)
 
 

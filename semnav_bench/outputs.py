@@ -45,8 +45,9 @@ def committed_path(relative: str | Path) -> Path:
     return REPO_ROOT / relative
 
 
-def choose_output(given: Path | str | None, *, default: Path, committed: str | Path,
-                  update_committed: bool) -> Path:
+def choose_output(
+    given: Path | str | None, *, default: Path, committed: str | Path, update_committed: bool
+) -> Path:
     """The output path: ``given``, else ``default`` (under ``out/``), or the committed path.
 
     Raises:
@@ -61,8 +62,9 @@ def choose_output(given: Path | str | None, *, default: Path, committed: str | P
 
 def add_update_flag(parser: argparse.ArgumentParser, what: str) -> None:
     """Add ``--update-committed`` (documented for ``what``) to ``parser``."""
-    parser.add_argument("--update-committed", action="store_true",
-                        help=UPDATE_HELP.format(what=what))
+    parser.add_argument(
+        "--update-committed", action="store_true", help=UPDATE_HELP.format(what=what)
+    )
 
 
 def tracked_files(path: Path | str) -> list[str]:
@@ -72,15 +74,19 @@ def tracked_files(path: Path | str) -> list[str]:
     if not folder.exists():
         return []
     try:
-        out = subprocess.run(["git", "ls-files", "--", str(path)], cwd=folder,
-                             capture_output=True, text=True, timeout=10)
+        out = subprocess.run(
+            ["git", "ls-files", "--", str(path)],
+            cwd=folder,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
     except (OSError, subprocess.SubprocessError):
         return []
     return out.stdout.split() if out.returncode == 0 else []
 
 
-def report_folder(results: Path | str, given: Path | str | None, *,
-                  update_committed: bool) -> Path:
+def report_folder(results: Path | str, given: Path | str | None, *, update_committed: bool) -> Path:
     """Where ``semnav report RESULTS`` writes: ``given``; else ``RESULTS`` itself, unless git
     tracks files there (committed results), then ``out/RESULTS`` (``out/<name>`` for a folder
     outside the working directory); ``update_committed`` writes back into ``RESULTS``.

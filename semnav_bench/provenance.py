@@ -16,8 +16,18 @@ from pathlib import Path
 from typing import Any
 
 # Distributions whose versions move the benchmark's figures (solver, physics, numerics, planners).
-PACKAGES = ("semnav", "casadi", "piqp", "numpy", "numba", "pymunk", "shapely", "rdflib",
-            "pettingzoo", "navground")
+PACKAGES = (
+    "semnav",
+    "casadi",
+    "piqp",
+    "numpy",
+    "numba",
+    "pymunk",
+    "shapely",
+    "rdflib",
+    "pettingzoo",
+    "navground",
+)
 
 
 def machine_description() -> str:
@@ -38,8 +48,10 @@ def machine_description() -> str:
         pass
     import casadi
 
-    return (f"{cpu}, {os.cpu_count()} cores{memory}; {platform.system()} {platform.release()}; "
-            f"Python {platform.python_version()}, CasADi {casadi.__version__}")
+    return (
+        f"{cpu}, {os.cpu_count()} cores{memory}; {platform.system()} {platform.release()}; "
+        f"Python {platform.python_version()}, CasADi {casadi.__version__}"
+    )
 
 
 def git_commit() -> str:
@@ -47,11 +59,22 @@ def git_commit() -> str:
     a git checkout). Dirty matters: the figures may come from uncommitted code."""
     root = Path(__file__).resolve().parent.parent
     try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
-                              text=True, check=True, timeout=10).stdout.strip()
-        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                                cwd=root, capture_output=True, text=True, check=True,
-                                timeout=10).stdout.strip()
+        head = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=10,
+        ).stdout.strip()
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=10,
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return head + ("+dirty" if status else "")

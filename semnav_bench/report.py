@@ -32,30 +32,90 @@ if TYPE_CHECKING:
 # (scenario, configuration) -> infeasible runs, collision runs, T_task [steps] (min, avg, max),
 # T_mpc [ms] (min, avg, max), T_conf [s] (min, avg, max), sets (count, size).
 PAPER: dict[tuple[str, str], dict[str, tuple]] = {
-    ("scenario1", "always"): {"fail": (0, 0), "task": (74, 95.2, 143), "mpc": (29, 66, 195),
-                              "conf": (.18, .25, .35), "sets": (1.0, 2.0)},
-    ("scenario1", "dynamic"): {"fail": (0, 0), "task": (78, 96.0, 138), "mpc": (14, 29, 93),
-                               "conf": (.10, .14, .28), "sets": (2.0, 1.0)},
-    ("scenario1", "never"): {"fail": (0, 0), "task": (78, 96.0, 138), "mpc": (14, 29, 89),
-                             "conf": (.10, .14, .37), "sets": (2.0, 1.0)},
-    ("scenario2", "always"): {"fail": (2, 0), "task": (84, 121.1, 161), "mpc": (26, 54, 345),
-                              "conf": (.18, .25, .37), "sets": (1.0, 2.0)},
-    ("scenario2", "dynamic"): {"fail": (1, 0), "task": (84, 114.0, 142), "mpc": (13, 34, 250),
-                               "conf": (.10, .20, .37), "sets": (1.6, 1.4)},
-    ("scenario2", "never"): {"fail": (1, 17), "task": (78, 102.8, 121), "mpc": (14, 24, 243),
-                             "conf": (.10, .15, .35), "sets": (2.0, 1.0)},
-    ("scenario3", "always"): {"fail": (0, 0), "task": (98, 133, 167), "mpc": (68, 157, 656),
-                              "conf": (.36, .50, .76), "sets": (1.0, 4.0)},
-    ("scenario3", "dynamic"): {"fail": (0, 0), "task": (97, 128.5, 155), "mpc": (15, 50, 326),
-                               "conf": (.10, .19, .60), "sets": (3.2, 1.3)},
-    ("scenario3", "never"): {"fail": (0, 25), "task": (84, 124.7, 162), "mpc": (17, 30, 124),
-                             "conf": (.10, .15, .91), "sets": (4.0, 1.0)},
-    ("scenario4", "always"): {"fail": (0, 5), "task": (74, 101.7, 140), "mpc": (62, 145, 781),
-                              "conf": (.35, .53, .80), "sets": (1.0, 4.0)},
-    ("scenario4", "dynamic"): {"fail": (0, 6), "task": (74, 101.4, 140), "mpc": (15, 82, 768),
-                               "conf": (.10, .35, .76), "sets": (3.0, 1.9)},
-    ("scenario4", "never"): {"fail": (0, 25), "task": (81, 93.6, 116), "mpc": (14, 25, 107),
-                             "conf": (.10, .15, .48), "sets": (4.0, 1.0)},
+    ("scenario1", "always"): {
+        "fail": (0, 0),
+        "task": (74, 95.2, 143),
+        "mpc": (29, 66, 195),
+        "conf": (0.18, 0.25, 0.35),
+        "sets": (1.0, 2.0),
+    },
+    ("scenario1", "dynamic"): {
+        "fail": (0, 0),
+        "task": (78, 96.0, 138),
+        "mpc": (14, 29, 93),
+        "conf": (0.10, 0.14, 0.28),
+        "sets": (2.0, 1.0),
+    },
+    ("scenario1", "never"): {
+        "fail": (0, 0),
+        "task": (78, 96.0, 138),
+        "mpc": (14, 29, 89),
+        "conf": (0.10, 0.14, 0.37),
+        "sets": (2.0, 1.0),
+    },
+    ("scenario2", "always"): {
+        "fail": (2, 0),
+        "task": (84, 121.1, 161),
+        "mpc": (26, 54, 345),
+        "conf": (0.18, 0.25, 0.37),
+        "sets": (1.0, 2.0),
+    },
+    ("scenario2", "dynamic"): {
+        "fail": (1, 0),
+        "task": (84, 114.0, 142),
+        "mpc": (13, 34, 250),
+        "conf": (0.10, 0.20, 0.37),
+        "sets": (1.6, 1.4),
+    },
+    ("scenario2", "never"): {
+        "fail": (1, 17),
+        "task": (78, 102.8, 121),
+        "mpc": (14, 24, 243),
+        "conf": (0.10, 0.15, 0.35),
+        "sets": (2.0, 1.0),
+    },
+    ("scenario3", "always"): {
+        "fail": (0, 0),
+        "task": (98, 133, 167),
+        "mpc": (68, 157, 656),
+        "conf": (0.36, 0.50, 0.76),
+        "sets": (1.0, 4.0),
+    },
+    ("scenario3", "dynamic"): {
+        "fail": (0, 0),
+        "task": (97, 128.5, 155),
+        "mpc": (15, 50, 326),
+        "conf": (0.10, 0.19, 0.60),
+        "sets": (3.2, 1.3),
+    },
+    ("scenario3", "never"): {
+        "fail": (0, 25),
+        "task": (84, 124.7, 162),
+        "mpc": (17, 30, 124),
+        "conf": (0.10, 0.15, 0.91),
+        "sets": (4.0, 1.0),
+    },
+    ("scenario4", "always"): {
+        "fail": (0, 5),
+        "task": (74, 101.7, 140),
+        "mpc": (62, 145, 781),
+        "conf": (0.35, 0.53, 0.80),
+        "sets": (1.0, 4.0),
+    },
+    ("scenario4", "dynamic"): {
+        "fail": (0, 6),
+        "task": (74, 101.4, 140),
+        "mpc": (15, 82, 768),
+        "conf": (0.10, 0.35, 0.76),
+        "sets": (3.0, 1.9),
+    },
+    ("scenario4", "never"): {
+        "fail": (0, 25),
+        "task": (81, 93.6, 116),
+        "mpc": (14, 25, 107),
+        "conf": (0.10, 0.15, 0.48),
+        "sets": (4.0, 1.0),
+    },
 }
 
 
@@ -100,33 +160,48 @@ def markdown_tables(records: Sequence[EpisodeRecord]) -> str:
         return x.fmt(scale, digits)
 
     out = [
-        table("Table II: failed runs, infeasible / collision, of " +
-              "/".join(sorted({str(m.runs) for m in cells.values()})) + " runs",
-              lambda m: f"{m.infeasible_runs}/{m.collision_runs}",
-              lambda s, c: "/".join(map(str, paper(s, c, "fail"))) if paper(s, c, "fail") else ""),
-        table("Table III: task completion time of the last agent [control steps], min, avg, max "
-              "over completed runs",
-              lambda m: stat(m.task_time_steps),
-              lambda s, c: _triple(paper(s, c, "task"))),
-        table("Table IV: MPC solve time per step (max over sets) [ms], min, avg, max",
-              lambda m: stat(m.solve_time_s, 1e3),
-              lambda s, c: _triple(paper(s, c, "mpc"), 0)),
-        table("Table V: configuration time at reconfiguration steps [ms], min, avg, max "
-              "(the paper's in brackets, converted from s)",
-              lambda m: stat(m.config_time_s, 1e3, 2),
-              lambda s, c: _triple([v * 1e3 for v in paper(s, c, "conf")], 0)
-              if paper(s, c, "conf") else ""),
-        table("Table VI: average number of coordinating sets / average set size",
-              lambda m: f"{m.set_count:.1f}/{m.set_size:.1f}" if not math.isnan(m.set_count)
-              else "–",
-              lambda s, c: "/".join(f"{v:.1f}" for v in paper(s, c, "sets"))
-              if paper(s, c, "sets") else ""),
-        table("Beyond the paper: completed runs; failed solves per step (status infeasible: the "
-              "plan comes inside r_v, or solver failed: the fallback plan is applied); median and "
-              "max solve time per step, "
-              "max over sets / sum over sets [ms]; smallest gap between footprints agent–agent / "
-              "agent–wall [m] (negative: overlap)",
-              _extra, lambda s, c: ""),
+        table(
+            "Table II: failed runs, infeasible / collision, of "
+            + "/".join(sorted({str(m.runs) for m in cells.values()}))
+            + " runs",
+            lambda m: f"{m.infeasible_runs}/{m.collision_runs}",
+            lambda s, c: "/".join(map(str, paper(s, c, "fail"))) if paper(s, c, "fail") else "",
+        ),
+        table(
+            "Table III: task completion time of the last agent [control steps], min, avg, max "
+            "over completed runs",
+            lambda m: stat(m.task_time_steps),
+            lambda s, c: _triple(paper(s, c, "task")),
+        ),
+        table(
+            "Table IV: MPC solve time per step (max over sets) [ms], min, avg, max",
+            lambda m: stat(m.solve_time_s, 1e3),
+            lambda s, c: _triple(paper(s, c, "mpc"), 0),
+        ),
+        table(
+            "Table V: configuration time at reconfiguration steps [ms], min, avg, max "
+            "(the paper's in brackets, converted from s)",
+            lambda m: stat(m.config_time_s, 1e3, 2),
+            lambda s, c: (
+                _triple([v * 1e3 for v in paper(s, c, "conf")], 0) if paper(s, c, "conf") else ""
+            ),
+        ),
+        table(
+            "Table VI: average number of coordinating sets / average set size",
+            lambda m: f"{m.set_count:.1f}/{m.set_size:.1f}" if not math.isnan(m.set_count) else "–",
+            lambda s, c: (
+                "/".join(f"{v:.1f}" for v in paper(s, c, "sets")) if paper(s, c, "sets") else ""
+            ),
+        ),
+        table(
+            "Beyond the paper: completed runs; failed solves per step (status infeasible: the "
+            "plan comes inside r_v, or solver failed: the fallback plan is applied); median and "
+            "max solve time per step, "
+            "max over sets / sum over sets [ms]; smallest gap between footprints agent–agent / "
+            "agent–wall [m] (negative: overlap)",
+            _extra,
+            lambda s, c: "",
+        ),
     ]
     return "\n".join(out)
 
@@ -139,8 +214,10 @@ def _extra(m: CellMetrics) -> str:
     aw = "–" if math.isinf(m.min_wall_clearance_m) else f"{m.min_wall_clearance_m - r:.2f}"
     med = f"{m.solve_time_s.median * 1e3:.1f}/{m.solve_time_sum_s.median * 1e3:.1f}"
     mx = f"{m.solve_time_s.max * 1e3:.0f}/{m.solve_time_sum_s.max * 1e3:.0f}"
-    return (f"{m.completed_runs}/{m.runs}; {100 * m.failed_solve_fraction:.1f}%; {med}; {mx}; "
-            f"{aa} / {aw}")
+    return (
+        f"{m.completed_runs}/{m.runs}; {100 * m.failed_solve_fraction:.1f}%; {med}; {mx}; "
+        f"{aa} / {aw}"
+    )
 
 
 def _config_order(key: tuple[str, str]) -> tuple[int, str]:
@@ -166,15 +243,24 @@ def write_plots(records: Sequence[EpisodeRecord], out: Path) -> list[Path]:
     for scenario_name, rs in sorted(by_scenario.items()):
         scenario = load_scenario(scenario_name)
         world = load_map(scenario.map_path).world
-        example = min((r for r in rs if r.configuration == "dynamic"),
-                      key=lambda r: r.seed, default=min(rs, key=lambda r: r.seed))
-        written.append(save_map_png(
-            world, out / f"trajectories_{scenario_name}.png", routes=scenario.routes,
-            trajectories={a: np.asarray(p) for a, p in example.trajectories.items()},
-            title=f"{scenario_name}: {example.configuration}, seed {example.seed}"))
+        example = min(
+            (r for r in rs if r.configuration == "dynamic"),
+            key=lambda r: r.seed,
+            default=min(rs, key=lambda r: r.seed),
+        )
+        written.append(
+            save_map_png(
+                world,
+                out / f"trajectories_{scenario_name}.png",
+                routes=scenario.routes,
+                trajectories={a: np.asarray(p) for a, p in example.trajectories.items()},
+                title=f"{scenario_name}: {example.configuration}, seed {example.seed}",
+            )
+        )
 
-    configurations = sorted({r.configuration for r in records},
-                            key=lambda c: _config_order(("", c)))
+    configurations = sorted(
+        {r.configuration for r in records}, key=lambda c: _config_order(("", c))
+    )
     scenarios = sorted(by_scenario)
     for name, attr, scale, label in (
         ("solve_time", "solve_time_max_s", 1e3, "MPC solve time per step,\nmax over sets [ms]"),
@@ -184,8 +270,16 @@ def write_plots(records: Sequence[EpisodeRecord], out: Path) -> list[Path]:
         # One y-scale for all panels, so scenarios compare at a glance.
         axes = fig.subplots(1, len(scenarios), squeeze=False, sharey=True)[0]
         for ax, s in zip(axes, scenarios, strict=True):
-            data = [[v * scale for r in by_scenario[s] if r.configuration == c
-                     for v in getattr(r, attr)] or [math.nan] for c in configurations]
+            data = [
+                [
+                    v * scale
+                    for r in by_scenario[s]
+                    if r.configuration == c
+                    for v in getattr(r, attr)
+                ]
+                or [math.nan]
+                for c in configurations
+            ]
             ax.boxplot(data, tick_labels=configurations, showfliers=True)
             ax.set_title(s)
             ax.set_yscale("log")
@@ -207,9 +301,14 @@ def write_plots(records: Sequence[EpisodeRecord], out: Path) -> list[Path]:
         for k, c in enumerate(configurations):
             rs = sorted((r for r in by_scenario[s] if r.configuration == c), key=lambda r: r.seed)
             if rs and rs[0].set_count:
-                ax.step(range(1, len(rs[0].set_count) + 1),
-                        np.asarray(rs[0].set_count, dtype=float) + offsets[k], where="post",
-                        ls=styles[k % len(styles)], lw=1.4, label=f"{c} (seed {rs[0].seed})")
+                ax.step(
+                    range(1, len(rs[0].set_count) + 1),
+                    np.asarray(rs[0].set_count, dtype=float) + offsets[k],
+                    where="post",
+                    ls=styles[k % len(styles)],
+                    lw=1.4,
+                    label=f"{c} (seed {rs[0].seed})",
+                )
         ax.set_title(s)
         ax.set_xlabel("control step")
         ax.yaxis.get_major_locator().set_params(integer=True)
@@ -230,7 +329,8 @@ def write_report(records: Sequence[EpisodeRecord], out: Path, *, command: str = 
         "# semnav benchmark report",
         "",
         f"Generated {_dt.datetime.now(_dt.timezone.utc):%Y-%m-%d %H:%M} UTC"
-        + (f" by `{command}`" if command else "") + ".",
+        + (f" by `{command}`" if command else "")
+        + ".",
         "",
         "Provenance of the runs (stored in each record when it ran, not the machine that "
         "writes this report):",
@@ -257,8 +357,9 @@ def write_report(records: Sequence[EpisodeRecord], out: Path, *, command: str = 
 LAYOUTS_REPORT = "report_layouts.md"
 
 
-def _family_cells(records: Sequence[EpisodeRecord], manifest: Manifest
-                  ) -> dict[tuple[str, str], list[EpisodeRecord]]:
+def _family_cells(
+    records: Sequence[EpisodeRecord], manifest: Manifest
+) -> dict[tuple[str, str], list[EpisodeRecord]]:
     """Records of the manifest's layouts by (family, configuration); others are left out."""
     cells: dict[tuple[str, str], list[EpisodeRecord]] = defaultdict(list)
     for r in records:
@@ -312,16 +413,19 @@ _PROVENANCE_FIELDS = {
     "Host": lambda p: p.get("host"),
     "Commit": lambda p: p.get("commit"),
     "Command": lambda p: f"`{p['command']}`" if p.get("command") else None,
-    "Packages": lambda p: ", ".join(f"{k} {v}" for k, v in
-                                    sorted(p.get("packages", {}).items())) or None,
+    "Packages": lambda p: (
+        ", ".join(f"{k} {v}" for k, v in sorted(p.get("packages", {}).items())) or None
+    ),
 }
 
 
 def provenance_summary(records: Sequence[EpisodeRecord]) -> dict[str, Counter]:
     """Per field (machine, host, commit, command, packages), how many runs had each value
     (:data:`NOT_RECORDED` for records without it, e.g. written before records carried it)."""
-    return {label: Counter((key(r.provenance or {}) or NOT_RECORDED) for r in records)
-            for label, key in _PROVENANCE_FIELDS.items()}
+    return {
+        label: Counter((key(r.provenance or {}) or NOT_RECORDED) for r in records)
+        for label, key in _PROVENANCE_FIELDS.items()
+    }
 
 
 def _provenance_lines(records: Sequence[EpisodeRecord]) -> list[str]:
@@ -331,16 +435,19 @@ def _provenance_lines(records: Sequence[EpisodeRecord]) -> list[str]:
     for label, counts in provenance_summary(records).items():
         if len(counts) == 1:
             value = next(iter(counts))
-            lines.append(f"- {label}: {value}" + (" (in none of the records)"
-                                                  if value == NOT_RECORDED else ""))
+            lines.append(
+                f"- {label}: {value}"
+                + (" (in none of the records)" if value == NOT_RECORDED else "")
+            )
         else:
             lines.append(f"- {label}: **differs between the runs**:")
             lines += [f"  - {value} ({_n(n, 'run')})" for value, n in counts.most_common()]
     return lines
 
 
-def write_layout_plots(records: Sequence[EpisodeRecord], manifest: Manifest, results: Path,
-                       out: Path | None = None) -> list[Path]:
+def write_layout_plots(
+    records: Sequence[EpisodeRecord], manifest: Manifest, results: Path, out: Path | None = None
+) -> list[Path]:
     """One run per family over its map: the lowest-seed layout, ``dynamic`` if it ran, else the
     first configuration of the plan that did. Into ``out/plots`` (default: ``results``)."""
     from semnav_env.plot import save_map_png
@@ -359,10 +466,15 @@ def write_layout_plots(records: Sequence[EpisodeRecord], manifest: Manifest, res
         entry = manifest.entry_of(example.scenario)
         scenario = load_scenario(manifest.scenario_path(results, entry))
         world = load_map(scenario.map_path).world
-        written.append(save_map_png(
-            world, out / f"trajectories_{family}.png", routes=scenario.routes,
-            trajectories={a: np.asarray(p) for a, p in example.trajectories.items()},
-            title=f"{family} (seed {example.seed}): {example.configuration}"))
+        written.append(
+            save_map_png(
+                world,
+                out / f"trajectories_{family}.png",
+                routes=scenario.routes,
+                trajectories={a: np.asarray(p) for a, p in example.trajectories.items()},
+                title=f"{family} (seed {example.seed}): {example.configuration}",
+            )
+        )
     return written
 
 
@@ -371,8 +483,9 @@ def _n(count: int, noun: str) -> str:
     return f"{count} {noun if count == 1 else plural}"
 
 
-def write_layouts_report(records: Sequence[EpisodeRecord], results: Path, manifest: Manifest,
-                         *, out: Path | None = None) -> Path:
+def write_layouts_report(
+    records: Sequence[EpisodeRecord], results: Path, manifest: Manifest, *, out: Path | None = None
+) -> Path:
     """Write ``report_layouts.md`` (table, skipped pairs, provenance, plots) into ``out``
     (default: ``results``, the suite's folder with its layouts and records)."""
     results = Path(results)
@@ -396,10 +509,16 @@ def write_layouts_report(records: Sequence[EpisodeRecord], results: Path, manife
         f"({', '.join(manifest.configurations)}); run k of a family uses layout seed k and "
         "episode seed k.",
         "",
-        "Robots per layout: " + "; ".join(
-            family + " " + ", ".join(f"{n} ({_n(k, 'layout')})"
-                                     for (f, n), k in sorted(robots.items()) if f == family)
-            for family in manifest.families) + ".",
+        "Robots per layout: "
+        + "; ".join(
+            family
+            + " "
+            + ", ".join(
+                f"{n} ({_n(k, 'layout')})" for (f, n), k in sorted(robots.items()) if f == family
+            )
+            for family in manifest.families
+        )
+        + ".",
         "",
         "Runs: **completed** (every robot reached its goal) / **deadlock** (a robot that never "
         f"reached its goal had {DEADLOCK_WINDOW_STEPS} consecutive control steps in which it "
@@ -414,14 +533,22 @@ def write_layouts_report(records: Sequence[EpisodeRecord], results: Path, manife
         "",
     ]
     if skipped:
-        lines += [f"Not run ({_n(len(skipped), 'pair')}): " + "; ".join(
-            f"{s.configuration} on {s.family} seed {s.seed} ({s.reason})" for s in skipped) + ".",
-                  ""]
+        lines += [
+            f"Not run ({_n(len(skipped), 'pair')}): "
+            + "; ".join(
+                f"{s.configuration} on {s.family} seed {s.seed} ({s.reason})" for s in skipped
+            )
+            + ".",
+            "",
+        ]
     if reported:
-        lines += ["Provenance of the runs (stored in each record):", "",
-                  *_provenance_lines(reported), ""]
-    lines += ["## One run per family", "",
-              *[f"![{p.stem}](plots/{p.name})" for p in plots], ""]
+        lines += [
+            "Provenance of the runs (stored in each record):",
+            "",
+            *_provenance_lines(reported),
+            "",
+        ]
+    lines += ["## One run per family", "", *[f"![{p.stem}](plots/{p.name})" for p in plots], ""]
     path = out / LAYOUTS_REPORT
     path.write_text("\n".join(lines), encoding="utf-8")
     return path

@@ -163,8 +163,9 @@ def run_episode(
     return record
 
 
-def _record_telemetry(record: EpisodeRecord, step: int, telemetry: Telemetry | Mapping[str, Any]
-                      ) -> None:
+def _record_telemetry(
+    record: EpisodeRecord, step: int, telemetry: Telemetry | Mapping[str, Any]
+) -> None:
     solve = telemetry.get("solve_time_s") or {}
     if solve:
         record.solve_time_max_s.append(max(solve.values()))

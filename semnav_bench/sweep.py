@@ -79,20 +79,26 @@ def validate_configuration(configuration: str) -> None:
             try:
                 import controllers.reactive  # noqa: F401
             except ImportError as exc:
-                raise ValueError(f"configuration {configuration!r} needs controllers.reactive "
-                                 f"and navground: {exc}") from exc
+                raise ValueError(
+                    f"configuration {configuration!r} needs controllers.reactive "
+                    f"and navground: {exc}"
+                ) from exc
         return
     coordination, formulation = parse_configuration(configuration)
     from controllers.coordination import available_strategies
     from controllers.mpc.params import FORMULATIONS
 
     if coordination not in available_strategies():
-        raise ValueError(f"configuration {configuration!r}: unknown coordination "
-                         f"{coordination!r}; use one of {available_strategies()} or "
-                         f"{POLICY_CONFIGURATIONS}")
+        raise ValueError(
+            f"configuration {configuration!r}: unknown coordination "
+            f"{coordination!r}; use one of {available_strategies()} or "
+            f"{POLICY_CONFIGURATIONS}"
+        )
     if formulation not in FORMULATIONS:
-        raise ValueError(f"configuration {configuration!r}: unknown formulation "
-                         f"{formulation!r}; use one of {FORMULATIONS}")
+        raise ValueError(
+            f"configuration {configuration!r}: unknown formulation "
+            f"{formulation!r}; use one of {FORMULATIONS}"
+        )
 
 
 def make_policy(configuration: str) -> Any:
@@ -122,8 +128,13 @@ def run_job(job: Job) -> dict[str, Any]:
 
     env = semnav_env.parallel_env(job.scenario)
     try:
-        record = run_episode(env, make_policy(job.configuration), seed=job.seed,
-                             scenario=job.scenario, configuration=job.configuration)
+        record = run_episode(
+            env,
+            make_policy(job.configuration),
+            seed=job.seed,
+            scenario=job.scenario,
+            configuration=job.configuration,
+        )
     finally:
         env.close()
     record.provenance = dict(provenance())
@@ -140,8 +151,9 @@ def validate_scenario(scenario: str) -> None:
     load_scenario(scenario)
 
 
-def plan(scenarios: Sequence[str], configurations: Sequence[str], runs: int,
-         base_seed: int = 0) -> list[Job]:
+def plan(
+    scenarios: Sequence[str], configurations: Sequence[str], runs: int, base_seed: int = 0
+) -> list[Job]:
     """All jobs of a sweep. Run ``k`` of every configuration uses seed ``base_seed + k``, so the
     configurations are compared on the same random start poses.
 
@@ -151,8 +163,9 @@ def plan(scenarios: Sequence[str], configurations: Sequence[str], runs: int,
         ScenarioError, MapError: a scenario (or its map) that cannot be loaded.
     """
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
-        raise ValueError(f"runs must be an integer >= 1 (runs per scenario and configuration), "
-                         f"got {runs!r}")
+        raise ValueError(
+            f"runs must be an integer >= 1 (runs per scenario and configuration), got {runs!r}"
+        )
     if isinstance(base_seed, bool) or not isinstance(base_seed, int) or base_seed < 0:
         raise ValueError(f"the first seed must be an integer >= 0, got {base_seed!r}")
     if not scenarios:
@@ -163,8 +176,12 @@ def plan(scenarios: Sequence[str], configurations: Sequence[str], runs: int,
         validate_configuration(configuration)
     for scenario in dict.fromkeys(scenarios):
         validate_scenario(scenario)
-    return [Job(scenario=s, configuration=c, seed=base_seed + k)
-            for s in scenarios for c in configurations for k in range(runs)]
+    return [
+        Job(scenario=s, configuration=c, seed=base_seed + k)
+        for s in scenarios
+        for c in configurations
+        for k in range(runs)
+    ]
 
 
 def load_records(results: Path) -> list[EpisodeRecord]:
@@ -187,9 +204,12 @@ def load_records(results: Path) -> list[EpisodeRecord]:
         if isinstance(record, EpisodeRecord):
             records.append(record)
         elif lineno == len(lines):
-            warnings.warn(f"{path}:{lineno}: ignoring a damaged last line ({record}); the next "
-                          "sweep moves it aside and reruns that run", RecordsRepaired,
-                          stacklevel=2)
+            warnings.warn(
+                f"{path}:{lineno}: ignoring a damaged last line ({record}); the next "
+                "sweep moves it aside and reruns that run",
+                RecordsRepaired,
+                stacklevel=2,
+            )
         else:
             raise ValueError(f"{path}:{lineno}: not a valid episode record ({record})")
     return records
@@ -237,8 +257,10 @@ def repair_records(results: Path) -> str | None:
             f.truncate(start)
             f.flush()
             os.fsync(f.fileno())
-        message = (f"{path}:{lineno}: damaged last line ({len(last)} bytes, "
-                   f"{_parse_record(last)}) moved to {aside}; that run reruns")
+        message = (
+            f"{path}:{lineno}: damaged last line ({len(last)} bytes, "
+            f"{_parse_record(last)}) moved to {aside}; that run reruns"
+        )
     warnings.warn(message, RecordsRepaired, stacklevel=2)
     return message
 
@@ -250,7 +272,7 @@ def _append_line(fd: int, line: str) -> None:
     data = line.encode("utf-8")
     view = memoryview(data)
     while view:  # a regular file takes it in one call; loop for the pathological short write
-        view = view[os.write(fd, view):]
+        view = view[os.write(fd, view) :]
     os.fsync(fd)
 
 
@@ -337,8 +359,7 @@ def _stop_pool(pool: Any) -> None:
         p.join(timeout=5.0)
 
 
-def _run_processes(jobs: list[Job], workers: int, _address: str | None
-                   ) -> Iterator[dict[str, Any]]:
+def _run_processes(jobs: list[Job], workers: int, _address: str | None) -> Iterator[dict[str, Any]]:
     if workers == 1 or len(jobs) <= 1:
         for job in jobs:
             yield run_job(job)
@@ -348,8 +369,9 @@ def _run_processes(jobs: list[Job], workers: int, _address: str | None
 
     # spawn: CasADi and pymunk hold native state that is not safe to fork mid-use.
     context = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context,
-                               initializer=_worker_init, initargs=(os.getpid(),))
+    pool = ProcessPoolExecutor(
+        max_workers=workers, mp_context=context, initializer=_worker_init, initargs=(os.getpid(),)
+    )
     try:
         futures = [pool.submit(run_job, job) for job in jobs]
         for future in as_completed(futures):
@@ -366,8 +388,9 @@ def _run_ray(jobs: list[Job], workers: int, address: str | None):
     try:
         import ray
     except ImportError as exc:
-        raise RuntimeError("the ray backend needs the 'ray' extra: pip install 'semnav[ray]'") \
-            from exc
+        raise RuntimeError(
+            "the ray backend needs the 'ray' extra: pip install 'semnav[ray]'"
+        ) from exc
     started = False
     if not ray.is_initialized():
         if address:

@@ -62,15 +62,15 @@ COLLISION_MODES = ("record", "terminate")
 #: Fields of one robot's row of the global state (``env.state()``), in order. A robot that has
 #: finished (goal or collision) has an all-zero row, so ``active`` tells rows apart.
 STATE_FIELDS = (
-    "active",            # 1.0 while the robot is in env.agents, else 0.0 (and the row is padding)
-    "x",                 # world frame [m]
-    "y",                 # world frame [m]
-    "cos_theta",         # heading as cos/sin (continuous, as in the observations)
+    "active",  # 1.0 while the robot is in env.agents, else 0.0 (and the row is padding)
+    "x",  # world frame [m]
+    "y",  # world frame [m]
+    "cos_theta",  # heading as cos/sin (continuous, as in the observations)
     "sin_theta",
-    "v",                 # speed [m/s]
-    "route_progress",    # mode / (len(route) - 1)
-    "areas_left",        # areas of the route still to enter
-    "distance_to_go",    # [m], as in the observation's route_progress slice
+    "v",  # speed [m/s]
+    "route_progress",  # mode / (len(route) - 1)
+    "areas_left",  # areas of the route still to enter
+    "distance_to_go",  # [m], as in the observation's route_progress slice
 )
 
 #: Keys ``reset(options=...)`` takes (any other key is ignored with a ``UserWarning``).
@@ -114,8 +114,9 @@ class EnvConfig:
 
     def __post_init__(self) -> None:
         if self.render_mode is not None and self.render_mode not in RENDER_MODES:
-            raise ValueError(f"render_mode must be None or one of {RENDER_MODES}, "
-                             f"got {self.render_mode!r}")
+            raise ValueError(
+                f"render_mode must be None or one of {RENDER_MODES}, got {self.render_mode!r}"
+            )
         if self.max_cycles is not None and not (
             isinstance(self.max_cycles, int) and self.max_cycles >= 1
         ):
@@ -128,8 +129,11 @@ class EnvConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise ValueError(f"{name} must be an int >= 1, got {v!r}")
-        for name, typ in (("observation", ObservationConfig), ("reward_weights", RewardWeights),
-                          ("robot", RobotParams)):
+        for name, typ in (
+            ("observation", ObservationConfig),
+            ("reward_weights", RewardWeights),
+            ("robot", RobotParams),
+        ):
             if not isinstance(getattr(self, name), typ):
                 raise TypeError(f"{name} must be a {typ.__name__}, got {getattr(self, name)!r}")
         for name in ("start_heading_noise_rad", "start_clearance_m"):
@@ -248,14 +252,15 @@ class SemnavParallelEnv(ParallelEnv):
         if not isinstance(self.config, EnvConfig):
             raise TypeError(f"config must be an EnvConfig, got {self.config!r}")
         self.scenario = _resolve_scenario(scenario)
-        self.semantic_map = semantic_map if semantic_map is not None else load_map(
-            self.scenario.map_path
+        self.semantic_map = (
+            semantic_map if semantic_map is not None else load_map(self.scenario.map_path)
         )
         self.robot = self.config.robot
         self.timing = Timing(physics_substeps=self.config.physics_substeps)
         self.render_mode = self.config.render_mode
         self.max_cycles = (
-            self.config.max_cycles if self.config.max_cycles is not None
+            self.config.max_cycles
+            if self.config.max_cycles is not None
             else self.scenario.max_cycles
         )
         self.possible_agents = list(self.scenario.agents)
@@ -264,8 +269,10 @@ class SemnavParallelEnv(ParallelEnv):
         self._routes = {r.agent: tuple(r.areas) for r in self.scenario.routes}
         for agent, route in self._routes.items():
             if len(route) < 2:
-                raise ValueError(f"{self.scenario.source}: agent {agent!r} has a route of "
-                                 f"{len(route)} area(s); it needs at least 2")
+                raise ValueError(
+                    f"{self.scenario.source}: agent {agent!r} has a route of "
+                    f"{len(route)} area(s); it needs at least 2"
+                )
         world = self.semantic_map.world
         self.physics = PhysicsWorld(world, self.possible_agents, self.robot, self.timing)
         self._goals = {r.agent: r.goal for r in self.scenario.routes}
@@ -382,8 +389,17 @@ class SemnavParallelEnv(ParallelEnv):
             x, y, theta, v = states[i]
             n = self._n_legs[i]
             m = self._modes[i]
-            out[i * k : (i + 1) * k] = (1.0, x, y, math.cos(theta), math.sin(theta), v,
-                                        m / n, n - m, self._togo[i])
+            out[i * k : (i + 1) * k] = (
+                1.0,
+                x,
+                y,
+                math.cos(theta),
+                math.sin(theta),
+                v,
+                m / n,
+                n - m,
+                self._togo[i],
+            )
         out[-1] = min(self.step_count / self.max_cycles, 1.0)
         return np.clip(out, self.state_space.low, self.state_space.high).astype(np.float32)
 
@@ -444,8 +460,13 @@ class SemnavParallelEnv(ParallelEnv):
         )
 
     def add_boundary(
-        self, name: str, kind: BoundaryKind, vertices: Sequence[Point], *,
-        areas: Sequence[str], closed: bool = True,
+        self,
+        name: str,
+        kind: BoundaryKind,
+        vertices: Sequence[Point],
+        *,
+        areas: Sequence[str],
+        closed: bool = True,
     ) -> WorldModel:
         """Add a wall, obstacle or virtual boundary (``SemanticMap.add_boundary``)."""
         return self.semantic_map.add_boundary(name, kind, vertices, areas=areas, closed=closed)
@@ -500,12 +521,20 @@ class SemnavParallelEnv(ParallelEnv):
             (3.8, 0.8)
         """
         t = self.step_count * self.timing.control_period_s if self._has_reset else 0.0
-        ob = MovingObstacle(name, tuple(outline), tuple(waypoints), float(speed_mps),
-                            tuple(areas), motion, start_time_s=t)
+        ob = MovingObstacle(
+            name,
+            tuple(outline),
+            tuple(waypoints),
+            float(speed_mps),
+            tuple(areas),
+            motion,
+            start_time_s=t,
+        )
         if name in self._moving:
             raise ValueError(f"moving obstacle {name!r} already exists")
-        self.semantic_map.add_boundary(name, BoundaryKind.OBSTACLE, ob.vertices_at(t),
-                                       areas=ob.areas, closed=True)
+        self.semantic_map.add_boundary(
+            name, BoundaryKind.OBSTACLE, ob.vertices_at(t), areas=ob.areas, closed=True
+        )
         self._moving[name] = ob
         self.physics.add_kinematic(name, ob.outline, ob.position(t))
         return ob
@@ -579,8 +608,9 @@ class SemnavParallelEnv(ParallelEnv):
 
     @staticmethod
     def _area_speed_limits(world: WorldModel) -> dict[str, float]:
-        return {n: a.speed_limit_mps for n, a in world.areas.items()
-                if a.speed_limit_mps is not None}
+        return {
+            n: a.speed_limit_mps for n, a in world.areas.items() if a.speed_limit_mps is not None
+        }
 
     @staticmethod
     def _route_legs(
@@ -590,8 +620,10 @@ class SemnavParallelEnv(ParallelEnv):
         for j in range(len(route) - 1):
             iface = world.interface_between(route[j], route[j + 1])
             if iface is None:
-                raise ValueError(f"{world.source}: route areas {route[j]!r} and "
-                                 f"{route[j + 1]!r} share no interface")
+                raise ValueError(
+                    f"{world.source}: route areas {route[j]!r} and "
+                    f"{route[j + 1]!r} share no interface"
+                )
             p0, p1 = iface.line
             mx, my = (p0[0] + p1[0]) / 2, (p0[1] + p1[1]) / 2
             nx, ny = -(p1[1] - p0[1]), p1[0] - p0[0]
@@ -603,8 +635,12 @@ class SemnavParallelEnv(ParallelEnv):
         # Distance to go beyond each interface: midpoint to midpoint to the last one (and on
         # to the goal position, where there is one).
         last = legs[-1]
-        togo = 0.0 if goal is None else math.dist(
-            ((last.p0[0] + last.p1[0]) / 2, (last.p0[1] + last.p1[1]) / 2), goal.position
+        togo = (
+            0.0
+            if goal is None
+            else math.dist(
+                ((last.p0[0] + last.p1[0]) / 2, (last.p0[1] + last.p1[1]) / 2), goal.position
+            )
         )
         out = []
         for j in range(len(legs) - 1, -1, -1):
@@ -650,8 +686,11 @@ class SemnavParallelEnv(ParallelEnv):
         given = self._check_reset_options(options)
         if seed is not None:
             # numpy would take a bool or a float array and fail deep inside on -1 or "abc".
-            if isinstance(seed, bool | np.bool_) or not isinstance(seed, int | np.integer) \
-                    or seed < 0:
+            if (
+                isinstance(seed, bool | np.bool_)
+                or not isinstance(seed, int | np.integer)
+                or seed < 0
+            ):
                 raise ValueError(f"reset seed must be None or an integer >= 0, got {seed!r}")
             self._rng = np.random.default_rng(int(seed))
         self.agents = list(self.possible_agents)
@@ -702,8 +741,11 @@ class SemnavParallelEnv(ParallelEnv):
         if unknown:
             # A warning, not an error: PettingZoo's own api_test and parallel_api_test call
             # reset(options={"options": 1}) and require it to be accepted.
-            warnings.warn(f"unknown reset option(s) {unknown} ignored; known: "
-                          f"{list(RESET_OPTIONS)}", UserWarning, stacklevel=3)
+            warnings.warn(
+                f"unknown reset option(s) {unknown} ignored; known: {list(RESET_OPTIONS)}",
+                UserWarning,
+                stacklevel=3,
+            )
         poses = options.get("start_poses") or {}
         if not isinstance(poses, Mapping):
             raise ValueError(f"start_poses must map agent -> (x, y, theta), got {poses!r}")
@@ -716,12 +758,15 @@ class SemnavParallelEnv(ParallelEnv):
             except (TypeError, ValueError) as err:
                 raise ValueError(f"start pose of {agent!r} is not numeric: {pose!r}") from err
             if p.shape != (3,) or not np.isfinite(p).all():
-                raise ValueError(f"start pose of {agent!r} must be 3 finite floats "
-                                 f"(x, y, theta), got {pose!r}")
+                raise ValueError(
+                    f"start pose of {agent!r} must be 3 finite floats (x, y, theta), got {pose!r}"
+                )
             first = self._routes[agent][0]
             if not point_in_polygon(p[:2], world.areas[first].polygon):
-                raise ValueError(f"start pose of {agent!r} at {p[:2].tolist()} is not in the "
-                                 f"first area of its route, {first!r}")
+                raise ValueError(
+                    f"start pose of {agent!r} at {p[:2].tolist()} is not in the "
+                    f"first area of its route, {first!r}"
+                )
             x, y, theta = p.tolist()
             out[self._index[agent]] = (x, y, math.atan2(math.sin(theta), math.cos(theta)))
         return out
@@ -735,9 +780,7 @@ class SemnavParallelEnv(ParallelEnv):
         world = self.semantic_map.world
         r = self.robot.footprint_radius_m
         clear = self.config.start_clearance_m
-        bsegs = [
-            s for b in world.boundaries.values() for s in _segments_of(b.vertices, b.closed)
-        ]
+        bsegs = [s for b in world.boundaries.values() for s in _segments_of(b.vertices, b.closed)]
         bseg = np.array(bsegs, dtype=float).reshape(-1, 4)
         states = np.zeros((len(self.possible_agents), 4))
         placed: list[tuple[float, float]] = [(x, y) for x, y, _ in given.values()]
@@ -771,7 +814,9 @@ class SemnavParallelEnv(ParallelEnv):
                     f"and other agents after {self.config.start_max_tries} tries: "
                     f"{sharing} agent(s) start there and about {fit} fit (footprint radius "
                     f"{r:g} m, start_clearance_m {clear:g} m)",
-                    agent=agent, field="route")
+                    agent=agent,
+                    field="route",
+                )
             leg = self._legs[agent][0]
             mx, my = (leg.p0[0] + leg.p1[0]) / 2, (leg.p0[1] + leg.p1[1]) / 2
             noise = self.config.start_heading_noise_rad
@@ -876,8 +921,11 @@ class SemnavParallelEnv(ParallelEnv):
             else:
                 return np.array(full), clipped
         u = None
-        if len(actions) == len(agents) and all(a in actions for a in agents) \
-                and all(_plain_numbers(actions[a]) for a in agents):
+        if (
+            len(actions) == len(agents)
+            and all(a in actions for a in agents)
+            and all(_plain_numbers(actions[a]) for a in agents)
+        ):
             try:
                 u = np.array([actions[a] for a in agents], dtype=float)
             except (TypeError, ValueError):
@@ -902,10 +950,13 @@ class SemnavParallelEnv(ParallelEnv):
         for agent in actions:
             if agent not in live:
                 if agent in self._index:
-                    raise KeyError(f"action for agent {agent!r}, which has already finished "
-                                   f"(live agents: {self.agents})")
-                raise KeyError(f"action for unknown agent {agent!r} "
-                               f"(agents: {self.possible_agents})")
+                    raise KeyError(
+                        f"action for agent {agent!r}, which has already finished "
+                        f"(live agents: {self.agents})"
+                    )
+                raise KeyError(
+                    f"action for unknown agent {agent!r} (agents: {self.possible_agents})"
+                )
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise KeyError(f"no action for live agent(s) {missing}; every live agent needs one")
@@ -913,15 +964,19 @@ class SemnavParallelEnv(ParallelEnv):
         for k, agent in enumerate(self.agents):
             raw = actions[agent]
             if not _plain_numbers(raw):
-                raise ValueError(f"action of agent {agent!r} must be real numbers [a, omega] "
-                                 f"(not strings, bools or complex), got {raw!r}")
+                raise ValueError(
+                    f"action of agent {agent!r} must be real numbers [a, omega] "
+                    f"(not strings, bools or complex), got {raw!r}"
+                )
             try:
                 u = np.asarray(raw, dtype=float)
             except (TypeError, ValueError) as err:
                 raise ValueError(f"action of agent {agent!r} is not numeric: {raw!r}") from err
             if u.shape != (2,):
-                raise ValueError(f"action of agent {agent!r} must have shape (2,) = [a, omega], "
-                                 f"got shape {u.shape}")
+                raise ValueError(
+                    f"action of agent {agent!r} must have shape (2,) = [a, omega], "
+                    f"got shape {u.shape}"
+                )
             out[k] = u
         return out
 
@@ -931,8 +986,7 @@ class SemnavParallelEnv(ParallelEnv):
         caps, modes = self._caps, self._modes
         return [caps[i][modes[i]] for i in rows]
 
-    def _stage_events(self, live: list[int], prev_pos: list[list[float]]
-                      ) -> dict[int, list[dict]]:
+    def _stage_events(self, live: list[int], prev_pos: list[list[float]]) -> dict[int, list[dict]]:
         """Mode increments of the live agents; ``prev_pos[i]`` starts with agent i's x, y
         at the start of the step."""
         events: dict[int, list[dict]] = {}
@@ -972,13 +1026,17 @@ class SemnavParallelEnv(ParallelEnv):
         r = self.robot.footprint_radius_m
         # A regular 16-gon whose edges lie outside the footprint circle (circumscribed).
         rc = r / math.cos(math.pi / 16)
-        ring = [(x + rc * math.cos(k * math.pi / 8), y + rc * math.sin(k * math.pi / 8))
-                for k in range(16)]
+        ring = [
+            (x + rc * math.cos(k * math.pi / 8), y + rc * math.sin(k * math.pi / 8))
+            for k in range(16)
+        ]
         world = self.semantic_map.world
-        areas = [n for n, a in world.areas.items()
-                 if point_in_polygon((x, y), a.polygon)
-                 or point_segment_distance(np.array([[x, y]]), _polygon_segments(a.polygon))
-                 .min() < rc]
+        areas = [
+            n
+            for n, a in world.areas.items()
+            if point_in_polygon((x, y), a.polygon)
+            or point_segment_distance(np.array([[x, y]]), _polygon_segments(a.polygon)).min() < rc
+        ]
         name = f"parked_{agent}"
         self.semantic_map.add_boundary(name, BoundaryKind.OBSTACLE, ring, areas=areas, closed=True)
         self._parked.append(name)
@@ -1019,21 +1077,32 @@ class SemnavParallelEnv(ParallelEnv):
             goal = 1.0 if reached[i] else 0.0
             coll = -1.0 if collisions[i] else 0.0
             effort = -((a / a_b) ** 2 + (om / w_b) ** 2)
-            terms[i] = {"progress": prog, "goal": goal, "collision": coll,
-                        "control_effort": effort, "time": -1.0}
+            terms[i] = {
+                "progress": prog,
+                "goal": goal,
+                "collision": coll,
+                "control_effort": effort,
+                "time": -1.0,
+            }
             togo_now[i] = togo
             # RewardWeights.combine without its key check (the same sum, term by term).
-            rewards[names[i]] = float(sum((w_prog * prog, w_goal * goal, w_coll * coll,
-                                           w_eff * effort, w_time * -1.0)))
+            rewards[names[i]] = float(
+                sum((w_prog * prog, w_goal * goal, w_coll * coll, w_eff * effort, w_time * -1.0))
+            )
         return rewards, terms
 
     def _observe(self, rows: list[int]) -> dict[str, np.ndarray]:
         geom, modes, togo = self._geom, self._modes, self._togo
         rows_geom = [geom[i][modes[i]] for i in rows]
         out = _observation_rows(
-            self._layout, self.physics, rows, self._v_caps(rows),
+            self._layout,
+            self.physics,
+            rows,
+            self._v_caps(rows),
             [(g[0], g[1], togo[i]) for g, i in zip(rows_geom, rows, strict=True)],
-            [g[3:12] for g in rows_geom], self._obs_low, self._obs_high,
+            [g[3:12] for g in rows_geom],
+            self._obs_low,
+            self._obs_high,
         )
         names = self.possible_agents
         return {names[i]: out[k] for k, i in enumerate(rows)}
@@ -1045,8 +1114,9 @@ class SemnavParallelEnv(ParallelEnv):
         from semnav_env.render import Overlay
 
         if overlay is not None and not isinstance(overlay, Overlay):
-            raise TypeError(f"set_overlay needs a semnav_env.render.Overlay or None, "
-                            f"got {overlay!r}")
+            raise TypeError(
+                f"set_overlay needs a semnav_env.render.Overlay or None, got {overlay!r}"
+            )
         self._overlay = overlay
 
     def render(self) -> np.ndarray | None:
@@ -1056,8 +1126,9 @@ class SemnavParallelEnv(ParallelEnv):
         if self._renderer is None:
             from semnav_env.render import Renderer
 
-            self._renderer = Renderer(self.render_mode, self.config.render_size_px,
-                                      self.metadata["render_fps"])
+            self._renderer = Renderer(
+                self.render_mode, self.config.render_size_px, self.metadata["render_fps"]
+            )
         return self._renderer.draw(self, self._overlay)
 
     def close(self) -> None:
@@ -1114,21 +1185,26 @@ def _plain_numbers(raw: Any) -> bool:
         items = np.asarray(raw, dtype=object).ravel().tolist()
     except (TypeError, ValueError):
         return False
-    return all(isinstance(x, int | float | np.integer | np.floating)
-               and not isinstance(x, bool | np.bool_) for x in items)
+    return all(
+        isinstance(x, int | float | np.integer | np.floating) and not isinstance(x, bool | np.bool_)
+        for x in items
+    )
 
 
-def _start_capacity(poly: Sequence[Point], edges: np.ndarray, bseg: np.ndarray,
-                    margin: float, spacing: float) -> int:
+def _start_capacity(
+    poly: Sequence[Point], edges: np.ndarray, bseg: np.ndarray, margin: float, spacing: float
+) -> int:
     """How many start positions a hexagonal lattice of pitch ``spacing`` puts in ``poly`` at
     least ``margin`` from its edges and every boundary: the figure the start-placement error
     gives (the densest packing of equal discs, so rejection sampling seldom does better)."""
     xs, ys = zip(*poly, strict=True)
     row_h = spacing * math.sqrt(3.0) / 2.0
     gy = np.arange(min(ys), max(ys) + row_h, row_h)
-    pts = [(x, y) for k, y in enumerate(gy)
-           for x in np.arange(min(xs) + (spacing / 2.0 if k % 2 else 0.0), max(xs) + spacing,
-                              spacing)]
+    pts = [
+        (x, y)
+        for k, y in enumerate(gy)
+        for x in np.arange(min(xs) + (spacing / 2.0 if k % 2 else 0.0), max(xs) + spacing, spacing)
+    ]
     pts = [p for p in pts if point_in_polygon(p, poly)]
     if not pts:
         return 0

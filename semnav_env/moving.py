@@ -75,8 +75,10 @@ class MovingObstacle:
         if len(pts) < 2:
             raise ValueError(f"moving obstacle {self.name!r}: needs >= 2 waypoints")
         if not (math.isfinite(self.speed_mps) and self.speed_mps >= 0.0):
-            raise ValueError(f"moving obstacle {self.name!r}: speed_mps must be finite and >= 0,"
-                             f" got {self.speed_mps!r}")
+            raise ValueError(
+                f"moving obstacle {self.name!r}: speed_mps must be finite and >= 0,"
+                f" got {self.speed_mps!r}"
+            )
         if self.motion not in MOTIONS:
             raise ValueError(f"moving obstacle {self.name!r}: motion must be one of {MOTIONS}")
         if isinstance(self.areas, str) or not self.areas:
@@ -87,8 +89,9 @@ class MovingObstacle:
         if min(seg) <= 0.0:
             raise ValueError(f"moving obstacle {self.name!r}: consecutive waypoints coincide")
         object.__setattr__(self, "outline", outline)
-        object.__setattr__(self, "waypoints", tuple((float(x), float(y)) for x, y in
-                                                    self.waypoints))
+        object.__setattr__(
+            self, "waypoints", tuple((float(x), float(y)) for x, y in self.waypoints)
+        )
         object.__setattr__(self, "areas", tuple(self.areas))
         object.__setattr__(self, "_cum", np.concatenate(([0.0], np.cumsum(seg))))
         object.__setattr__(self, "_path", np.asarray(pts, dtype=float))

@@ -183,8 +183,14 @@ def build_observations(
         return np.zeros((0, layout.size), dtype=np.float32)
     interfaces = np.hstack((active_if, next_if)).tolist()
     return _observation_rows(
-        layout, physics, rows.tolist(), v_cap.tolist(), progress.tolist(), interfaces,
-        box.low.astype(float), box.high.astype(float),
+        layout,
+        physics,
+        rows.tolist(),
+        v_cap.tolist(),
+        progress.tolist(),
+        interfaces,
+        box.low.astype(float),
+        box.high.astype(float),
     )
 
 
@@ -214,18 +220,34 @@ def _observation_rows(
         ranges = physics.ranges(st[:, 0:2], st[:, 2:3] + layout.ray_offsets, cfg.ray_range_m)
     else:
         ranges = np.zeros((n, 0))
-    return _assemble(st, np.array(v_cap, dtype=float), np.array(progress, dtype=float),
-                     np.array(interfaces, dtype=float), ranges, cfg.n_neighbours,
-                     float(cfg.neighbour_range_m), low, high)
+    return _assemble(
+        st,
+        np.array(v_cap, dtype=float),
+        np.array(progress, dtype=float),
+        np.array(interfaces, dtype=float),
+        ranges,
+        cfg.n_neighbours,
+        float(cfg.neighbour_range_m),
+        low,
+        high,
+    )
 
 
 # Compiled (numba, cached on disk; see semnav_env.physics): a few dozen scalars per agent, where
 # plain Python's per-value cost dominated the step. No fastmath, so the values are the same IEEE
 # operations as plain Python's, bit for bit (a test checks it against a plain-Python reference).
 @numba.njit(cache=True)
-def _assemble(st: np.ndarray, v_cap: np.ndarray, progress: np.ndarray, interfaces: np.ndarray,
-              ranges: np.ndarray, k: int, max_range: float, low: np.ndarray, high: np.ndarray
-              ) -> np.ndarray:
+def _assemble(
+    st: np.ndarray,
+    v_cap: np.ndarray,
+    progress: np.ndarray,
+    interfaces: np.ndarray,
+    ranges: np.ndarray,
+    k: int,
+    max_range: float,
+    low: np.ndarray,
+    high: np.ndarray,
+) -> np.ndarray:
     """The observation rows ``(n, size)`` float32 of agents with states ``st`` (``x, y, theta,
     v`` rows), clipped into ``[low, high]``.
 

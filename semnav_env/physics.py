@@ -91,7 +91,9 @@ _ARB_D2 = _ARB_LAYOUT[_AF.DISTANCE_2][0]
 _BF = pymunk.batch.BodyFields
 # The state records the substep loop reads and writes back are x, y, vx, vy.
 assert pymunk.batch.get_body_layout(_BF.POSITION | _BF.VELOCITY).fields == {
-    _BF.POSITION: (0, 2), _BF.VELOCITY: (2, 2)}
+    _BF.POSITION: (0, 2),
+    _BF.VELOCITY: (2, 2),
+}
 _RAY_CELL_M = 0.5  # cell of the ray-casting candidate lists [m]
 _PARK = (1.0e6, 1.0e6)  # where finished agents' bodies go (they are also removed from the space)
 
@@ -151,7 +153,14 @@ def _ab_scalar(om: float, t: float) -> tuple[complex, complex]:
 
 @_jit
 def _substep_velocities(
-    v0: float, th0: float, a: float, om: float, dt: float, k: int, v_min: float, cap: float,
+    v0: float,
+    th0: float,
+    a: float,
+    om: float,
+    dt: float,
+    k: int,
+    v_min: float,
+    cap: float,
     out: np.ndarray,
 ) -> float:
     """Closed-form displacement of each of ``k`` substeps divided by ``dt`` into ``out``
@@ -211,8 +220,14 @@ def _substep_velocities(
 
 @_jit
 def _all_substep_velocities(
-    states: np.ndarray, actions: np.ndarray, caps: np.ndarray, rows: np.ndarray, dt: float,
-    k: int, v_min: float, out: np.ndarray,
+    states: np.ndarray,
+    actions: np.ndarray,
+    caps: np.ndarray,
+    rows: np.ndarray,
+    dt: float,
+    k: int,
+    v_min: float,
+    out: np.ndarray,
 ) -> np.ndarray:
     """:func:`_substep_velocities` of the agents ``rows`` into ``out[:, r]`` (``out`` is
     ``(k, movers, 2)``, the batched velocity buffer); returns their final v's."""
@@ -220,8 +235,9 @@ def _all_substep_velocities(
     vel = np.empty((k, 2))
     for r in range(rows.shape[0]):
         i = rows[r]
-        v_end[r] = _substep_velocities(states[i, 3], states[i, 2], actions[i, 0], actions[i, 1],
-                                       dt, k, v_min, caps[i], vel)
+        v_end[r] = _substep_velocities(
+            states[i, 3], states[i, 2], actions[i, 0], actions[i, 1], dt, k, v_min, caps[i], vel
+        )
         # Element loops, not slice assignments: numba compiles those many times slower.
         for j in range(k):
             out[j, r, 0] = vel[j, 0]
@@ -243,10 +259,16 @@ assert ffi.sizeof("void *") == 8, "semnav_env.physics needs a 64-bit platform"
 # func(body, data), which read (set) or append (get) one float record of the requested fields
 # at the request's count. Passed as arguments (not globals), so that the compiled loop stays
 # cacheable.
-_C_FUNCS = tuple(_address(ffi.addressof(lib, name)) for name in (
-    "cpSpaceStep", "cpSpaceEachCachedArbiter", "pmSpaceArbiterIteratorFuncBatched",
-    "pmSpaceBodySetIteratorFuncBatched", "pmSpaceBodyGetIteratorFuncBatched",
-))
+_C_FUNCS = tuple(
+    _address(ffi.addressof(lib, name))
+    for name in (
+        "cpSpaceStep",
+        "cpSpaceEachCachedArbiter",
+        "pmSpaceArbiterIteratorFuncBatched",
+        "pmSpaceBodySetIteratorFuncBatched",
+        "pmSpaceBodyGetIteratorFuncBatched",
+    )
+)
 
 
 @intrinsic
@@ -267,9 +289,20 @@ def _c_call(typingctx, fn, args):
 
 @_jit
 def _run_substeps(
-    funcs: tuple, reqs: tuple, movers: np.ndarray, dt: float, vel: np.ndarray,
-    vel_count: np.ndarray, bodies: np.ndarray, body_count: np.ndarray, touching: np.ndarray,
-    states: np.ndarray, actions: np.ndarray, rows: np.ndarray, v_end: np.ndarray, period: float,
+    funcs: tuple,
+    reqs: tuple,
+    movers: np.ndarray,
+    dt: float,
+    vel: np.ndarray,
+    vel_count: np.ndarray,
+    bodies: np.ndarray,
+    body_count: np.ndarray,
+    touching: np.ndarray,
+    states: np.ndarray,
+    actions: np.ndarray,
+    rows: np.ndarray,
+    v_end: np.ndarray,
+    period: float,
 ) -> None:
     """The substeps of one control step, then the agents' new states.
 
@@ -317,8 +350,17 @@ def _run_substeps(
 
 
 @_jit
-def _nearest_pairs(ints: np.ndarray, flts: np.ndarray, si: int, sf: int, o_a: int, o_b: int,
-                   o_n: int, o_d1: int, o_d2: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _nearest_pairs(
+    ints: np.ndarray,
+    flts: np.ndarray,
+    si: int,
+    sf: int,
+    o_a: int,
+    o_b: int,
+    o_n: int,
+    o_d1: int,
+    o_d2: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each touching body pair of the buffered arbiter records (``si``/``sf`` values a record,
     fields at the ``o_*`` offsets) with its smallest contact distance, in order of first
     appearance: ``(id_lo, id_hi, distance)``."""
@@ -425,7 +467,10 @@ def unicycle_step(
     cap = robot.v_max_mps if v_cap is None else min(robot.v_max_mps, v_cap)
     act = np.clip(np.asarray(action, float), robot.action_low, robot.action_high)
     p, th, v = unicycle_rollout(
-        np.asarray(state, float)[None, :], act[None, :], np.array([dt]), robot.v_min_mps,
+        np.asarray(state, float)[None, :],
+        act[None, :],
+        np.array([dt]),
+        robot.v_min_mps,
         np.array([cap]),
     )
     return np.array([p[0, 0, 0], p[0, 0, 1], th[0, 0], v[0, 0]])
@@ -465,9 +510,15 @@ def ray_cast(
     """
     m = segments.shape[0]
     # One "cell" whose candidates are all the segments, and every origin in it.
-    return _cast(np.asarray(origins, float), np.asarray(angles, float), _edge_columns(segments),
-                 np.array([0, m], dtype=np.int64), np.arange(m, dtype=np.int32),
-                 np.zeros(len(origins), dtype=np.int64), float(max_range))
+    return _cast(
+        np.asarray(origins, float),
+        np.asarray(angles, float),
+        _edge_columns(segments),
+        np.array([0, m], dtype=np.int64),
+        np.arange(m, dtype=np.int32),
+        np.zeros(len(origins), dtype=np.int64),
+        float(max_range),
+    )
 
 
 def _edge_columns(segments: np.ndarray) -> np.ndarray:
@@ -479,8 +530,15 @@ def _edge_columns(segments: np.ndarray) -> np.ndarray:
 
 
 @_jit
-def _cast(origins: np.ndarray, angles: np.ndarray, edges: np.ndarray, starts: np.ndarray,
-          ids: np.ndarray, rows: np.ndarray, max_range: float) -> np.ndarray:
+def _cast(
+    origins: np.ndarray,
+    angles: np.ndarray,
+    edges: np.ndarray,
+    starts: np.ndarray,
+    ids: np.ndarray,
+    rows: np.ndarray,
+    max_range: float,
+) -> np.ndarray:
     """Distances ``(n, k)`` of rays ``angles`` from ``origins``; origin ``i`` tests the
     segments ``ids[starts[c]:starts[c + 1]]`` (columns of ``edges``, :func:`_edge_columns`) of
     its cell row ``c = rows[i]`` (compressed rows: only cells with candidates are stored).
@@ -511,8 +569,9 @@ def _cast(origins: np.ndarray, angles: np.ndarray, edges: np.ndarray, starts: np
 
 
 @_jit
-def _grid_rows(origins: np.ndarray, x0: float, y0: float, h: float, nx: int, ny: int,
-               keys: np.ndarray) -> np.ndarray:
+def _grid_rows(
+    origins: np.ndarray, x0: float, y0: float, h: float, nx: int, ny: int, keys: np.ndarray
+) -> np.ndarray:
     """The stored row of each origin's grid cell (binary search of its key ``ix * ny + iy``
     in the sorted ``keys``); ``len(keys)``, an empty row, outside the grid or for a cell that
     holds no candidate."""
@@ -530,8 +589,18 @@ def _grid_rows(origins: np.ndarray, x0: float, y0: float, h: float, nx: int, ny:
 
 
 @_jit
-def _near_pairs(segments: np.ndarray, x0: float, y0: float, h: float, nx: int, ny: int,
-                reach: float, keys: np.ndarray, ids: np.ndarray, fill: bool) -> int:
+def _near_pairs(
+    segments: np.ndarray,
+    x0: float,
+    y0: float,
+    h: float,
+    nx: int,
+    ny: int,
+    reach: float,
+    keys: np.ndarray,
+    ids: np.ndarray,
+    fill: bool,
+) -> int:
     """The (cell key, segment) pairs of every cell whose centre is within ``reach`` of a
     segment, segment by segment; counts them, and with ``fill`` writes them to ``keys``/``ids``.
 
@@ -652,8 +721,10 @@ class _StaticGrid:
         nx = math.ceil((xmax + max_range - x0) / h) + 1
         ny = math.ceil((ymax + max_range - y0) / h) + 1
         if max(nx, ny) > _MAX_GRID_CELLS_PER_AXIS:
-            raise ValueError(f"walls span {max(xmax - xmin, ymax - ymin):.3g} m, too far for "
-                             f"the ray-casting grid (at most {_MAX_GRID_CELLS_PER_AXIS * h:.3g} m)")
+            raise ValueError(
+                f"walls span {max(xmax - xmin, ymax - ymin):.3g} m, too far for "
+                f"the ray-casting grid (at most {_MAX_GRID_CELLS_PER_AXIS * h:.3g} m)"
+            )
         reach = max_range + h * math.sqrt(0.5) + 1e-9
         segs = np.ascontiguousarray(self.segments, dtype=float)
         args = (segs, x0, y0, h, nx, ny, reach)
@@ -757,9 +828,7 @@ class PhysicsWorld:
         self._active_list: list[int] = []
         self._io: dict[int, tuple] = {}  # _batched_io(movers), by number of moving bodies
         for ct in (CT_AGENT, CT_WALL, CT_OBSTACLE):
-            self.space.on_collision(
-                CT_AGENT, ct, begin=self._on_begin, separate=self._on_separate
-            )
+            self.space.on_collision(CT_AGENT, ct, begin=self._on_begin, separate=self._on_separate)
         self.set_world(world)
 
     # -- geometry -------------------------------------------------------------------------------
@@ -771,7 +840,8 @@ class PhysicsWorld:
         lookup grids used by ray casting, substep culling and start sampling are refreshed too.
         """
         wanted = {
-            b.name: b for b in world.boundaries.values()
+            b.name: b
+            for b in world.boundaries.values()
             if b.kind.physical and b.name not in self._kinematic
         }
         for name in list(self._static):
@@ -853,8 +923,10 @@ class PhysicsWorld:
         """
         path = np.array(path, dtype=float)
         if path.shape != (self.timing.physics_substeps + 1, 2):
-            raise ValueError(f"path of {name!r} must have shape "
-                             f"({self.timing.physics_substeps + 1}, 2), got {path.shape}")
+            raise ValueError(
+                f"path of {name!r} must have shape "
+                f"({self.timing.physics_substeps + 1}, 2), got {path.shape}"
+            )
         body = self._kinematic[name][0]
         body.position = tuple(path[0])
         self._kinematic_paths[name] = path
@@ -875,10 +947,16 @@ class PhysicsWorld:
     def _refresh_static_segments(self) -> None:
         names = sorted(self._static_vertices)
         rows = [
-            s for n in names
-            for s in boundary_segments(Boundary(name=n, kind=self._static_vertices[n][2],
-                                                vertices=self._static_vertices[n][0],
-                                                closed=self._static_vertices[n][1]))
+            s
+            for n in names
+            for s in boundary_segments(
+                Boundary(
+                    name=n,
+                    kind=self._static_vertices[n][2],
+                    vertices=self._static_vertices[n][0],
+                    closed=self._static_vertices[n][1],
+                )
+            )
         ]
         segments = np.array(rows, dtype=float).reshape(-1, 4)
         if segments.shape != self.static_segments.shape or (segments != self.static_segments).any():
@@ -961,8 +1039,15 @@ class PhysicsWorld:
         k, n = self.timing.physics_substeps, len(self._bodies)
         vel, vel_count, vel_req = c_array(_BF.VELOCITY, k * movers * 2)
         states, state_count, state_req = c_array(_BF.POSITION | _BF.VELOCITY, n * 4)
-        return (vel.reshape(k, movers, 2), vel_count, vel_req, states.reshape(n, 4),
-                state_count, state_req, keep)
+        return (
+            vel.reshape(k, movers, 2),
+            vel_count,
+            vel_req,
+            states.reshape(n, 4),
+            state_count,
+            state_req,
+            keep,
+        )
 
     def _on_begin(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
         self._touching[0] += 1
@@ -975,11 +1060,13 @@ class PhysicsWorld:
         ints_arr, flts_arr = self._arb_ints, self._arb_floats
         if ints_arr.num == 0:
             return []
-        ints = np.frombuffer(ffi.buffer(ints_arr.arr, ints_arr.num * ffi.sizeof("uintptr_t")),
-                             dtype=np.uintp)
+        ints = np.frombuffer(
+            ffi.buffer(ints_arr.arr, ints_arr.num * ffi.sizeof("uintptr_t")), dtype=np.uintp
+        )
         flts = np.frombuffer(ffi.buffer(flts_arr.arr, flts_arr.num * ffi.sizeof("cpFloat")))
-        pairs = _nearest_pairs(ints, flts, _ARB_INT_STRIDE, _ARB_FLOAT_STRIDE, _ARB_A, _ARB_B,
-                               _ARB_N, _ARB_D1, _ARB_D2)
+        pairs = _nearest_pairs(
+            ints, flts, _ARB_INT_STRIDE, _ARB_FLOAT_STRIDE, _ARB_A, _ARB_B, _ARB_N, _ARB_D1, _ARB_D2
+        )
         ints_arr.num = 0
         flts_arr.num = 0
         nearest = zip(*(x.tolist() for x in pairs), strict=True)
@@ -1012,14 +1099,23 @@ class PhysicsWorld:
         rows = np.array(active)
         movers = self._agent_addr[rows]
         if self._kinematic:
-            movers = np.append(movers, [_address(shapes[0]._body)
-                                        for shapes in self._kinematic.values()])
+            movers = np.append(
+                movers, [_address(shapes[0]._body) for shapes in self._kinematic.values()]
+            )
         io = self._io.get(len(movers))
         if io is None:
             io = self._io[len(movers)] = self._batched_io(len(movers))
         vel, vel_count, vel_req, bodies, body_count, body_req, _ = io
-        v_end = _all_substep_velocities(self.states, actions, v_cap, rows, dt,
-                                        timing.physics_substeps, self.robot.v_min_mps, vel)
+        v_end = _all_substep_velocities(
+            self.states,
+            actions,
+            v_cap,
+            rows,
+            dt,
+            timing.physics_substeps,
+            self.robot.v_min_mps,
+            vel,
+        )
         # Moving obstacles: per-substep velocity = displacement along the given path over dt
         # (none without a path: they stand still).
         for j, name in enumerate(self._kinematic, start=len(rows)):
@@ -1027,9 +1123,22 @@ class PhysicsWorld:
             vel[:, j] = 0.0 if path is None else np.diff(path, axis=0) / dt
         self._arb_ints.num = 0
         self._arb_floats.num = 0
-        _run_substeps(_C_FUNCS, (self._space_addr, vel_req, body_req, self._arb_addr), movers,
-                      dt, vel, vel_count, bodies, body_count, self._touching, self.states,
-                      actions, rows, v_end, timing.control_period_s)
+        _run_substeps(
+            _C_FUNCS,
+            (self._space_addr, vel_req, body_req, self._arb_addr),
+            movers,
+            dt,
+            vel,
+            vel_count,
+            bodies,
+            body_count,
+            self._touching,
+            self.states,
+            actions,
+            rows,
+            v_end,
+            timing.control_period_s,
+        )
         for name, path in self._kinematic_paths.items():
             body = self._kinematic[name][0]
             body.position = tuple(path[-1])  # exactly on the path (no drift over an episode)

@@ -21,8 +21,14 @@ if TYPE_CHECKING:
 # (``semnav_env.render`` imports it), the report's plots. matplotlib's tab10 in its order, without
 # brown and grey, which the pictures use for obstacles and walls.
 AGENT_RGB: tuple[tuple[int, int, int], ...] = (
-    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40),
-    (148, 103, 189), (227, 119, 194), (188, 189, 34), (23, 190, 207),
+    (31, 119, 180),
+    (255, 127, 14),
+    (44, 160, 44),
+    (214, 39, 40),
+    (148, 103, 189),
+    (227, 119, 194),
+    (188, 189, 34),
+    (23, 190, 207),
 )
 AGENT_COLOURS = tuple(f"#{r:02x}{g:02x}{b:02x}" for r, g, b in AGENT_RGB)
 _BOUNDARY_STYLE = {
@@ -82,12 +88,24 @@ def draw_map(
         colour = agent_colour(index)
         # A small diagonal offset per agent keeps shared stretches of routes apart.
         offset = 0.3 * (index - (len(routes) - 1) / 2.0)
-        centres = np.array([np.mean(np.asarray(world.areas[a].polygon), axis=0) + offset
-                            for a in route.areas])
-        ax.plot(centres[:, 0], centres[:, 1], color=colour, lw=6, alpha=0.25,
-                solid_capstyle="round", label=f"{route.agent} route")
-        ax.annotate("", xy=centres[-1], xytext=centres[-2] if len(centres) > 1 else centres[-1],
-                    arrowprops={"arrowstyle": "->", "color": colour, "lw": 1.5})
+        centres = np.array(
+            [np.mean(np.asarray(world.areas[a].polygon), axis=0) + offset for a in route.areas]
+        )
+        ax.plot(
+            centres[:, 0],
+            centres[:, 1],
+            color=colour,
+            lw=6,
+            alpha=0.25,
+            solid_capstyle="round",
+            label=f"{route.agent} route",
+        )
+        ax.annotate(
+            "",
+            xy=centres[-1],
+            xytext=centres[-2] if len(centres) > 1 else centres[-1],
+            arrowprops={"arrowstyle": "->", "color": colour, "lw": 1.5},
+        )
     if trajectories:
         names = [r.agent for r in routes]
         for agent, path in trajectories.items():

@@ -58,8 +58,9 @@ class Overlay:
         for agent, traj in self.predicted.items():
             arr = np.asarray(traj, dtype=float)
             if arr.ndim != 2 or arr.shape[1] != 2:
-                raise ValueError(f"Overlay.predicted[{agent!r}] must have shape (N, 2), "
-                                 f"got {arr.shape}")
+                raise ValueError(
+                    f"Overlay.predicted[{agent!r}] must have shape (N, 2), got {arr.shape}"
+                )
             pred[agent] = arr
         object.__setattr__(self, "predicted", MappingProxyType(pred))
         object.__setattr__(self, "sets", tuple(frozenset(s) for s in self.sets))
@@ -103,8 +104,10 @@ class Renderer:
         self._font = pg.font.Font(None, max(12, self.width // 60))
 
     def _px(self, p: Sequence[float]) -> tuple[int, int]:
-        return (round((p[0] - self._origin[0]) * self._scale),
-                round((self._origin[1] - p[1]) * self._scale))
+        return (
+            round((p[0] - self._origin[0]) * self._scale),
+            round((self._origin[1] - p[1]) * self._scale),
+        )
 
     def draw(self, env: SemnavParallelEnv, overlay: Overlay | None) -> np.ndarray | None:
         """Draw the current state; the frame as ``(H, W, 3)`` uint8 in ``rgb_array`` mode."""
@@ -115,8 +118,11 @@ class Renderer:
         world = env.semantic_map.world
         surf.fill((255, 255, 255))
         for area in world.areas.values():
-            colour = (250, 215, 215) if area.keep_out else (
-                (235, 240, 250) if area.speed_limit_mps is None else (250, 245, 215))
+            colour = (
+                (250, 215, 215)
+                if area.keep_out
+                else ((235, 240, 250) if area.speed_limit_mps is None else (250, 245, 215))
+            )
             pg.draw.polygon(surf, colour, [self._px(p) for p in area.polygon])
             pg.draw.polygon(surf, (200, 205, 215), [self._px(p) for p in area.polygon], 1)
         view = env.world_view
@@ -128,8 +134,13 @@ class Renderer:
                 active.add(legs[m].interface)
         for iface in world.interfaces.values():
             on = iface.name in active
-            pg.draw.line(surf, (40, 170, 60) if on else (170, 170, 170),
-                         self._px(iface.line[0]), self._px(iface.line[1]), 4 if on else 1)
+            pg.draw.line(
+                surf,
+                (40, 170, 60) if on else (170, 170, 170),
+                self._px(iface.line[0]),
+                self._px(iface.line[1]),
+                4 if on else 1,
+            )
         for b in world.boundaries.values():
             pts = [self._px(p) for p in b.vertices]
             if b.kind.physical:
@@ -146,7 +157,7 @@ class Renderer:
                 continue
             colour = AGENT_COLOURS[k % len(AGENT_COLOURS)]
             st = view.state(agent)
-            legs = view.legs(agent)[view.mode(agent):]
+            legs = view.legs(agent)[view.mode(agent) :]
             route = [self._px(st[:2])] + [
                 self._px(((lg.p0[0] + lg.p1[0]) / 2, (lg.p0[1] + lg.p1[1]) / 2)) for lg in legs
             ]
@@ -156,14 +167,20 @@ class Renderer:
             for k, agent in enumerate(env.possible_agents):
                 traj = overlay.predicted.get(agent)
                 if traj is not None and len(traj) > 1 and agent in env.agents:
-                    pg.draw.lines(surf, AGENT_COLOURS[k % len(AGENT_COLOURS)], False,
-                                  [self._px(p) for p in traj], 2)
+                    pg.draw.lines(
+                        surf,
+                        AGENT_COLOURS[k % len(AGENT_COLOURS)],
+                        False,
+                        [self._px(p) for p in traj],
+                        2,
+                    )
             for s_i, group in enumerate(overlay.sets):
                 members = [a for a in sorted(group) if a in env.agents]
                 colour = SET_COLOURS[s_i % len(SET_COLOURS)]
                 for a, b in itertools.pairwise(members):
-                    pg.draw.line(surf, colour, self._px(view.state(a)[:2]),
-                                 self._px(view.state(b)[:2]), 1)
+                    pg.draw.line(
+                        surf, colour, self._px(view.state(a)[:2]), self._px(view.state(b)[:2]), 1
+                    )
         for k, agent in enumerate(env.possible_agents):
             if agent not in env.agents:
                 continue
@@ -175,8 +192,7 @@ class Renderer:
             pg.draw.line(surf, (0, 0, 0), c, tip, 2)
             label = self._font.render(agent.split("_")[-1], True, (0, 0, 0))
             surf.blit(label, (c[0] + r_px, c[1] - r_px))
-        text = self._font.render(f"step {env.step_count}  graph v{world.version}", True,
-                                 (0, 0, 0))
+        text = self._font.render(f"step {env.step_count}  graph v{world.version}", True, (0, 0, 0))
         surf.blit(text, (4, 4))
         if self.mode == "human":
             self._window.blit(surf, (0, 0))
@@ -212,4 +228,3 @@ def save_video(frames: Sequence[np.ndarray], path: str | Path, fps: int = 4) -> 
     else:
         imageio.mimsave(path, list(frames), fps=fps)
     return path
-

@@ -122,8 +122,7 @@ class SingleAgentEnv(gymnasium.Env):
         self.parallel = parallel
         self.agent = parallel.possible_agents[0] if agent is None else agent
         if self.agent not in parallel.possible_agents:
-            raise KeyError(f"unknown agent {self.agent!r} "
-                           f"(agents: {parallel.possible_agents})")
+            raise KeyError(f"unknown agent {self.agent!r} (agents: {parallel.possible_agents})")
         self.others = _as_policy(others)
         self.observation_space = parallel.observation_space(self.agent)
         self.action_space = parallel.action_space(self.agent)

@@ -25,8 +25,11 @@ def _example() -> str:
 def _scenario(tmp_path: Path, agents: list[tuple[str, list[str]]], name: str = "s") -> Path:
     body = [f'map = "{MAPS / "warehouse.ttl"}"', "max_cycles = 3"]
     for agent, route in agents:
-        body += ["[[agents]]", f"name = {agent!r}".replace("'", '"'), f"route = {route!r}"
-                 .replace("'", '"')]
+        body += [
+            "[[agents]]",
+            f"name = {agent!r}".replace("'", '"'),
+            f"route = {route!r}".replace("'", '"'),
+        ]
     path = tmp_path / f"{name}.toml"
     path.write_text("\n".join(body) + "\n", encoding="utf-8")
     return path
@@ -51,18 +54,24 @@ def test_the_same_local_name_in_two_namespaces_is_a_map_error():
     # A second :W0 in another namespace, linked from S0: both share the name "W0".
     text = _example().replace(
         "sn:hasBoundary :W0, :W1 ;",
-        "sn:hasBoundary :W0, :W1, <https://other.example/ns#W0> ;", 1,
-    ) + ('\n<https://other.example/ns#W0> a sn:Wall ; geo:hasGeometry [ geo:asWKT '
-         '"POLYGON ((9 9, 10 9, 10 10, 9 10, 9 9))"^^geo:wktLiteral ] .\n')
+        "sn:hasBoundary :W0, :W1, <https://other.example/ns#W0> ;",
+        1,
+    ) + (
+        "\n<https://other.example/ns#W0> a sn:Wall ; geo:hasGeometry [ geo:asWKT "
+        '"POLYGON ((9 9, 10 9, 10 10, 9 10, 9 9))"^^geo:wktLiteral ] .\n'
+    )
     with pytest.raises(MapError, match=r"node 'W0': name is not unique"):
         load_map_from_string(text, "dup.ttl")
 
 
-@pytest.mark.parametrize(("label", "match"), [
-    ("sn:clearance 100000.0", r"node 'S0': sn:clearance 100000 m is wider than the area"),
-    ("sn:clearance 1.2", r"node 'S0': sn:clearance 1.2 m is wider than the area.*is 1 m"),
-    ("sn:speedLimit 100000.0", r"node 'S0': sn:speedLimit must be > 0 and at most 10 m/s"),
-])
+@pytest.mark.parametrize(
+    ("label", "match"),
+    [
+        ("sn:clearance 100000.0", r"node 'S0': sn:clearance 100000 m is wider than the area"),
+        ("sn:clearance 1.2", r"node 'S0': sn:clearance 1.2 m is wider than the area.*is 1 m"),
+        ("sn:speedLimit 100000.0", r"node 'S0': sn:speedLimit must be > 0 and at most 10 m/s"),
+    ],
+)
 def test_labels_no_robot_could_satisfy_are_map_errors_naming_the_area(label, match):
     text = _example().replace("sn:speedLimit 1.0 ; sn:clearance 0.45", label, 1)
     assert label in text
@@ -112,8 +121,10 @@ def test_semnav_run_checks_out_first_and_names_path_scenarios_by_stem(tmp_path, 
     assert "exists and is not a folder" in capsys.readouterr().err
     out = tmp_path / "results"
     assert main(["run", str(path), "--out", str(out)]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["tiny_dynamic_seed0.json",
-                                                     "tiny_dynamic_seed0.png"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "tiny_dynamic_seed0.json",
+        "tiny_dynamic_seed0.png",
+    ]
     assert not list(tmp_path.glob("*.png"))  # nothing beside the scenario file
 
 
@@ -126,8 +137,18 @@ def test_bad_reset_seeds_are_value_errors(seed):
     env.reset(seed=np.int64(3))  # numpy integers are integers
 
 
-@pytest.mark.parametrize("action", ["ab", ["0.5", 0.0], [True, 0.0], np.array([True, False]),
-                                    np.array([1 + 2j, 0.0]), [0.5, None], {"a": 1}])
+@pytest.mark.parametrize(
+    "action",
+    [
+        "ab",
+        ["0.5", 0.0],
+        [True, 0.0],
+        np.array([True, False]),
+        np.array([1 + 2j, 0.0]),
+        [0.5, None],
+        {"a": 1},
+    ],
+)
 def test_non_numeric_actions_are_refused_naming_the_agent(action):
     env = semnav_env.parallel_env("scenario1")
     env.reset(seed=0)

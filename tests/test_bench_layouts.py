@@ -60,17 +60,24 @@ def test_progress_counts_against_the_windows_start_not_step_to_step():
     creep = _series(_moving(5), _waiting(30, 0.5), [0.53], _waiting(30, 0.53))
     assert stall_onset(creep) == 5
     # Backing off 1 m and coming back is no progress either.
-    back = _series(_moving(5), [0.5 - 0.05 * k for k in range(1, 21)],
-                   [-0.5 + 0.05 * k for k in range(1, 21)])
+    back = _series(
+        _moving(5), [0.5 - 0.05 * k for k in range(1, 21)], [-0.5 + 0.05 * k for k in range(1, 21)]
+    )
     assert stall_onset(back) == 5
 
 
 def _record(progress: dict[str, list[float]], completion: dict[str, int], **kw) -> EpisodeRecord:
     agents = sorted(progress)
-    return EpisodeRecord(scenario=kw.pop("scenario", "maps/tiny_s0.toml"),
-                         configuration=kw.pop("configuration", "dynamic"), seed=kw.pop("seed", 0),
-                         agents=agents, steps=max(len(p) - 1 for p in progress.values()),
-                         completion_step=completion, route_progress_m=progress, **kw)
+    return EpisodeRecord(
+        scenario=kw.pop("scenario", "maps/tiny_s0.toml"),
+        configuration=kw.pop("configuration", "dynamic"),
+        seed=kw.pop("seed", 0),
+        agents=agents,
+        steps=max(len(p) - 1 for p in progress.values()),
+        completion_step=completion,
+        route_progress_m=progress,
+        **kw,
+    )
 
 
 def test_deadlock_is_an_unfinished_robot_that_stalled():
@@ -110,8 +117,13 @@ def _manifest() -> Manifest:
         LayoutEntry(family="tiny", seed=2, scenario_file="tiny_s2.toml", robots=2, sha256="c"),
         LayoutEntry(family="big", seed=0, scenario_file="big_s0.toml", robots=7, sha256="d"),
     )
-    return Manifest(families=("tiny", "big"), seeds=3, configurations=("dynamic", "always", "orca"),
-                    robots=None, layouts=entries)
+    return Manifest(
+        families=("tiny", "big"),
+        seeds=3,
+        configurations=("dynamic", "always", "orca"),
+        robots=None,
+        layouts=entries,
+    )
 
 
 def test_table_counts_runs_and_pools_solve_steps():
@@ -120,35 +132,63 @@ def test_table_counts_runs_and_pools_solve_steps():
     failure = {"set": "robot_0", "status": "infeasible"}
     records = [
         # Completed, 50 steps at 10 ms.
-        _record({"robot_0": done, "robot_1": done}, {"robot_0": 50, "robot_1": 50},
-                scenario="out/x/maps/tiny_s0.toml", seed=0, solve_time_max_s=[0.010] * 50),
+        _record(
+            {"robot_0": done, "robot_1": done},
+            {"robot_0": 50, "robot_1": 50},
+            scenario="out/x/maps/tiny_s0.toml",
+            seed=0,
+            solve_time_max_s=[0.010] * 50,
+        ),
         # robot_1 deadlocked, 49 steps at 20 ms.
-        _record({"robot_0": done, "robot_1": stuck}, {"robot_0": 50},
-                scenario="elsewhere/maps/tiny_s1.toml", seed=1, solve_time_max_s=[0.020] * 49),
+        _record(
+            {"robot_0": done, "robot_1": stuck},
+            {"robot_0": 50},
+            scenario="elsewhere/maps/tiny_s1.toml",
+            seed=1,
+            solve_time_max_s=[0.020] * 49,
+        ),
         # Completed with a contact and two failed set-solves at step 5, one at step 7; 100 ms.
-        _record({"robot_0": done, "robot_1": done}, {"robot_0": 50, "robot_1": 50},
-                scenario="maps/tiny_s2.toml", seed=2, solve_time_max_s=[0.100],
-                collisions=[{"step": 3, "agent": "robot_0", "with": "wall", "kind": "boundary",
-                             "depth_m": 0.01}],
-                solver_failures=[{"step": 5, **failure}, {"step": 5, **failure},
-                                 {"step": 7, **failure}]),
+        _record(
+            {"robot_0": done, "robot_1": done},
+            {"robot_0": 50, "robot_1": 50},
+            scenario="maps/tiny_s2.toml",
+            seed=2,
+            solve_time_max_s=[0.100],
+            collisions=[
+                {"step": 3, "agent": "robot_0", "with": "wall", "kind": "boundary", "depth_m": 0.01}
+            ],
+            solver_failures=[
+                {"step": 5, **failure},
+                {"step": 5, **failure},
+                {"step": 7, **failure},
+            ],
+        ),
         # orca on tiny seed 0: planner times but no set-solve statuses; a collision, completed.
-        _record({"robot_0": done, "robot_1": done}, {"robot_0": 50, "robot_1": 50},
-                scenario="maps/tiny_s0.toml", seed=0, configuration="orca",
-                solve_time_max_s=[0.001, 0.002, 0.003],
-                collisions=[{"step": 9, "agent": "robot_1", "with": "robot_0", "kind": "agent",
-                             "depth_m": 0.02}]),
+        _record(
+            {"robot_0": done, "robot_1": done},
+            {"robot_0": 50, "robot_1": 50},
+            scenario="maps/tiny_s0.toml",
+            seed=0,
+            configuration="orca",
+            solve_time_max_s=[0.001, 0.002, 0.003],
+            collisions=[
+                {"step": 9, "agent": "robot_1", "with": "robot_0", "kind": "agent", "depth_m": 0.02}
+            ],
+        ),
         # A record of a layout not in the manifest is left out of the table.
         _record({"robot_0": done}, {"robot_0": 50}, scenario="maps/other.toml", seed=0),
     ]
     cell = robustness_cell(records[:3])
     assert (cell.failed_solve_runs, cell.failed_solve_steps, cell.solve_steps) == (1, 2, 100)
     lines = layouts_table(records, _manifest()).splitlines()
-    assert lines[0] == ("| family | dynamic: runs | dynamic: solve [ms] | always: runs | "
-                        "always: solve [ms] | orca: runs | orca: solve [ms] |")
+    assert lines[0] == (
+        "| family | dynamic: runs | dynamic: solve [ms] | always: runs | "
+        "always: solve [ms] | orca: runs | orca: solve [ms] |"
+    )
     # Pooled 50 x 10 ms, 49 x 20 ms, 1 x 100 ms: p50 = (10 + 20) / 2, p99 = 20 + 0.01 x 80.
-    assert lines[2] == ("| tiny | 2/1/1/1 of 3 | 15.0/20.8/100; 2/100 | – | – | "
-                        "1/0/1/– of 1 | 2.0/3.0/3.0 |")
+    assert lines[2] == (
+        "| tiny | 2/1/1/1 of 3 | 15.0/20.8/100; 2/100 | – | – | 1/0/1/– of 1 | 2.0/3.0/3.0 |"
+    )
     assert lines[3] == "| big | – | – | – | – | – | – |"
 
 
@@ -177,19 +217,24 @@ def _stand_in_layouts(tag: str = "") -> types.ModuleType:
     def generate_layout(family: str, seed: int, robots: int | None = None):
         if family not in module.FAMILIES:
             raise ValueError(family)
-        return types.SimpleNamespace(name=f"{family}_s{seed}", seed=seed, robots=robots or 2,
-                                     grid=GridWarehouse(columns_x_m=(1.0, 9.0),
-                                                        rows_y_m=(1.0, 7.0), name=family))
+        return types.SimpleNamespace(
+            name=f"{family}_s{seed}",
+            seed=seed,
+            robots=robots or 2,
+            grid=GridWarehouse(columns_x_m=(1.0, 9.0), rows_y_m=(1.0, 7.0), name=family),
+        )
 
     def write_layout(layout, folder: Path) -> Path:
         folder = Path(folder)
         ttl = folder / f"{layout.name}.ttl"
         ttl.write_text(layout.grid.to_turtle() + tag, encoding="utf-8")
-        routes = random_scenario(load_map(ttl).world, agents=layout.robots, seed=layout.seed,
-                                 min_length_m=5.0)
+        routes = random_scenario(
+            load_map(ttl).world, agents=layout.robots, seed=layout.seed, min_length_m=5.0
+        )
         toml = folder / f"{layout.name}.toml"
-        toml.write_text(scenario_toml(layout.name, "stand-in", ttl.name, routes, 150),
-                        encoding="utf-8")
+        toml.write_text(
+            scenario_toml(layout.name, "stand-in", ttl.name, routes, 150), encoding="utf-8"
+        )
         return toml
 
     module.generate_layout, module.write_layout = generate_layout, write_layout
@@ -212,8 +257,21 @@ def suite_run(tmp_path_factory):
     results = tmp_path_factory.mktemp("layouts")
     patch = pytest.MonkeyPatch()
     _use(patch, _stand_in_layouts())
-    argv = ["bench", "--suite", "layouts", "--families", "tiny", "--seeds", "1",
-            "--configurations", "dynamic", "--workers", "1", "--results", str(results)]
+    argv = [
+        "bench",
+        "--suite",
+        "layouts",
+        "--families",
+        "tiny",
+        "--seeds",
+        "1",
+        "--configurations",
+        "dynamic",
+        "--workers",
+        "1",
+        "--results",
+        str(results),
+    ]
     try:
         assert cli.main(argv) == 0
     finally:
@@ -227,8 +285,11 @@ def test_suite_writes_maps_records_report_and_plot(suite_run):
     assert [(e["family"], e["seed"], e["robots"]) for e in manifest["layouts"]] == [("tiny", 0, 2)]
     assert (results / "maps" / "tiny_s0.ttl").is_file()
     (record,) = load_records(results)
-    assert (Path(record.scenario), record.configuration, record.seed) == \
-        (results / "maps" / "tiny_s0.toml", "dynamic", 0)
+    assert (Path(record.scenario), record.configuration, record.seed) == (
+        results / "maps" / "tiny_s0.toml",
+        "dynamic",
+        0,
+    )
     assert record.provenance["command"] == "semnav " + " ".join(argv)
     assert record.provenance["commit"] and "casadi" in record.provenance["packages"]
     report = (results / "report_layouts.md").read_text()
@@ -292,8 +353,23 @@ def test_the_real_layouts_module_runs_through_the_suite(tmp_path):
     # About 10 s: office seed 0 with 2 robots, dynamic.
     real = pytest.importorskip("semnav_env.semantics.layouts")
     family = real.FAMILIES[0]
-    argv = ["bench", "--suite", "layouts", "--families", family, "--seeds", "1", "--robots", "2",
-            "--configurations", "dynamic", "--workers", "1", "--results", str(tmp_path)]
+    argv = [
+        "bench",
+        "--suite",
+        "layouts",
+        "--families",
+        family,
+        "--seeds",
+        "1",
+        "--robots",
+        "2",
+        "--configurations",
+        "dynamic",
+        "--workers",
+        "1",
+        "--results",
+        str(tmp_path),
+    ]
     assert cli.main(argv) == 0
     (record,) = load_records(tmp_path)
     assert len(record.agents) == 2 and record.route_progress_m

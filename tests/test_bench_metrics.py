@@ -13,21 +13,39 @@ from semnav_bench.report import markdown_tables
 from semnav_bench.rollout import EpisodeRecord
 
 
-def _record(seed: int, *, configuration: str = "dynamic", completion=(80, 95), collisions=0,
-            failures=0, solve=(0.010, 0.020, 0.030), config=(0.002,), sets=((2, 1.0), (1, 2.0)),
-            min_agent=1.0, min_wall=0.5) -> EpisodeRecord:
+def _record(
+    seed: int,
+    *,
+    configuration: str = "dynamic",
+    completion=(80, 95),
+    collisions=0,
+    failures=0,
+    solve=(0.010, 0.020, 0.030),
+    config=(0.002,),
+    sets=((2, 1.0), (1, 2.0)),
+    min_agent=1.0,
+    min_wall=0.5,
+) -> EpisodeRecord:
     agents = ["robot_0", "robot_1"]
     return EpisodeRecord(
-        scenario="scenario2", configuration=configuration, seed=seed, agents=agents,
+        scenario="scenario2",
+        configuration=configuration,
+        seed=seed,
+        agents=agents,
         steps=max(completion) if completion else 400,
         completion_step=dict(zip(agents, completion, strict=False)),
-        collisions=[{"step": 10, "agent": "robot_0", "with": "robot_1", "kind": "agent",
-                     "depth_m": 0.01}] * collisions,
+        collisions=[
+            {"step": 10, "agent": "robot_0", "with": "robot_1", "kind": "agent", "depth_m": 0.01}
+        ]
+        * collisions,
         solver_failures=[{"step": 5, "set": "robot_0", "status": "Infeasible"}] * failures,
-        solve_time_max_s=list(solve), solve_time_sum_s=[2 * s for s in solve],
+        solve_time_max_s=list(solve),
+        solve_time_sum_s=[2 * s for s in solve],
         config_time_s=list(config),
-        set_count=[c for c, _ in sets], set_mean_size=[z for _, z in sets],
-        min_agent_distance_m=min_agent, min_wall_clearance_m=min_wall,
+        set_count=[c for c, _ in sets],
+        set_mean_size=[z for _, z in sets],
+        min_agent_distance_m=min_agent,
+        min_wall_clearance_m=min_wall,
     )
 
 
@@ -106,7 +124,8 @@ def test_interrupted_sweep_resumes_without_repeating_or_losing_runs(tmp_path, mo
             raise KeyboardInterrupt  # the sweep is stopped after three runs
         calls.append(job.key)
         return _record(job.seed, configuration=job.configuration).to_dict() | {
-            "scenario": job.scenario}
+            "scenario": job.scenario
+        }
 
     monkeypatch.setattr(sweep, "run_job", fake_job)
     jobs = sweep.plan(["scenario1", "scenario2"], ["always", "dynamic"], runs=2)

@@ -22,11 +22,19 @@ COMMAND = "semnav bench --scenarios scenario1 (provenance test)"
 def _fake_run(job: sweep.Job) -> dict:
     """What ``sweep.run_job`` returns, without running an episode."""
     record = EpisodeRecord(
-        scenario=job.scenario, configuration=job.configuration, seed=job.seed,
-        agents=["robot_0", "robot_1"], steps=3, completion_step={"robot_0": 3, "robot_1": 3},
-        solve_time_max_s=[0.01, 0.02, 0.01], solve_time_sum_s=[0.02, 0.03, 0.02],
-        config_time_s=[0.001], set_count=[2, 2, 2], set_mean_size=[1.0, 1.0, 1.0],
-        min_agent_distance_m=3.0, min_wall_clearance_m=0.5,
+        scenario=job.scenario,
+        configuration=job.configuration,
+        seed=job.seed,
+        agents=["robot_0", "robot_1"],
+        steps=3,
+        completion_step={"robot_0": 3, "robot_1": 3},
+        solve_time_max_s=[0.01, 0.02, 0.01],
+        solve_time_sum_s=[0.02, 0.03, 0.02],
+        config_time_s=[0.001],
+        set_count=[2, 2, 2],
+        set_mean_size=[1.0, 1.0, 1.0],
+        min_agent_distance_m=3.0,
+        min_wall_clearance_m=0.5,
         trajectories={"robot_0": [[3.0, 1.0], [3.1, 1.0]], "robot_1": [[12.0, 1.0], [12.1, 1.0]]},
     )
     record.provenance = dict(provenance())
@@ -48,8 +56,11 @@ def test_records_carry_provenance_through_jsonl(results):
     for record in sweep.load_records(results):
         p = record.provenance
         assert p["command"] == COMMAND
-        assert (p["host"], p["machine"], p["commit"]) == (here["host"], here["machine"],
-                                                          here["commit"])
+        assert (p["host"], p["machine"], p["commit"]) == (
+            here["host"],
+            here["machine"],
+            here["commit"],
+        )
         assert set(p["packages"]) <= set(PACKAGES) and "numpy" in p["packages"]
         # And back: a record rebuilt from its dict is the same record.
         assert EpisodeRecord.from_dict(json.loads(json.dumps(record.to_dict()))) == record

@@ -27,8 +27,9 @@ def pursuit(env) -> dict[str, np.ndarray]:
         err = math.atan2((y0 + y1) / 2 - y, (x0 + x1) / 2 - x) - th
         err = math.atan2(math.sin(err), math.cos(err))
         v_ref = 0.8 if abs(err) < 0.2 else 0.15
-        acts[a] = np.array([np.clip(2.0 * (v_ref - v), -0.5, 0.5), np.clip(2.0 * err, -0.5, 0.5)],
-                           dtype=np.float32)
+        acts[a] = np.array(
+            [np.clip(2.0 * (v_ref - v), -0.5, 0.5), np.clip(2.0 * err, -0.5, 0.5)], dtype=np.float32
+        )
     return acts
 
 
@@ -91,8 +92,11 @@ def test_agent_into_wall_collides_record_mode():
     env = semnav_env.parallel_env("scenario1")
     env.reset(seed=0)
     _place(env, "robot_0", 5.0, 1.0, math.pi / 2)  # H_0_0 spans y in [0, 2]; face the north wall
-    hits = [c for *_, infos in _drive_straight(env, "robot_0", 12)
-            for c in infos["robot_0"]["collisions"]]
+    hits = [
+        c
+        for *_, infos in _drive_straight(env, "robot_0", 12)
+        for c in infos["robot_0"]["collisions"]
+    ]
     assert hits and hits[0]["kind"] == "wall" and hits[0]["with"] == "W_H_0_0_n"
     assert "robot_0" in env.agents  # record only
     assert env.world_view.state("robot_0")[1] + 0.3 <= 2.0 + 0.03
@@ -128,8 +132,13 @@ def test_runtime_obstacle_edit_changes_physics_and_view():
     v0 = env.world_view.graph_version
     *_, infos = env.step({a: np.zeros(2, np.float32) for a in env.agents})
     assert not infos["robot_0"]["graph_changed"]
-    env.add_boundary("box", BoundaryKind.OBSTACLE, [(4.5, 0.5), (5.0, 0.5), (5.0, 1.5), (4.5, 1.5)],
-                     areas=["H_0_0"], closed=True)
+    env.add_boundary(
+        "box",
+        BoundaryKind.OBSTACLE,
+        [(4.5, 0.5), (5.0, 0.5), (5.0, 1.5), (4.5, 1.5)],
+        areas=["H_0_0"],
+        closed=True,
+    )
     assert env.world_view.graph_version == v0 + 1
     assert "box" in env.world_view.world.boundaries
     assert any(b.name == "box" for b in env.world_view.relevant_elements("robot_0").boundaries)
@@ -171,8 +180,11 @@ def test_reset_is_reproducible_bit_for_bit():
         for _ in range(30):
             acts = {a: rng.uniform(-0.5, 0.5, 2).astype(np.float32) for a in env.agents}
             obs, rew, *_ = env.step(acts)
-            trace.append(np.concatenate([obs[a] for a in sorted(obs)] +
-                                        [np.array([rew[a] for a in sorted(rew)])]))
+            trace.append(
+                np.concatenate(
+                    [obs[a] for a in sorted(obs)] + [np.array([rew[a] for a in sorted(rew)])]
+                )
+            )
         return np.concatenate(trace)
 
     a, b, c = run(7), run(7), run(8)
@@ -238,8 +250,7 @@ def test_observation_slices():
         assert parts["route_progress"][0] == 0.0
 
 
-def _observation_rows_reference(st, v_cap, progress, interfaces, ranges, k, max_range, low,
-                                high):
+def _observation_rows_reference(st, v_cap, progress, interfaces, ranges, k, max_range, low, high):
     """The observation rows in plain Python and numpy, as the env assembled them before the
     compiled kernel (``observations._assemble``)."""
     n = len(st)
@@ -261,22 +272,44 @@ def _observation_rows_reference(st, v_cap, progress, interfaces, ranges, k, max_
         for d, j, dx, dy in near[:m]:
             dvx = st[j, 3] * c[j] - v * ci
             dvy = st[j, 3] * s[j] - v * si
-            vals = [ci * dx + si * dy, -si * dx + ci * dy, ci * dvx + si * dvy,
-                    -si * dvx + ci * dvy, 1.0]
+            vals = [
+                ci * dx + si * dy,
+                -si * dx + ci * dy,
+                ci * dvx + si * dvy,
+                -si * dvx + ci * dvy,
+                1.0,
+            ]
             nb += vals if d <= max_range else [u * 0.0 for u in vals]
-        rows.append([
-            x, y, ci, si, v, v_cap[i], *progress[i].tolist(),
-            ci * ax0 + si * ay0, -si * ax0 + ci * ay0, ci * ax1 + si * ay1, -si * ax1 + ci * ay1,
-            (ci * nx0 + si * ny0) * flag, (-si * nx0 + ci * ny0) * flag,
-            (ci * nx1 + si * ny1) * flag, (-si * nx1 + ci * ny1) * flag, flag,
-            *ranges[i].tolist(), *nb, *[0.0] * (5 * (k - m)),
-        ])
+        rows.append(
+            [
+                x,
+                y,
+                ci,
+                si,
+                v,
+                v_cap[i],
+                *progress[i].tolist(),
+                ci * ax0 + si * ay0,
+                -si * ax0 + ci * ay0,
+                ci * ax1 + si * ay1,
+                -si * ax1 + ci * ay1,
+                (ci * nx0 + si * ny0) * flag,
+                (-si * nx0 + ci * ny0) * flag,
+                (ci * nx1 + si * ny1) * flag,
+                (-si * nx1 + ci * ny1) * flag,
+                flag,
+                *ranges[i].tolist(),
+                *nb,
+                *[0.0] * (5 * (k - m)),
+            ]
+        )
     out = np.empty((n, len(low)), dtype=np.float32)
     return np.minimum(np.maximum(np.array(rows), low), high, out=out)
 
 
-@pytest.mark.parametrize(("n", "k", "n_rays"), [(1, 3, 16), (2, 3, 0), (4, 3, 16), (6, 2, 8),
-                                                (3, 5, 4)])
+@pytest.mark.parametrize(
+    ("n", "k", "n_rays"), [(1, 3, 16), (2, 3, 0), (4, 3, 16), (6, 2, 8), (3, 5, 4)]
+)
 def test_compiled_observation_rows_equal_the_plain_assembly_bit_for_bit(n, k, n_rays):
     from semnav_env.observations import _assemble
 
@@ -285,12 +318,21 @@ def test_compiled_observation_rows_equal_the_plain_assembly_bit_for_bit(n, k, n_
     low, high = np.full(size, -12.0), np.full(size, 12.0)
     low[4:9] = 0.0  # some bounds bind (v, caps and progress are >= 0; coordinates beyond 12 m)
     for _ in range(50):
-        st = np.column_stack((rng.uniform(-15, 15, (n, 2)), rng.uniform(-4, 4, n),
-                              rng.uniform(-0.2, 1.0, n)))
+        st = np.column_stack(
+            (rng.uniform(-15, 15, (n, 2)), rng.uniform(-4, 4, n), rng.uniform(-0.2, 1.0, n))
+        )
         st[rng.random(n) < 0.2, 3] = 0.0
-        args = (st, rng.uniform(0.3, 1.0, n), rng.uniform(-1, 5, (n, 3)),
-                np.column_stack((rng.uniform(-15, 15, (n, 8)), rng.integers(0, 2, n))),
-                rng.uniform(0, 4, (n, n_rays)), k, 6.0, low, high)
+        args = (
+            st,
+            rng.uniform(0.3, 1.0, n),
+            rng.uniform(-1, 5, (n, 3)),
+            np.column_stack((rng.uniform(-15, 15, (n, 8)), rng.integers(0, 2, n))),
+            rng.uniform(0, 4, (n, n_rays)),
+            k,
+            6.0,
+            low,
+            high,
+        )
         got = _assemble(*args)
         ref = _observation_rows_reference(*args)
         assert got.dtype == ref.dtype and got.tobytes() == ref.tobytes()
@@ -300,8 +342,10 @@ def test_rgb_render_with_overlay_and_video(tmp_path):
     env = semnav_env.parallel_env("scenario3", render_mode="rgb_array", render_size_px=320)
     env.reset(seed=0)
     plain = env.render()
-    pred = {a: np.array([env.world_view.state(a)[:2] + np.array([0.2 * k, 0.0]) for k in range(10)])
-            for a in env.agents}
+    pred = {
+        a: np.array([env.world_view.state(a)[:2] + np.array([0.2 * k, 0.0]) for k in range(10)])
+        for a in env.agents
+    }
     env.set_overlay(Overlay(predicted=pred, sets=(frozenset({"robot_0", "robot_1"}),)))
     drawn = env.render()
     assert drawn.shape == plain.shape and drawn.dtype == np.uint8

@@ -17,8 +17,9 @@ SCENARIOS = ("scenario1", "scenario2", "scenario3", "scenario4")
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_pettingzoo_state_test(scenario):
     # AEC (with its wrappers) and parallel envs, PettingZoo's own checks.
-    state_test(semnav_env.env(scenario, max_cycles=60), semnav_env.parallel_env(scenario),
-               num_cycles=60)
+    state_test(
+        semnav_env.env(scenario, max_cycles=60), semnav_env.parallel_env(scenario), num_cycles=60
+    )
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
@@ -42,7 +43,8 @@ def test_state_space_shape_bounds_and_padding(scenario):
                 assert rows[i, 0] == 1.0
                 assert rows[i, 1:6] == pytest.approx([x, y, np.cos(th), np.sin(th), v], abs=1e-5)
                 assert rows[i, 6] == pytest.approx(
-                    env.world_view.mode(a) / (len(env.world_view.route(a)) - 1))
+                    env.world_view.mode(a) / (len(env.world_view.route(a)) - 1)
+                )
             else:
                 finished_seen = True
                 assert not rows[i].any()  # a finished robot's row is padding

@@ -39,9 +39,12 @@ EXAMPLE = Graph().parse(maps_dir() / "example.ttl", format="turtle")
 TRIPLES = sorted(EXAMPLE)
 ROUTE = ("S0", "S1", "S2", "S_end")
 # SEMNAV_FUZZ_EXAMPLES=500 (and SEMNAV_FUZZ_RANDOM=1 for new draws) hunts longer than the suite.
-FUZZ = settings(max_examples=int(os.environ.get("SEMNAV_FUZZ_EXAMPLES", "40")), deadline=10_000,
-                derandomize=not os.environ.get("SEMNAV_FUZZ_RANDOM"),
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+FUZZ = settings(
+    max_examples=int(os.environ.get("SEMNAV_FUZZ_EXAMPLES", "40")),
+    deadline=10_000,
+    derandomize=not os.environ.get("SEMNAV_FUZZ_RANDOM"),
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 ALARM_S = 30  # a hang fails the example instead of stalling the suite
 
 
@@ -69,21 +72,29 @@ def _check_project_error(exc: BaseException) -> None:
     where = tb.tb_frame.f_code.co_filename if tb is not None else "?"
     if isinstance(exc, ValueError | KeyError | TypeError) and where.startswith(PROJECT):
         return
-    raise AssertionError(f"a library's error escaped: {type(exc).__name__}: {exc} "
-                         f"(raised in {where})") from exc
+    raise AssertionError(
+        f"a library's error escaped: {type(exc).__name__}: {exc} (raised in {where})"
+    ) from exc
 
 
 # ----------------------------------------------------------------------------- strategies
 _numbers = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True, width=64),
-    st.floats(-1e6, 1e6), st.integers(-10**12, 10**12),
+    st.floats(-1e6, 1e6),
+    st.integers(-(10**12), 10**12),
     st.sampled_from([0.0, -0.0, 1e308, -1e308, 5e-324, 90000.0]),
 )
 _coordinate_text = st.one_of(_numbers.map(repr), st.sampled_from(["abc", "", "1e", "--1", "0x10"]))
 _label_values = st.one_of(
     _numbers.map(lambda v: Literal(v, datatype=XSD.double) if isinstance(v, float) else Literal(v)),
-    st.sampled_from([Literal("fast"), Literal(True), Literal("1.0", datatype=XSD.double),
-                     Literal("x", datatype=XSD.double)]),
+    st.sampled_from(
+        [
+            Literal("fast"),
+            Literal(True),
+            Literal("1.0", datatype=XSD.double),
+            Literal("x", datatype=XSD.double),
+        ]
+    ),
 )
 
 
@@ -110,7 +121,7 @@ def mutated_maps(draw) -> Graph:
             s, p, o = draw(st.sampled_from(wkts))
             numbers = list(re.finditer(r"-?\d+(?:\.\d+)?", str(o)))
             m = draw(st.sampled_from(numbers))
-            text = str(o)[: m.start()] + draw(_coordinate_text) + str(o)[m.end():]
+            text = str(o)[: m.start()] + draw(_coordinate_text) + str(o)[m.end() :]
             g.remove((s, p, o))
             g.add((s, p, Literal(text, datatype=GEO.wktLiteral)))
         else:
@@ -121,16 +132,18 @@ def mutated_maps(draw) -> Graph:
     return g
 
 
-_scalars = st.one_of(st.none(), st.booleans(), _numbers, st.text(max_size=4),
-                     st.complex_numbers(allow_nan=True))
+_scalars = st.one_of(
+    st.none(), st.booleans(), _numbers, st.text(max_size=4), st.complex_numbers(allow_nan=True)
+)
 _actions = st.one_of(
     _scalars,
     st.lists(_scalars, max_size=4),
     st.tuples(_numbers, _numbers),
-    st.builds(lambda v, dt: np.array(v).astype(dt),
-              st.lists(st.floats(-1e6, 1e6), min_size=0, max_size=4),
-              st.sampled_from([np.float32, np.float64, np.int64, np.bool_, np.complex128, "U3",
-                               object])),
+    st.builds(
+        lambda v, dt: np.array(v).astype(dt),
+        st.lists(st.floats(-1e6, 1e6), min_size=0, max_size=4),
+        st.sampled_from([np.float32, np.float64, np.int64, np.bool_, np.complex128, "U3", object]),
+    ),
     st.builds(np.full, st.sampled_from([(2,), (1, 2), (2, 1), (3,), (0,)]), _numbers),
     st.dictionaries(st.text(max_size=2), _numbers, max_size=2),
 )
@@ -147,8 +160,13 @@ def test_mutated_maps_load_or_fail_with_a_map_error(graph):
             _check_project_error(exc)
             return
         # It loaded: an env on it must reset and step (or refuse with a project error).
-        scenario = Scenario(name="fuzz", source="fuzz.toml", map_path="fuzz.ttl",
-                            routes=(Route(agent="robot_0", areas=ROUTE),), max_cycles=3)
+        scenario = Scenario(
+            name="fuzz",
+            source="fuzz.toml",
+            map_path="fuzz.ttl",
+            routes=(Route(agent="robot_0", areas=ROUTE),),
+            max_cycles=3,
+        )
         try:
             env = SemnavParallelEnv(scenario, EnvConfig(), semantic_map=m)
             env.reset(seed=0)
@@ -160,8 +178,12 @@ def test_mutated_maps_load_or_fail_with_a_map_error(graph):
 
 _SCENARIO = tomllib.loads((maps_dir() / "scenario2.toml").read_text(encoding="utf-8"))
 _toml_values = st.one_of(
-    st.none(), st.booleans(), st.integers(-5, 10**6), st.floats(allow_nan=False),
-    st.text(max_size=6), st.lists(st.text(max_size=6), max_size=3),
+    st.none(),
+    st.booleans(),
+    st.integers(-5, 10**6),
+    st.floats(allow_nan=False),
+    st.text(max_size=6),
+    st.lists(st.text(max_size=6), max_size=3),
     st.sampled_from([["H_0_0"], [], ["X_0_0", "X_2_2"], {"position": [1.0, "a"]}]),
 )
 
@@ -230,11 +252,17 @@ _vertex_lists = st.lists(st.tuples(_numbers, _numbers), max_size=5)
 
 
 @FUZZ
-@given(op=st.sampled_from(["add", "move", "label", "remove"]), name=st.text(max_size=5),
-       vertices=st.one_of(_vertex_lists, _scalars), value=_scalars,
-       kind=st.sampled_from([*BoundaryKind, "wall", None]), closed=_scalars)
-def test_run_time_edits_apply_or_fail_with_a_map_error(env, op, name, vertices, value, kind,
-                                                       closed):
+@given(
+    op=st.sampled_from(["add", "move", "label", "remove"]),
+    name=st.text(max_size=5),
+    vertices=st.one_of(_vertex_lists, _scalars),
+    value=_scalars,
+    kind=st.sampled_from([*BoundaryKind, "wall", None]),
+    closed=_scalars,
+)
+def test_run_time_edits_apply_or_fail_with_a_map_error(
+    env, op, name, vertices, value, kind, closed
+):
     world = env.semantic_map.world
     area = sorted(world.areas)[0]
     target = name if name and name[0] == "W" else sorted(world.boundaries)[0]
@@ -254,5 +282,9 @@ def test_run_time_edits_apply_or_fail_with_a_map_error(env, op, name, vertices, 
             env.step({a: np.zeros(2, np.float32) for a in env.agents})
         else:
             env.reset(seed=0)
-    assert all(math.isfinite(c) for b in env.semantic_map.world.boundaries.values()
-               for p in b.vertices for c in p)
+    assert all(
+        math.isfinite(c)
+        for b in env.semantic_map.world.boundaries.values()
+        for p in b.vertices
+        for c in p
+    )

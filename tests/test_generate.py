@@ -31,8 +31,11 @@ def test_paper_warehouse_has_the_papers_size_and_two_four_way_intersections():
 
 @pytest.mark.parametrize(("columns", "rows"), [(2, 2), (6, 5)])
 def test_generated_warehouses_validate_and_load(tmp_path, columns, rows):
-    warehouse = GridWarehouse(columns_x_m=tuple(9.0 * c for c in range(columns)),
-                              rows_y_m=tuple(7.0 * r for r in range(rows)), name=f"g{columns}")
+    warehouse = GridWarehouse(
+        columns_x_m=tuple(9.0 * c for c in range(columns)),
+        rows_y_m=tuple(7.0 * r for r in range(rows)),
+        name=f"g{columns}",
+    )
     path = tmp_path / "generated.ttl"
     path.write_text(warehouse.to_turtle(), encoding="utf-8")
     world = load_map(path).world
@@ -42,8 +45,9 @@ def test_generated_warehouses_validate_and_load(tmp_path, columns, rows):
 
 
 def test_removed_edges_leave_no_corridor():
-    warehouse = GridWarehouse(columns_x_m=(0.0, 9.0), rows_y_m=(0.0, 7.0),
-                              removed_edges=frozenset({((0, 0), (1, 0))}))
+    warehouse = GridWarehouse(
+        columns_x_m=(0.0, 9.0), rows_y_m=(0.0, 7.0), removed_edges=frozenset({((0, 0), (1, 0))})
+    )
     names = {str(s).rsplit("#", 1)[-1] for s in warehouse.to_graph().subjects()}
     assert "H_0_0" not in names and "H_0_1" in names
 
@@ -64,10 +68,13 @@ def test_random_scenario_routes_are_connected_seeded_and_load(tmp_path):
     assert len({r.areas[0] for r in routes}) == 4  # distinct starts
 
     (tmp_path / "warehouse.ttl").write_text(
-        (maps_dir() / "warehouse.ttl").read_text(encoding="utf-8"), encoding="utf-8")
+        (maps_dir() / "warehouse.ttl").read_text(encoding="utf-8"), encoding="utf-8"
+    )
     path = tmp_path / "random4.toml"
-    path.write_text(scenario_toml("random4", "four random routes", "warehouse.ttl", routes, 500),
-                    encoding="utf-8")
+    path.write_text(
+        scenario_toml("random4", "four random routes", "warehouse.ttl", routes, 500),
+        encoding="utf-8",
+    )
     scenario = load_scenario(path)
     assert scenario.routes == routes and scenario.max_cycles == 500
 

@@ -24,13 +24,23 @@ from semnav_env.semantics.model import Boundary, WorldModel
 
 
 def _world(*boundaries: Boundary) -> WorldModel:
-    return WorldModel(source="hand-built", areas={}, interfaces={},
-                      boundaries={b.name: b for b in boundaries}, objectives={}, events={})
+    return WorldModel(
+        source="hand-built",
+        areas={},
+        interfaces={},
+        boundaries={b.name: b for b in boundaries},
+        objectives={},
+        events={},
+    )
 
 
 def _box(name: str, x: float, y: float, w: float = 1.0, h: float = 0.2) -> Boundary:
-    return Boundary(name=name, kind=BoundaryKind.WALL,
-                    vertices=((x, y), (x + w, y), (x + w, y + h), (x, y + h)), closed=True)
+    return Boundary(
+        name=name,
+        kind=BoundaryKind.WALL,
+        vertices=((x, y), (x + w, y), (x + w, y + h), (x, y + h)),
+        closed=True,
+    )
 
 
 def _dense_candidates(phys: PhysicsWorld, max_range: float) -> dict[int, list[int]]:
@@ -50,8 +60,9 @@ def _dense_candidates(phys: PhysicsWorld, max_range: float) -> dict[int, list[in
 def test_sparse_candidate_lists_equal_the_dense_table_on_the_warehouse():
     phys = semnav_env.parallel_env("scenario3").physics
     tab = phys._grid._ray_table(4.0)
-    sparse = {int(k): tab.ids[tab.starts[c]:tab.starts[c + 1]].tolist()
-              for c, k in enumerate(tab.keys)}
+    sparse = {
+        int(k): tab.ids[tab.starts[c] : tab.starts[c + 1]].tolist() for c, k in enumerate(tab.keys)
+    }
     assert sparse == _dense_candidates(phys, 4.0)
 
 
@@ -62,21 +73,25 @@ def test_compiled_cast_equals_its_plain_python_source_bit_for_bit():
     o = rng.uniform(-5.0, 26.0, size=(40, 2))
     angles = rng.uniform(-math.pi, math.pi, size=(40, 16))
     rows = _grid_rows(o, tab.x0, tab.y0, _RAY_CELL_M, tab.nx, tab.ny, tab.keys)
-    assert np.array_equal(rows, _grid_rows.py_func(o, tab.x0, tab.y0, _RAY_CELL_M, tab.nx,
-                                                   tab.ny, tab.keys))
+    assert np.array_equal(
+        rows, _grid_rows.py_func(o, tab.x0, tab.y0, _RAY_CELL_M, tab.nx, tab.ny, tab.keys)
+    )
     args = (o, angles, phys._grid._edges, tab.starts, tab.ids, rows, 4.0)
     assert np.array_equal(_cast(*args), _cast.py_func(*args))
-    assert np.array_equal(phys.ranges(o, angles, 4.0),
-                          ray_cast(o, angles, phys.static_segments, 4.0))
+    assert np.array_equal(
+        phys.ranges(o, angles, 4.0), ray_cast(o, angles, phys.static_segments, 4.0)
+    )
 
 
 def test_table_memory_follows_the_walls_not_their_bounding_box():
     # Two short walls 20 km apart: the dense table needed (40000 x 16 cells) x 8 segments; the
     # sparse one holds only the cells near each wall.
-    near = PhysicsWorld(_world(_box("a", 0.0, 0.0), _box("b", 3.0, 0.0)), ["r"], RobotParams(),
-                        Timing())
-    far = PhysicsWorld(_world(_box("a", 0.0, 0.0), _box("b", 20_000.0, 0.0)), ["r"],
-                       RobotParams(), Timing())
+    near = PhysicsWorld(
+        _world(_box("a", 0.0, 0.0), _box("b", 3.0, 0.0)), ["r"], RobotParams(), Timing()
+    )
+    far = PhysicsWorld(
+        _world(_box("a", 0.0, 0.0), _box("b", 20_000.0, 0.0)), ["r"], RobotParams(), Timing()
+    )
     origins = np.array([[0.5, 1.0], [20_000.5, 1.0], [10_000.0, 0.0]])
     angles = np.tile(np.linspace(-math.pi, math.pi, 16, endpoint=False), (3, 1))
     got = far.ranges(origins, angles, 4.0)

@@ -29,8 +29,9 @@ def test_motion_is_a_pure_function_of_time():
     assert ob.position(2.5) == pytest.approx((2.0, 0.5))
     assert ob.position(3.0) == pytest.approx((2.0, 1.0))
     assert ob.position(4.0) == pytest.approx((2.0, 0.0))  # ping-pong: on its way back
-    loop = MovingObstacle("c", BOX, [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0)], 1.0, ("A",),
-                          motion="loop")
+    loop = MovingObstacle(
+        "c", BOX, [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0)], 1.0, ("A",), motion="loop"
+    )
     assert loop.position(loop.length_m) == pytest.approx((0.0, 0.0))
     with pytest.raises(ValueError, match="waypoints"):
         MovingObstacle("c", BOX, [(0.0, 0.0)], 1.0, ("A",))
@@ -90,8 +91,7 @@ def test_a_moving_obstacle_is_avoided_in_closed_loop(tmp_path):
     from controllers import SemanticMPC
 
     env = semnav_env.parallel_env(str(_one_agent_scenario(tmp_path)))
-    env.add_moving_obstacle("cart", BOX, [(9.4, 6.5), (9.4, 2.5)], 0.3,
-                            areas=["X_1_0", "V_1_0"])
+    env.add_moving_obstacle("cart", BOX, [(9.4, 6.5), (9.4, 2.5)], 0.3, areas=["X_1_0", "V_1_0"])
     obs, _ = env.reset(seed=0)
     mpc = SemanticMPC(coordination="never")
     mpc.reset(env.world_view)
@@ -122,8 +122,9 @@ def test_the_mpc_predicts_a_crossing_cart(tmp_path):
 
     scenario = _one_agent_scenario(tmp_path, route=("H_0_0", "X_1_0", "H_1_0"))
     env = semnav_env.parallel_env(str(scenario))
-    env.add_moving_obstacle("cart", BOX, [(10.0, 6.5), (10.0, 0.6)], 1.2,
-                            areas=["X_1_0", "V_1_0", "H_1_0"])
+    env.add_moving_obstacle(
+        "cart", BOX, [(10.0, 6.5), (10.0, 0.6)], 1.2, areas=["X_1_0", "V_1_0", "H_1_0"]
+    )
     obs, _ = env.reset(seed=0)
     mpc = SemanticMPC(coordination="never")
     mpc.reset(env.world_view)
@@ -141,8 +142,9 @@ def test_pettingzoo_api_and_seeding_hold_with_a_moving_obstacle():
 
     def make():
         env = semnav_env.parallel_env("scenario1", max_cycles=30)
-        env.add_moving_obstacle("cart", BOX, [(4.0, 1.0), (8.0, 1.0)], 0.8, areas=["H_0_0"],
-                                motion="loop")
+        env.add_moving_obstacle(
+            "cart", BOX, [(4.0, 1.0), (8.0, 1.0)], 0.8, areas=["H_0_0"], motion="loop"
+        )
         return env
 
     parallel_api_test(make(), num_cycles=30)

@@ -628,9 +628,15 @@ def _one_qp_towards_a_line(pieces: np.ndarray):
     objectives = np.zeros((1, 4, 4))
     objectives[0, 0] = (0.0, 1.0, 3.0, 1.0)  # the line y = 3
     inp = SetInputs(
-        x0=x0, guess_x=gx, guess_u=gu, pieces=pieces,
-        objectives=objectives, v_max=np.ones((1, N)), r_soft=np.array([0.45]),
-        wall_normal=np.zeros((1, N, 2, 2)), wall_offset=np.full((1, N, 2), -np.inf),
+        x0=x0,
+        guess_x=gx,
+        guess_u=gu,
+        pieces=pieces,
+        objectives=objectives,
+        v_max=np.ones((1, N)),
+        r_soft=np.array([0.45]),
+        wall_normal=np.zeros((1, N, 2, 2)),
+        wall_offset=np.full((1, N, 2), -np.inf),
         pair_normal=np.zeros((0, N, 2)),
     )
     return prob, prob.solve(inp)

@@ -45,21 +45,46 @@ def test_readme_names_the_registry_id_and_the_single_agent_env():
 @pytest.mark.slow
 def test_wheel_ships_maps_not_pictures_and_runs_from_its_files(tmp_path):
     """Build the wheel (pip, build isolation: about 10 s), then import from its unpacked files."""
-    done = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w",
-                           str(tmp_path / "dist"), str(ROOT)], capture_output=True, text=True)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "-q",
+            "-w",
+            str(tmp_path / "dist"),
+            str(ROOT),
+        ],
+        capture_output=True,
+        text=True,
+    )
     if done.returncode != 0:
         pytest.skip(f"could not build the wheel here: {done.stderr[-500:]}")
     (wheel,) = (tmp_path / "dist").glob("semnav-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     assert not [n for n in names if n.endswith(".png")], "README pictures in the wheel"
-    for name in ("semnav_env/maps/warehouse.ttl", "semnav_env/maps/scenario3.toml",
-                 "semnav_env/py.typed", "controllers/models/rl_navigation.zip"):
+    for name in (
+        "semnav_env/maps/warehouse.ttl",
+        "semnav_env/maps/scenario3.toml",
+        "semnav_env/py.typed",
+        "controllers/models/rl_navigation.zip",
+    ):
         assert name in names
     assert any(n.endswith("dist-info/licenses/LICENSE") for n in names)
     unpacked = tmp_path / "site"
     zipfile.ZipFile(wheel).extractall(unpacked)
-    code = (f"import semnav_env; assert semnav_env.__file__.startswith({str(unpacked)!r}); "
-            "e = semnav_env.parallel_env('scenario3'); e.reset(seed=0); print(e.state().shape)")
-    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
-                         text=True, env=dict(os.environ, PYTHONPATH=str(unpacked)), check=True)
+    code = (
+        f"import semnav_env; assert semnav_env.__file__.startswith({str(unpacked)!r}); "
+        "e = semnav_env.parallel_env('scenario3'); e.reset(seed=0); print(e.state().shape)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        env=dict(os.environ, PYTHONPATH=str(unpacked)),
+        check=True,
+    )
     assert out.stdout.strip() == "(37,)"

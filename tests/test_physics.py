@@ -34,10 +34,12 @@ def _world(*boundaries: Boundary) -> WorldModel:
     )
 
 
-def _wall(name: str, x0: float, y0: float, x1: float, y1: float,
-          kind: BoundaryKind = BoundaryKind.WALL) -> Boundary:
-    return Boundary(name=name, kind=kind, vertices=((x0, y0), (x1, y0), (x1, y1), (x0, y1)),
-                    closed=True)
+def _wall(
+    name: str, x0: float, y0: float, x1: float, y1: float, kind: BoundaryKind = BoundaryKind.WALL
+) -> Boundary:
+    return Boundary(
+        name=name, kind=kind, vertices=((x0, y0), (x1, y0), (x1, y1), (x0, y1)), closed=True
+    )
 
 
 def _fine_euler(state, action, T, v_cap=1.0, n=20000):
@@ -59,7 +61,10 @@ def _fine_euler(state, action, T, v_cap=1.0, n=20000):
 )
 def test_closed_form_matches_quadrature(v0, a, om, th):
     p, theta, v = unicycle_rollout(
-        np.array([[1.0, -2.0, th, v0]]), np.array([[a, om]]), np.array([2.0]), 0.0,
+        np.array([[1.0, -2.0, th, v0]]),
+        np.array([[a, om]]),
+        np.array([2.0]),
+        0.0,
         np.array([1.0]),
     )
     ref = _fine_euler((1.0, -2.0, th, v0), (a, om), 2.0)
@@ -78,8 +83,12 @@ def test_physics_control_step_equals_closed_form_in_free_space(substeps):
     state = start.copy()
     for _ in range(12):  # 3 s: saturations at v_max and v_min happen inside the run
         phys.step(acts, np.ones(3))
-        state = np.array([unicycle_step(s, u, timing.control_period_s, ROBOT) for s, u in
-                          zip(state, acts, strict=True)])
+        state = np.array(
+            [
+                unicycle_step(s, u, timing.control_period_s, ROBOT)
+                for s, u in zip(state, acts, strict=True)
+            ]
+        )
         assert np.allclose(phys.states[:, :2], state[:, :2], atol=1e-9)
         wrapped = np.angle(np.exp(1j * (phys.states[:, 2] - state[:, 2])))
         assert np.allclose(wrapped, 0.0, atol=1e-12)
@@ -156,8 +165,9 @@ def test_obstacle_edits_change_the_physics():
 
 
 def test_virtual_boundaries_are_not_physical():
-    vb = Boundary(name="V", kind=BoundaryKind.VIRTUAL, vertices=((1.0, -1.0), (1.0, 1.0)),
-                  closed=False)
+    vb = Boundary(
+        name="V", kind=BoundaryKind.VIRTUAL, vertices=((1.0, -1.0), (1.0, 1.0)), closed=False
+    )
     phys = PhysicsWorld(_world(vb), ["a"], ROBOT, Timing())
     phys.reset(np.array([[0.0, 0.0, 0.0, 1.0]]))
     assert all(phys.step(np.zeros((1, 2)), np.ones(1)) == [] for _ in range(12))
@@ -165,8 +175,11 @@ def test_virtual_boundaries_are_not_physical():
 
 
 def test_numpy_rays_match_pymunk_segment_queries():
-    world = _world(_wall("A", 2.0, -3.0, 2.2, 3.0), _wall("B", -3.0, 1.0, 1.0, 1.2),
-                   _wall("C", -1.5, -2.5, -1.0, -1.0, BoundaryKind.OBSTACLE))
+    world = _world(
+        _wall("A", 2.0, -3.0, 2.2, 3.0),
+        _wall("B", -3.0, 1.0, 1.0, 1.2),
+        _wall("C", -1.5, -2.5, -1.0, -1.0, BoundaryKind.OBSTACLE),
+    )
     phys = PhysicsWorld(world, ["a"], ROBOT, Timing())
     rng = np.random.default_rng(3)
     for _ in range(10):
@@ -188,13 +201,17 @@ def test_grid_ranges_equal_full_ray_cast_on_the_warehouse_and_follow_edits():
     for _ in range(200):
         o = rng.uniform(-6.0, 27.0, size=(4, 2))
         angles = rng.uniform(-math.pi, math.pi, size=(4, 16))
-        assert np.array_equal(phys.ranges(o, angles, 4.0),
-                              ray_cast(o, angles, phys.static_segments, 4.0))
+        assert np.array_equal(
+            phys.ranges(o, angles, 4.0), ray_cast(o, angles, phys.static_segments, 4.0)
+        )
     o, angles = np.array([[10.0, 11.5]]), np.linspace(-math.pi, math.pi, 32)[None]
     before = phys.ranges(o, angles, 4.0)
-    env.add_boundary("crate", BoundaryKind.OBSTACLE,
-                     ((10.5, 11.0), (11.0, 11.0), (11.0, 12.0), (10.5, 12.0)),
-                     areas=tuple(env.semantic_map.world.areas)[:1])
+    env.add_boundary(
+        "crate",
+        BoundaryKind.OBSTACLE,
+        ((10.5, 11.0), (11.0, 11.0), (11.0, 12.0), (10.5, 12.0)),
+        areas=tuple(env.semantic_map.world.areas)[:1],
+    )
     after = phys.ranges(o, angles, 4.0)
     assert np.array_equal(after, ray_cast(o, angles, phys.static_segments, 4.0))
     assert after.min() < before.min()

@@ -71,8 +71,15 @@ def test_rl_policy_runs_through_the_bench_loop():
 def test_smoke_training_of_a_few_hundred_steps(tmp_path):
     from controllers.train_navigation import train
 
-    out = train(steps=256, seed=0, output=tmp_path / "nav.zip", results=tmp_path,
-                eval_every=256, eval_runs=1, smoke=True)
+    out = train(
+        steps=256,
+        seed=0,
+        output=tmp_path / "nav.zip",
+        results=tmp_path,
+        eval_every=256,
+        eval_runs=1,
+        smoke=True,
+    )
     # SB3's own tools ran alongside: logger CSV, checkpoints, EvalCallback's evaluations.
     progress = (tmp_path / "sb3" / "progress.csv").read_text()
     assert "eval/completion" in progress and "eval/mean_reward" in progress

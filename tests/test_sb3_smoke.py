@@ -20,8 +20,9 @@ def test_supersuit_vec_env_and_ppo_learn_a_few_hundred_steps():
     venv = ss.concat_vec_envs_v1(venv, 2, num_cpus=0, base_class="stable_baselines3")
     assert venv.num_envs == 4  # 2 copies x 2 agents
     # No seed= here: SB3 would call ConcatVecEnv.seed, which SuperSuit 3.11 does not have.
-    model = sb3.PPO("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=1,
-                    device="cpu", verbose=0)
+    model = sb3.PPO(
+        "MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=1, device="cpu", verbose=0
+    )
     model.learn(total_timesteps=512)
     obs = venv.reset()
     actions, _ = model.predict(obs, deterministic=True)

@@ -120,8 +120,9 @@ def test_reward_termination_and_truncation_are_the_agents():
 def test_ppo_learns_a_few_hundred_steps():
     sb3 = pytest.importorskip("stable_baselines3")
     env = semnav_env.single_agent_env("scenario1", max_cycles=64)
-    model = sb3.PPO("MlpPolicy", env, n_steps=128, batch_size=64, n_epochs=2, seed=0,
-                    device="cpu", verbose=0)
+    model = sb3.PPO(
+        "MlpPolicy", env, n_steps=128, batch_size=64, n_epochs=2, seed=0, device="cpu", verbose=0
+    )
     model.learn(total_timesteps=384)
     obs, _ = env.reset(seed=0)
     action, _ = model.predict(obs, deterministic=True)

@@ -24,8 +24,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _record(seed: int) -> dict:
-    return EpisodeRecord(scenario="scenario1", configuration="never", seed=seed,
-                         agents=["robot_0"]).to_dict()
+    return EpisodeRecord(
+        scenario="scenario1", configuration="never", seed=seed, agents=["robot_0"]
+    ).to_dict()
 
 
 def _children(pid: int) -> list[int]:
@@ -65,7 +66,12 @@ def test_map_and_scenario_errors_survive_pickling():
     s = ScenarioError("s.toml", "route is empty", agent="robot_0", field="route")
     back = pickle.loads(pickle.dumps(s))
     assert (str(back), back.source, back.reason, back.agent, back.field) == (
-        str(s), "s.toml", "route is empty", "robot_0", "route")
+        str(s),
+        "s.toml",
+        "route is empty",
+        "robot_0",
+        "route",
+    )
 
 
 @pytest.mark.parametrize("runs", [0, -1, 1.5, True, "3"])
@@ -88,8 +94,20 @@ def test_plan_checks_every_scenario_before_the_first_run(tmp_path):
 def test_semnav_bench_runs_0_is_a_clear_error(capsys):
     from semnav_bench.cli import main
 
-    assert main(["bench", "--scenarios", "scenario1", "--runs", "0", "--results",
-                 "/nonexistent/never-written"]) == 2
+    assert (
+        main(
+            [
+                "bench",
+                "--scenarios",
+                "scenario1",
+                "--runs",
+                "0",
+                "--results",
+                "/nonexistent/never-written",
+            ]
+        )
+        == 2
+    )
     assert "runs must be an integer >= 1" in capsys.readouterr().err
 
 
@@ -106,8 +124,11 @@ def test_a_half_written_last_line_is_moved_aside_and_the_sweep_goes_on(tmp_path,
     ran = []
     monkeypatch.setattr(sweep, "run_job", lambda job: ran.append(job.seed) or _record(job.seed))
     jobs = [sweep.Job(scenario="scenario1", configuration="never", seed=k) for k in range(3)]
-    with pytest.warns(sweep.RecordsRepaired, match=r"records\.jsonl:2: damaged last line.*"
-                                                   r"moved to .*records\.jsonl\.partial"):
+    with pytest.warns(
+        sweep.RecordsRepaired,
+        match=r"records\.jsonl:2: damaged last line.*"
+        r"moved to .*records\.jsonl\.partial",
+    ):
         records = sweep.run_sweep(jobs, tmp_path, workers=1)
     assert ran == [1, 2] and [r.seed for r in records] == [0, 1, 2]
     assert (tmp_path / "records.jsonl.partial").read_text() == cut + "\n"
@@ -129,7 +150,8 @@ def test_a_whole_last_record_without_its_newline_is_kept(tmp_path):
 
 def test_a_damaged_line_before_the_last_is_an_error_naming_it(tmp_path):
     (tmp_path / sweep.RECORDS_FILE).write_text(
-        json.dumps(_record(0)) + "\n{garbage\n" + json.dumps(_record(1)) + "\n")
+        json.dumps(_record(0)) + "\n{garbage\n" + json.dumps(_record(1)) + "\n"
+    )
     with pytest.raises(ValueError, match=r"records\.jsonl:2: not a valid episode record"):
         sweep.load_records(tmp_path)
 
@@ -150,8 +172,9 @@ _SWEEP = textwrap.dedent("""
 
 def _start_sweep(results: Path) -> subprocess.Popen:
     code = _SWEEP.format(root=str(ROOT), results=str(results))
-    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
 
 
 def _wait_for(condition, timeout: float, proc: subprocess.Popen) -> None:

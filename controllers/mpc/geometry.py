@@ -192,8 +192,10 @@ def _closest_directions(
     dist = np.sqrt(np.take_along_axis(d2, idx, axis=-1)[..., 0])
     inv = 1.0 / np.maximum(dist, _EPS)
     normal = np.stack(
-        (np.take_along_axis(dx, idx, axis=-1)[..., 0] * inv,
-         np.take_along_axis(dy, idx, axis=-1)[..., 0] * inv),
+        (
+            np.take_along_axis(dx, idx, axis=-1)[..., 0] * inv,
+            np.take_along_axis(dy, idx, axis=-1)[..., 0] * inv,
+        ),
         axis=-1,
     )
     touching = dist <= 1e-6

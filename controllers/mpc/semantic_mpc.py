@@ -217,9 +217,7 @@ class SemanticMPC:
         reserves = [1 if cfg.junction_yield else 0]
         if self._splits(len(agents)):  # groups of split sets carry their peers' discs
             reserves.append(reserves[0] + cfg.peer_slots)
-        slots = sorted(
-            {_pad(n + r, cfg.slot_multiple) for n, _, _ in per_agent for r in reserves}
-        )
+        slots = sorted({_pad(n + r, cfg.slot_multiple) for n, _, _ in per_agent for r in reserves})
         n_obj = _pad(max(o for _, o, _ in per_agent), cfg.objective_multiple)
         n_vert = _pad(max(v for _, _, v in per_agent), 4) if self.formulation == "paper" else 0
         shapes = [ProblemShape(self.formulation, k, s, n_obj, n_vert) for k in sizes for s in slots]
@@ -354,9 +352,7 @@ class SemanticMPC:
         (disc polygon now, displacement ``(N+1, 2)`` along their shifted plans)."""
         cfg, robot = self.config, self._robot
         p = np.asarray(states[agent][:2], dtype=float)
-        dist = sorted(
-            (float(np.linalg.norm(states[b][:2] - p)), b) for b in others
-        )
+        dist = sorted((float(np.linalg.norm(states[b][:2] - p)), b) for b in others)
         out = []
         ang = np.arange(8) * np.pi / 4
         rc = robot.mpc_radius_m / np.cos(np.pi / 8)  # octagon around the disc of radius r_v
@@ -730,7 +726,9 @@ class SemanticMPC:
             # Speed limit of the area each guessed position lies in (semantic label).
             lim = np.full(N, su.horizon_speed[0] if su.horizon_speed else robot.v_max_mps)
             for poly, spd, lane in zip(
-                su.horizon_polys[::-1], su.horizon_speed[::-1], su.horizon_lanes[::-1],
+                su.horizon_polys[::-1],
+                su.horizon_speed[::-1],
+                su.horizon_lanes[::-1],
                 strict=True,
             ):
                 inside = points_in_polygon(gx[i, 1:, :2], poly)

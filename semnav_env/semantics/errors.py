@@ -110,8 +110,9 @@ class StartPlacementError(ScenarioError, RuntimeError):
     """
 
 
-def _scenario_error(cls: type[ScenarioError], source: str, reason: str, agent: str | None,
-                    field: str | None) -> ScenarioError:
+def _scenario_error(
+    cls: type[ScenarioError], source: str, reason: str, agent: str | None, field: str | None
+) -> ScenarioError:
     """Rebuild a pickled :class:`ScenarioError` (its keyword-only arguments included)."""
     return cls(source, reason, agent=agent, field=field)
 

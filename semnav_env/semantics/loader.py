@@ -367,8 +367,10 @@ def _number(lit: Node | None, name: str, what: str, problems: list[Problem]) -> 
 def speed_limit_problem(speed: float) -> str | None:
     """Why ``speed`` [m/s] cannot be an area's sn:speedLimit, or None if it can."""
     if not 0.0 < speed <= MAX_SPEED_LIMIT_MPS:
-        return (f"sn:speedLimit must be > 0 and at most {MAX_SPEED_LIMIT_MPS:g} m/s (above any "
-                f"robot's top speed), got {speed:g}")
+        return (
+            f"sn:speedLimit must be > 0 and at most {MAX_SPEED_LIMIT_MPS:g} m/s (above any "
+            f"robot's top speed), got {speed:g}"
+        )
     return None
 
 
@@ -385,8 +387,10 @@ def clearance_problem(clearance: float, polygon: tuple[Point, ...] | None) -> st
         xs, ys = [p[0] for p in polygon], [p[1] for p in polygon]
         width = min(max(xs) - min(xs), max(ys) - min(ys))
         if clearance > width:
-            return (f"sn:clearance {clearance:g} m is wider than the area (its narrower side "
-                    f"is {width:g} m): no robot in it could keep that distance from its walls")
+            return (
+                f"sn:clearance {clearance:g} m is wider than the area (its narrower side "
+                f"is {width:g} m): no robot in it could keep that distance from its walls"
+            )
     return None
 
 
@@ -708,8 +712,10 @@ def boundary_extent_problem(
 def check_boundary_extent(world: WorldModel) -> list[Problem]:
     """Every boundary within :data:`BOUNDARY_MARGIN_M` of the areas' bounding box."""
     bbox = areas_bbox(world)
-    found = (boundary_extent_problem(b.name, b.vertices, bbox)
-             for _, b in sorted(world.boundaries.items()))
+    found = (
+        boundary_extent_problem(b.name, b.vertices, bbox)
+        for _, b in sorted(world.boundaries.items())
+    )
     return [p for p in found if p is not None]
 
 
@@ -724,8 +730,9 @@ def validate_graph(graph: Graph, source: str, *, shacl: bool = True) -> WorldMod
     world, problems = derive_world(graph, source)
     if world is None:
         raise MapError(source, problems)
-    problems = (check_interface_geometry(world) + check_area_overlaps(world)
-                + check_boundary_extent(world))
+    problems = (
+        check_interface_geometry(world) + check_area_overlaps(world) + check_boundary_extent(world)
+    )
     if problems:
         raise MapError(source, problems)
     return world
@@ -780,9 +787,16 @@ def load_map(path: str | Path, *, shacl: bool = True) -> SemanticMap:
         ) from None
     except UnicodeDecodeError as exc:
         byte = exc.object[exc.start]
-        raise MapError(str(p), [Problem("", f"not a Turtle text file: byte 0x{byte:02x} at "
-                                            f"offset {exc.start} is not UTF-8 (a binary file?)")]
-                       ) from None
+        raise MapError(
+            str(p),
+            [
+                Problem(
+                    "",
+                    f"not a Turtle text file: byte 0x{byte:02x} at "
+                    f"offset {exc.start} is not UTF-8 (a binary file?)",
+                )
+            ],
+        ) from None
     return load_map_from_string(text, str(p), shacl=shacl)
 
 

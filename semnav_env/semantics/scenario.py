@@ -126,8 +126,9 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     except OSError as exc:
         raise ScenarioError(src, f"cannot read: {exc.strerror or exc}") from None
     except UnicodeDecodeError as exc:
-        raise ScenarioError(src, f"not a TOML text file: byte at offset {exc.start} is not "
-                                 "UTF-8 (a binary file?)") from None
+        raise ScenarioError(
+            src, f"not a TOML text file: byte at offset {exc.start} is not UTF-8 (a binary file?)"
+        ) from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(src, f"not valid TOML: {exc}") from None
 
@@ -166,9 +167,13 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                 raise ScenarioError(src, "missing required field", agent=who, field=key)
             _check_type(src, entry[key], t, field=key, agent=who)
         if not _AGENT_NAME_RE.fullmatch(agent):
-            raise ScenarioError(src, "agent name must be a letter or '_' then letters, digits, "
-                                     f"'_', '.' or '-' (at most 64), got {agent!r}",
-                                agent=label, field="name")
+            raise ScenarioError(
+                src,
+                "agent name must be a letter or '_' then letters, digits, "
+                f"'_', '.' or '-' (at most 64), got {agent!r}",
+                agent=label,
+                field="name",
+            )
         if agent in seen:
             raise ScenarioError(src, "duplicate agent name", agent=agent, field="name")
         seen.add(agent)

@@ -213,8 +213,11 @@ class SemanticMap:
                 bound = ">=" if inclusive else ">"
                 self._fail(area, f"{label} must be finite and {bound} {low}, got {value!r}")
             # The loader's bounds too: no edit can make a map that would not load.
-            why = (speed_limit_problem(v) if pred == SEMNAV.speedLimit
-                   else clearance_problem(v, self._world.areas[area].polygon))
+            why = (
+                speed_limit_problem(v)
+                if pred == SEMNAV.speedLimit
+                else clearance_problem(v, self._world.areas[area].polygon)
+            )
             if why:
                 self._fail(area, why)
             additions.append((node, pred, Literal(v, datatype=XSD.double)))
