@@ -327,6 +327,11 @@ class SemnavParallelEnv(ParallelEnv):
         self.world_view = WorldView(self)
         self._map_version0 = self.semantic_map.version
         self._moving: dict[str, MovingObstacle] = {}
+        # Moving obstacles are state, not graph edits: the graph holds each one at its
+        # reference pose (its first waypoint) and ``world`` a snapshot with it where it is
+        # now, whose version counts graph edits plus pose updates (so it is unique per state).
+        self._pose_ticks = 0
+        self._posed: WorldModel | None = None
         self._parked: list[str] = []  # boundary names of the robots parked this episode
         self.semantic_map.subscribe(self._on_graph_change)
 
@@ -493,11 +498,11 @@ class SemnavParallelEnv(ParallelEnv):
     ) -> MovingObstacle:
         """Add an obstacle that moves along ``waypoints`` at ``speed_mps`` (issue 7).
 
-        It becomes an ``sn:Obstacle`` of ``areas`` in the graph (so Algorithm 1 hands it to
-        every agent whose semantic horizon covers one of them) and a kinematic body in the
-        physics. Every control step the env moves the body along its path and writes all
-        moving obstacles' new outlines to the graph in one batched edit, so controllers see it
-        at its current pose each step (a static snapshot, renewed at 4 Hz; see
+        It becomes an ``sn:Obstacle`` of ``areas`` in the graph at its first waypoint (so
+        Algorithm 1 hands it to every agent whose semantic horizon covers one of them) and a
+        kinematic body in the physics. Every control step the env moves the body along its
+        path; the graph is not edited: ``world`` (and the world view's) has it at its current
+        pose, and ``world_view.moving_obstacles`` gives its motion (see
         :mod:`semnav_env.moving`). Contacts with it are collisions of kind ``"obstacle"``.
         Added before ``reset`` it starts at the first waypoint at every reset; added during an
         episode it starts there now. It stays across resets until removed.
@@ -511,13 +516,18 @@ class SemnavParallelEnv(ParallelEnv):
             motion: ``"pingpong"`` (back and forth) or ``"loop"``.
 
         Example:
-            >>> import semnav_env
+            >>> import numpy as np, semnav_env
             >>> env = semnav_env.parallel_env("scenario1")
             >>> box = [(-0.2, -0.2), (0.2, -0.2), (0.2, 0.2), (-0.2, 0.2)]
             >>> _ = env.add_moving_obstacle("cart", box, [(4.0, 1.0), (7.0, 1.0)], 0.5,
             ...                             areas=["H_0_0"])
             >>> _ = env.reset(seed=0)
             >>> env.world_view.world.boundaries["cart"].vertices[0]
+            (3.8, 0.8)
+            >>> _ = env.step({a: np.zeros(2, np.float32) for a in env.agents})
+            >>> env.world_view.world.boundaries["cart"].vertices[0]  # 0.5 m/s for 0.25 s
+            (3.925, 0.8)
+            >>> env.semantic_map.world.boundaries["cart"].vertices[0]  # the graph: unchanged
             (3.8, 0.8)
         """
         t = self.step_count * self.timing.control_period_s if self._has_reset else 0.0
@@ -536,6 +546,7 @@ class SemnavParallelEnv(ParallelEnv):
             name, BoundaryKind.OBSTACLE, ob.vertices_at(t), areas=ob.areas, closed=True
         )
         self._moving[name] = ob
+        self._posed = None
         self.physics.add_kinematic(name, ob.outline, ob.position(t))
         return ob
 
@@ -544,6 +555,7 @@ class SemnavParallelEnv(ParallelEnv):
         if name not in self._moving:
             raise KeyError(f"no moving obstacle {name!r} (have: {sorted(self._moving)})")
         del self._moving[name]
+        self._posed = None
         self.physics.remove_kinematic(name)
         return self.semantic_map.remove_boundary(name)
 
@@ -562,12 +574,31 @@ class SemnavParallelEnv(ParallelEnv):
         for name, ob in self._moving.items():
             self.physics.set_kinematic_path(name, ob.positions(times))
 
-    def _sync_moving_to_graph(self) -> None:
-        """One batched graph edit with every moving obstacle's current outline."""
+    @property
+    def world(self) -> WorldModel:
+        """The world now: the graph's snapshot, with every moving obstacle at its current pose.
+
+        Without moving obstacles it is ``semantic_map.world``. With them it is a snapshot the
+        graph does not hold (``SemanticMap.posed``), built once per control step when first
+        read; its ``version`` is unique per state (graph edits plus pose updates), so caches
+        keyed on it follow the obstacles, while ``semantic_map.version`` counts graph edits.
+        """
         if not self._moving:
-            return
-        t = self.step_count * self.timing.control_period_s
-        self.semantic_map.move_boundaries({n: ob.vertices_at(t) for n, ob in self._moving.items()})
+            return self.semantic_map.world
+        version = self.semantic_map.version + self._pose_ticks
+        posed = self._posed
+        if posed is None or posed.version != version:
+            t = self.step_count * self.timing.control_period_s
+            posed = self._posed = self.semantic_map.posed(
+                {n: ob.vertices_at(t) for n, ob in self._moving.items()}, version=version
+            )
+        return posed
+
+    def _moved(self) -> None:
+        """The moving obstacles have new poses (a step or a reset): a new ``world``."""
+        if self._moving:
+            self._pose_ticks += 1
+            self._posed = None
 
     def _on_graph_change(self, world: WorldModel) -> None:
         # A moving obstacle removed from the graph (remove_boundary, here or on the map) is
@@ -575,6 +606,7 @@ class SemnavParallelEnv(ParallelEnv):
         for name in [n for n in self._moving if n not in world.boundaries]:
             del self._moving[name]
             self.physics.remove_kinematic(name)
+        self._posed = None
         self.physics.set_world(world)
         self._speed_limits = self._area_speed_limits(world)
         self._caps = self._cap_table()
@@ -705,7 +737,7 @@ class SemnavParallelEnv(ParallelEnv):
             for name, ob in self._moving.items():
                 self.physics.remove_kinematic(name)
                 self.physics.add_kinematic(name, ob.outline, ob.position(0.0))
-            self._sync_moving_to_graph()
+            self._moved()
         self._graph_changed = False
         self.physics.reset(self._sample_starts(given))
         for i, (x, y, _, _) in enumerate(self.physics.states.tolist()):
@@ -844,7 +876,7 @@ class SemnavParallelEnv(ParallelEnv):
         self._stage_moving_paths()
         contacts = phys.step(act, np.array(self._v_caps(range(len(names)))))
         self.step_count += 1
-        self._sync_moving_to_graph()  # the world model follows the obstacles (one edit)
+        self._moved()  # the world now has the obstacles at their new poses (no graph edit)
         events = self._stage_events(live, prev_pos)
         collisions: dict[int, list[dict]] = {i: [] for i in live}
         for c in contacts:

@@ -6,14 +6,15 @@ step it
 1. gives the physics the obstacle's path over the step (positions at the substep boundaries): a
    kinematic pymunk body follows it, pushes agents it runs into and its contacts are collisions
    of kind ``"obstacle"``;
-2. writes every obstacle's new outline to the graph in **one** batched edit
-   (``SemanticMap.move_boundaries``), so the world model, the world view and Algorithm 1 see it
-   where it is now, and controllers reconfigure at their next step.
+2. moves it in the world now (``env.world``, ``WorldView.world``): the graph holds the obstacle
+   at its reference pose (the first waypoint) and is **not** edited per step, so the graph
+   version, the physics' static geometry and the controllers' set-ups of Algorithm 1's
+   elements stay as they are; the world view's snapshot has it where it is now
+   (``SemanticMap.posed``, a new ``version`` per pose).
 
-The graph holds a *snapshot* at the current pose, renewed every control step (4 Hz); nothing in
-it says where the obstacle will be. The world view gives the motion
-(``WorldView.moving_obstacles``): the semantic MPC constrains each prediction step against the
-obstacle's pose at that step's time (``SemanticMPC._obstacle_motion``).
+The world view gives the motion too (``WorldView.moving_obstacles``): the semantic MPC
+constrains each prediction step against the obstacle's pose at that step's time
+(``SemanticMPC._obstacle_motion``).
 
 The motion is a pure function of time, so episodes stay reproducible bit for bit: the obstacle
 is at ``path_position(speed * t)`` where ``t`` is the time since reset (or since it was added

@@ -115,7 +115,7 @@ class Renderer:
         if self._surface is None:
             self._setup(env)
         surf = self._surface
-        world = env.semantic_map.world
+        world = env.world  # moving obstacles where they are now
         surf.fill((255, 255, 255))
         for area in world.areas.values():
             colour = (

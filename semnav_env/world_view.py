@@ -60,8 +60,10 @@ class WorldView:
 
     @property
     def world(self) -> WorldModel:
-        """Current snapshot of the semantic map (a new object after each run-time edit)."""
-        return self._env.semantic_map.world
+        """The world now (``env.world``): the semantic map's snapshot with every moving
+        obstacle at its current pose; a new object after each run-time edit or step with
+        moving obstacles, its ``version`` unique per state."""
+        return self._env.world
 
     @property
     def semantic_map(self) -> SemanticMap:
@@ -70,7 +72,13 @@ class WorldView:
 
     @property
     def graph_version(self) -> int:
+        """Version of the graph (run-time edits only; moving obstacles do not edit it)."""
         return self._env.semantic_map.version
+
+    @property
+    def time_s(self) -> float:
+        """Env time since reset: ``step_count * timing.control_period_s`` [s]."""
+        return self._env.step_count * self._env.timing.control_period_s
 
     @property
     def step_count(self) -> int:
@@ -134,8 +142,9 @@ class WorldView:
     def moving_obstacles(self) -> Mapping[str, MovingObstacle]:
         """The env's moving obstacles by name (frozen; ``position(t)`` gives their motion).
 
-        The graph holds only their current outline; a controller that wants to predict their
-        motion reads it here (env time is ``step_count * timing.control_period_s``).
+        The graph holds each at its reference pose (the first waypoint) and :attr:`world` at
+        its current one; a controller that predicts their motion reads it here (env time is
+        :attr:`time_s`).
         """
         return self._env.moving_obstacles
 

@@ -1,4 +1,4 @@
-"""Moving obstacles: kinematic bodies that follow their path, kept current in the graph, avoided."""
+"""Moving obstacles: kinematic bodies on their paths, poses as world-view state, avoided."""
 
 from __future__ import annotations
 
@@ -37,22 +37,28 @@ def test_motion_is_a_pure_function_of_time():
         MovingObstacle("c", BOX, [(0.0, 0.0)], 1.0, ("A",))
 
 
-def test_the_body_follows_its_path_and_the_graph_follows_the_body():
+def test_the_body_follows_its_path_and_the_view_carries_its_pose():
     env = semnav_env.parallel_env("scenario1", max_cycles=20)
     env.add_moving_obstacle("cart", BOX, [(4.0, 1.0), (8.0, 1.0)], 0.5, areas=["H_0_0"])
     env.reset(seed=0)
     view = env.world_view
     v0 = view.graph_version
+    home = env.semantic_map.world.boundaries["cart"]
     assert view.world.boundaries["cart"].vertices[0] == pytest.approx((3.75, 0.75))
     assert "cart" in view.world.areas["H_0_0"].boundaries
+    versions = {view.world.version}
     for k in range(1, 5):
         _, _, _, _, infos = env.step({a: np.zeros(2, np.float32) for a in env.agents})
         expected = (4.0 + 0.5 * 0.25 * k, 1.0)
         assert env.physics.kinematic_position("cart") == pytest.approx(expected, abs=1e-9)
         verts = np.asarray(view.world.boundaries["cart"].vertices)
         assert verts.mean(axis=0) == pytest.approx(expected, abs=1e-9)
-        assert view.graph_version == v0 + k  # exactly one batched edit per control step
-        assert all(i["graph_changed"] for i in infos.values())
+        # The pose is state: the graph keeps the obstacle at its first waypoint, unedited.
+        assert view.graph_version == v0
+        assert env.semantic_map.world.boundaries["cart"] == home
+        assert not any(i["graph_changed"] for i in infos.values())
+        versions.add(view.world.version)  # a new snapshot (version) per pose
+    assert len(versions) == 5
     # The static geometry is untouched: the cart is a kinematic body, not a static shape.
     assert "cart" not in env.physics._static
     # A reset puts it back at the first waypoint.
@@ -95,13 +101,16 @@ def test_a_moving_obstacle_is_avoided_in_closed_loop(tmp_path):
     obs, _ = env.reset(seed=0)
     mpc = SemanticMPC(coordination="never")
     mpc.reset(env.world_view)
-    contacts, closest, seen = [], np.inf, []
+    contacts, closest, seen, setups = [], np.inf, [], set()
     while env.agents:
         actions, _ = mpc.predict(obs, env.world_view)
         setup = mpc.setup("robot_0")
         if "cart" in setup.piece_sources:
-            piece = setup.pieces[setup.piece_sources.index("cart")]
+            # The set-up holds the graph's cart (its reference pose); the constrained piece is
+            # where the cart is now.
+            piece = mpc._pieces_of("robot_0")[setup.piece_sources.index("cart")]
             seen.append(tuple(np.round(piece.mean(axis=0), 6)))
+            setups.add(id(setup))
         obs, _, _, _, infos = env.step(actions)
         contacts += infos.get("robot_0", {}).get("collisions", [])
         if env.agents:
@@ -112,6 +121,7 @@ def test_a_moving_obstacle_is_avoided_in_closed_loop(tmp_path):
     assert contacts == []
     assert closest < 1.5  # they really met in the corridor
     assert len(set(seen)) > 5  # the MPC got the cart at a new pose step after step
+    assert len(setups) < len(seen) / 5  # without re-configuring at every step for it
 
 
 def test_the_mpc_predicts_a_crossing_cart(tmp_path):

@@ -154,6 +154,7 @@ class SemanticMPC:
         self._stop_lines: dict[str, np.ndarray] = {}
         self._peers: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
         self._motion: dict[str, np.ndarray] = {}  # moving obstacles' displacements (predict)
+        self._moving_pieces: dict[str, list[np.ndarray]] = {}  # ... and their pieces now
         self._last_compile = 0.0
         if hasattr(self, "_arbiter"):
             self._arbiter.reset()
@@ -367,13 +368,18 @@ class SemanticMPC:
 
     def _obstacle_motion(self, view: Any) -> dict[str, np.ndarray]:
         """Displacement ``(N+1, 2)`` of each moving obstacle at the prediction times, from
-        where the graph has it now (the world view gives their motion, the graph a snapshot)."""
+        where it is now; and (``_moving_pieces``) its pieces there. The world view carries the
+        obstacles' poses as state (``view.world`` has them where they are now, the graph, and so
+        the set-ups of Algorithm 1's elements, at their reference pose)."""
         moving = getattr(view, "moving_obstacles", None) or {}
         if not moving:
+            self._moving_pieces = {}
             return {}
         cfg = self.config
         now = view.step_count * self.control_period_s
         times = now + cfg.step_s * np.arange(cfg.horizon_steps + 1)
+        world = view.world
+        self._moving_pieces = {name: element_pieces(world.boundaries[name]) for name in moving}
         return {name: ob.positions(times) - ob.positions([now]) for name, ob in moving.items()}
 
     # ------------------------------------------------------------------ configuration
@@ -820,6 +826,13 @@ class SemanticMPC:
         """The agent's constrained pieces: Algorithm 1's, its stop line, its peers' discs."""
         stop = self._stop_lines.get(agent)
         pieces = list(self._setups[agent].pieces)
+        if self._moving_pieces:  # moving obstacles where they are now, piece for piece
+            seen: dict[str, int] = {}
+            for s, src in enumerate(self._setups[agent].piece_sources):
+                now = self._moving_pieces.get(src)
+                if now is not None:
+                    k = seen[src] = seen.get(src, -1) + 1
+                    pieces[s] = now[k]
         if stop is not None:
             pieces.append(stop)
         pieces += [disc for disc, _ in self._peers.get(agent, ())]

@@ -344,6 +344,29 @@ class SemanticMap:
         )
         return self._publish(world)
 
+    def posed(self, moves: Mapping[str, Sequence[Point]], *, version: int) -> WorldModel:
+        """The snapshot with boundaries ``moves`` at new vertices; the graph is not touched.
+
+        What the env's world view gives for moving obstacles: the graph holds each one at its
+        reference pose, the view a snapshot with it where it is now. The vertices are what
+        :meth:`move_boundaries` would store (validated, through the same WKT), so the snapshot
+        equals the one an edit would give, bit for bit, but ``version`` is the caller's.
+
+        Example:
+            >>> from semnav_env.semantics import load_map
+            >>> m = load_map("example.ttl")
+            >>> moved = [(x + 0.1, y) for x, y in m.world.boundaries["W0"].vertices]
+            >>> w = m.posed({"W0": moved}, version=7)
+            >>> (w.version, m.version, w.boundaries["W0"] != m.world.boundaries["W0"])
+            (7, 0, True)
+        """
+        moved: dict[str, Boundary] = {}
+        for name, vertices in moves.items():
+            b = self._boundary(name)
+            wkt = self._boundary_wkt(name, b.kind, vertices, b.closed)
+            moved[name] = replace(b, vertices=parse_wkt(wkt)[1])
+        return replace(self._world, boundaries={**self._world.boundaries, **moved}, version=version)
+
     def remove_boundary(self, name: str) -> WorldModel:
         """Remove a boundary, its geometry and every area's link to it.
 

@@ -1,0 +1,109 @@
+"""Per-step cost with moving obstacles, old tree against new, interleaved (issue 18, item 4).
+
+``python benchmarks/bench_moving.py --trees OLD NEW [--rounds 3]`` runs, in alternating
+subprocesses with ``PYTHONPATH=<tree>``, two loops and prints each tree's median per-step time:
+
+* ``env``: scenario 1 with a cart looping through its first hall, zero actions (the env alone);
+* ``mpc``: one robot up a warehouse corridor with a cart coming head-on, the semantic MPC in
+  closed loop (``predict`` plus ``step``) -- what a controller pays per step.
+
+Timings are wall clock on whatever machine runs it; compare the ratio, not the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+BOX = ((-0.25, -0.25), (0.25, -0.25), (0.25, 0.25), (-0.25, 0.25))
+
+
+def _child(steps: int) -> dict[str, float]:
+    import numpy as np
+
+    import semnav_env
+    from controllers import SemanticMPC
+    from semnav_env.semantics import maps_dir
+
+    env = semnav_env.parallel_env("scenario1", max_cycles=10_000)
+    env.add_moving_obstacle("cart", BOX, [(4.0, 1.0), (8.0, 1.0)], 0.8, areas=["H_0_0"])
+    env.reset(seed=0)
+    zero = {a: np.zeros(2, np.float32) for a in env.agents}
+    for _ in range(20):  # warm-up (numba, caches)
+        env.step(zero)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        env.step(zero)
+    env_s = (time.perf_counter() - t0) / steps
+
+    with tempfile.TemporaryDirectory() as tmp:
+        toml = Path(tmp) / "one.toml"
+        toml.write_text(
+            f'name = "one"\nmap = "{(maps_dir() / "warehouse.ttl").as_posix()}"\n'
+            'max_cycles = 120\n[[agents]]\nname = "robot_0"\n'
+            'route = ["H_0_0", "X_1_0", "V_1_0", "X_1_1"]\n',
+            encoding="utf-8",
+        )
+        env = semnav_env.parallel_env(str(toml))
+        env.add_moving_obstacle(
+            "cart", BOX, [(9.4, 6.5), (9.4, 2.5)], 0.3, areas=["X_1_0", "V_1_0"]
+        )
+        obs, _ = env.reset(seed=0)
+        mpc = SemanticMPC(coordination="never")
+        mpc.reset(env.world_view)
+        times = []
+        while env.agents:
+            t0 = time.perf_counter()
+            actions, _ = mpc.predict(obs, env.world_view)
+            obs, *_ = env.step(actions)
+            times.append(time.perf_counter() - t0)
+    # The first steps compile the solvers: left out.
+    return {
+        "env_step_s": env_s,
+        "mpc_step_s": statistics.median(times[5:]),
+        "mpc_steps": len(times),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--trees", nargs=2, metavar=("OLD", "NEW"), type=Path)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--steps", type=int, default=400)
+    parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.child:
+        print(json.dumps(_child(args.steps)))
+        return 0
+    if args.trees is None:
+        parser.error("--trees OLD NEW is required")
+    results: dict[str, list[dict[str, float]]] = {str(t): [] for t in args.trees}
+    for _ in range(args.rounds):
+        for tree in args.trees:
+            env = {**os.environ, "PYTHONPATH": str(tree.resolve())}
+            out = subprocess.run(
+                [sys.executable, __file__, "--child", "--steps", str(args.steps)],
+                env=env,
+                check=True,
+                capture_output=True,
+                text=True,
+            ).stdout
+            results[str(tree)].append(json.loads(out.strip().splitlines()[-1]))
+    old, new = (results[str(t)] for t in args.trees)
+    for key in ("env_step_s", "mpc_step_s"):
+        o = statistics.median(r[key] for r in old)
+        n = statistics.median(r[key] for r in new)
+        print(f"{key}: old {o * 1e3:.3f} ms, new {n * 1e3:.3f} ms, new/old {n / o:.3f}")
+    print(json.dumps(results))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
