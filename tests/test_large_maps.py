@@ -9,14 +9,8 @@ import numpy as np
 import pytest
 
 import semnav_env
-from semnav_env.physics import (
-    _RAY_CELL_M,
-    PhysicsWorld,
-    _cast,
-    _grid_distances,
-    _grid_rows,
-    ray_cast,
-)
+from semnav_env.physics import PhysicsWorld, ray_cast
+from semnav_env.physics.rays import _RAY_CELL_M, _cast, _grid_distances, _grid_rows
 from semnav_env.robot import RobotParams, Timing
 from semnav_env.semantics import BoundaryKind, MapError, load_map_from_string
 from semnav_env.semantics.loader import BOUNDARY_MARGIN_M

@@ -9,14 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from semnav_env.physics import (
-    PhysicsWorld,
-    _ab_scalar,
-    _substep_velocities,
-    ray_cast,
-    unicycle_rollout,
-    unicycle_step,
-)
+from semnav_env.physics import PhysicsWorld, ray_cast, unicycle_rollout, unicycle_step
+from semnav_env.physics.unicycle import _ab_scalar, _substep_velocities
 from semnav_env.robot import RobotParams, Timing
 from semnav_env.semantics.model import Boundary, BoundaryKind, WorldModel
 
