@@ -4,6 +4,8 @@
 subprocesses with ``PYTHONPATH=<tree>``, two loops and prints each tree's median per-step time:
 
 * ``env``: scenario 1 with a cart looping through its first hall, zero actions (the env alone);
+* ``plain``: scenario 3 (four robots, no moving obstacle), seeded random actions: the env's
+  throughput;
 * ``mpc``: one robot up a warehouse corridor with a cart coming head-on, the semantic MPC in
   closed loop (``predict`` plus ``step``) -- what a controller pays per step.
 
@@ -43,6 +45,20 @@ def _child(steps: int) -> dict[str, float]:
         env.step(zero)
     env_s = (time.perf_counter() - t0) / steps
 
+    env = semnav_env.parallel_env("scenario3", max_cycles=10_000)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    acts = [
+        {a: rng.uniform(-0.5, 0.5, 2).astype(np.float32) for a in env.agents}
+        for _ in range(steps + 20)
+    ]
+    for k in range(20):
+        env.step(acts[k])
+    t0 = time.perf_counter()
+    for k in range(steps):
+        env.step(acts[20 + k])
+    plain_s = (time.perf_counter() - t0) / steps
+
     with tempfile.TemporaryDirectory() as tmp:
         toml = Path(tmp) / "one.toml"
         toml.write_text(
@@ -67,6 +83,7 @@ def _child(steps: int) -> dict[str, float]:
     # The first steps compile the solvers: left out.
     return {
         "env_step_s": env_s,
+        "plain_step_s": plain_s,
         "mpc_step_s": statistics.median(times[5:]),
         "mpc_steps": len(times),
     }
@@ -97,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
             ).stdout
             results[str(tree)].append(json.loads(out.strip().splitlines()[-1]))
     old, new = (results[str(t)] for t in args.trees)
-    for key in ("env_step_s", "mpc_step_s"):
+    for key in ("env_step_s", "plain_step_s", "mpc_step_s"):
         o = statistics.median(r[key] for r in old)
         n = statistics.median(r[key] for r in new)
         print(f"{key}: old {o * 1e3:.3f} ms, new {n * 1e3:.3f} ms, new/old {n / o:.3f}")

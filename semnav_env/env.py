@@ -1,36 +1,13 @@
 """The semnav PettingZoo ``ParallelEnv``: multi-robot navigation over a semantic map.
 
-``step`` is a fixed sequence of small stages (HighwayEnv style):
-validate and clip actions -> physics substeps -> events (modes) -> observations -> reward terms ->
-terminations/truncations -> infos -> remove finished agents.
+The env's specification (description, spaces, rewards, start, episode end, arguments, version
+history) is the docstring of :class:`SemnavParallelEnv`: the one place that holds it.
 
-Decisions (also in the README of the env contract):
-
-* Actions ``[a, omega]`` (float, shape ``(2,)``): NaN/inf, a wrong shape or an unknown/finished
-  agent is an error; finite out-of-bound values are **clipped** to Table I's bounds and
-  ``infos[agent]["action_clipped"]`` says so. Every live agent must get an action.
-* Speed: ``v`` is clipped to ``[v_min, min(v_max, speed limit of the current area)]``; the area
-  is the one at the start of the step.
-* Events: an agent's mode increments when its centre crosses the active interface (the segment
-  between its positions at the start and the end of the control step intersects the interface
-  line and ends on the next area's side). Several crossings in one step are all counted.
-* Goal: an agent terminates when its **centre** enters the last area of its route, i.e. when it
-  crosses the last interface -- the paper's task "reach I_3 after crossing S_0, S_1, S_2". Where
-  the scenario gives the agent a goal pose, it terminates in the last area once its centre is
-  within the goal's tolerance (and its heading, if the goal has one, within that tolerance).
-* Collisions: every contact of an agent's footprint with another agent, a wall or an obstacle at
-  any physics substep (depth >= 0, touching counts). ``collision_mode="terminate"`` ends the
-  agent's episode on its first collision; ``"record"`` only reports it.
-* Finished agents (goal or collision) leave ``env.agents``. With the scenario's ``finish =
-  "leave"`` (the paper's) they leave the physics too; with ``"park"`` an agent that reached its
-  goal stays where it stopped as an ``sn:Obstacle`` of the map (``parked_<agent>``: a polygon of
-  its footprint), so physics, observations and controllers treat it as a real robot standing
-  there. Parked obstacles are removed at ``reset``. Truncation at ``max_cycles`` control steps.
-* Start poses: uniform in the first route area (rejection sampling: footprint inside the area
-  with ``start_clearance_m`` to its edges and to every boundary, and ``2 r + start_clearance_m``
-  between agents; at most ``start_max_tries`` draws per agent, then a RuntimeError), heading at
-  the midpoint of the first interface plus a uniform perturbation of +-start_heading_noise_rad,
-  v = 0.
+``step`` is a fixed sequence of small stages (HighwayEnv style): validate and clip actions ->
+physics substeps -> events (modes) -> observations -> reward terms (:mod:`semnav_env.rewards`)
+-> terminations/truncations -> infos -> remove finished agents. The env orchestrates; the
+physics (:mod:`semnav_env.physics`), observations (:mod:`semnav_env.observations`), rewards and
+moving obstacles (:mod:`semnav_env.moving`) are computed in their own modules.
 """
 
 from __future__ import annotations
@@ -49,7 +26,7 @@ from pettingzoo import ParallelEnv
 from semnav_env.moving import MovingObstacle
 from semnav_env.observations import ObservationConfig, ObservationLayout, _observation_rows
 from semnav_env.physics import PhysicsWorld, point_segment_distance
-from semnav_env.rewards import REWARD_TERMS, RewardWeights
+from semnav_env.rewards import REWARD_TERMS, Rewards, RewardWeights
 from semnav_env.robot import RobotParams, Timing
 from semnav_env.semantics import UNCHANGED
 from semnav_env.semantics.errors import StartPlacementError
@@ -214,14 +191,71 @@ def _resolve_scenario(scenario: str | Path | Scenario) -> Scenario:
 class SemnavParallelEnv(ParallelEnv):
     """Multi-robot navigation over a semantic map (PettingZoo ``ParallelEnv``).
 
-    Build it through :func:`semnav_env.parallel_env`; see the module docstring for the rules
-    and ``semnav_env/env_contract.md`` for what controllers may rely on.
+    Build it through :func:`semnav_env.parallel_env`. What controllers may rely on beyond this
+    (the world view, run-time edits) is in ``semnav_env/env_contract.md``.
 
-    Args:
+    Description:
+        Unicycle robots drive along routes of areas of a semantic map (RDF; walls, obstacles,
+        virtual boundaries, interfaces between areas, labels such as speed limits). A
+        robot's *mode* is the index into its route of the area it is in; it increments when
+        the robot's centre crosses the active interface (the segment between its positions at
+        the start and the end of the control step meets the interface line and ends on the
+        next area's side; several crossings in one step all count). The physics is pymunk at
+        a fixed 0.25 s control period with ``physics_substeps`` substeps. Walls and obstacles
+        of the map are static shapes; moving obstacles (:meth:`add_moving_obstacle`) are
+        kinematic bodies whose poses are state (:attr:`world`), not graph edits.
+
+    Action Space:
+        Per agent a ``Box`` of shape ``(2,)``, float32: ``[a, omega]`` (m/s², rad/s) within
+        Table I's bounds (``RobotParams.action_low``/``action_high``). Every live agent must
+        get an action; NaN/inf, a wrong shape or an unknown/finished agent is an error;
+        finite out-of-bound values are **clipped** and ``infos[agent]["action_clipped"]`` says
+        so. The speed ``v`` is clipped to ``[v_min, min(v_max, speed limit of the current
+        area)]``, the area being the one at the start of the step.
+
+    Observation Space:
+        Per agent a ``Box`` of ``observation_layout.size`` float32 values in named slices
+        (:mod:`semnav_env.observations`): own state, route progress, the active and the next
+        interface in the agent's frame, range readings, the nearest neighbours. Equal boxes,
+        one object per agent. ``state()`` is PettingZoo's global state (``state_space``; rows
+        :data:`STATE_FIELDS` per possible agent, then the elapsed fraction of the episode).
+
+    Rewards:
+        ``sum(weight * term)`` over the terms of :mod:`semnav_env.rewards` (``progress``,
+        ``goal``, ``collision``, ``control_effort``, ``time``), weights
+        ``EnvConfig.reward_weights``; ``infos[agent]["reward_terms"]`` holds the unweighted
+        terms under the names of the weights.
+
+    Starting State:
+        Uniform in the first route area (rejection sampling: the footprint inside the area
+        with ``start_clearance_m`` to its edges and to every boundary, and ``2 r +
+        start_clearance_m`` between agents; at most ``start_max_tries`` draws per agent, then
+        a ``StartPlacementError``), heading at the midpoint of the first interface plus a
+        uniform perturbation of ``+-start_heading_noise_rad``, ``v = 0``.
+        ``reset(options={"start_poses": ...})`` gives some or all poses instead.
+
+    Episode End:
+        *Termination* when the agent's centre enters the last area of its route (the paper's
+        task: reach I_3 after crossing S_0, S_1, S_2); where the scenario gives it a goal pose,
+        once its centre is within the goal's tolerance in the last area (and its heading, if
+        the goal has one). With ``collision_mode="terminate"`` also on its first collision:
+        any contact of its footprint with another agent, a wall or an obstacle at any substep
+        (depth >= 0, touching counts; ``"record"`` only reports it in ``infos``).
+        *Truncation* after ``max_cycles`` control steps. Finished agents leave ``env.agents``;
+        with the scenario's ``finish = "leave"`` (the paper's) they leave the physics too, with
+        ``"park"`` an agent that reached its goal stays where it stopped as an obstacle of the
+        map (``parked_<agent>``, removed at ``reset``).
+
+    Arguments:
         scenario: A built-in scenario name, a scenario file, or a loaded ``Scenario``.
-        config: The env options.
+        config: The env options (:class:`EnvConfig`: render mode, max cycles, collision mode,
+            substeps, observation settings, reward weights, robot, start sampling).
         semantic_map: The map to use instead of loading ``scenario.map_path`` (the env
             subscribes to it, so edits made to it reach the physics).
+
+    Version History:
+        * ``semnav_v0``: the current version (``metadata["name"]``); changes are listed in
+          ``CHANGELOG.md``.
 
     Example:
         >>> import numpy as np, semnav_env
@@ -317,10 +351,10 @@ class SemnavParallelEnv(ParallelEnv):
         # The observation box's bounds in float64 (exact), for clipping without casts.
         self._obs_low = self._obs_space.low.astype(float)
         self._obs_high = self._obs_space.high.astype(float)
-        self._weights = tuple(getattr(self.config.reward_weights, t) for t in REWARD_TERMS)
-        self._effort_scale = (
-            max(abs(self.robot.a_min_mps2), abs(self.robot.a_max_mps2)),
-            max(abs(self.robot.omega_min_radps), abs(self.robot.omega_max_radps)),
+        self._rewards = Rewards(
+            self.config.reward_weights,
+            a_bound=max(abs(self.robot.a_min_mps2), abs(self.robot.a_max_mps2)),
+            omega_bound=max(abs(self.robot.omega_min_radps), abs(self.robot.omega_max_radps)),
         )
         self._overlay = None
         self._renderer = None
@@ -1094,33 +1128,26 @@ class SemnavParallelEnv(ParallelEnv):
         collisions: dict[int, list[dict]],
         reached: dict[int, bool],
     ) -> tuple[dict[str, float], dict[int, dict[str, float]]]:
-        a_b, w_b = self._effort_scale
-        w_prog, w_goal, w_coll, w_eff, w_time = self._weights  # REWARD_TERMS order
+        """Each live agent's reward terms and reward (:class:`semnav_env.rewards.Rewards`); the
+        env supplies what they are made of: progress, goal, contacts, the applied action."""
+        model = self._rewards
         states = self.physics.states.tolist()
         acts = act.tolist()
         togo_now = self._togo
         names = self.possible_agents
         rewards, terms = {}, {}
         for i in live:
-            x, y = states[i][0], states[i][1]
-            togo = self._distance_to_go(i, x, y)
-            a, om = acts[i]
-            prog = togo_now[i] - togo
-            goal = 1.0 if reached[i] else 0.0
-            coll = -1.0 if collisions[i] else 0.0
-            effort = -((a / a_b) ** 2 + (om / w_b) ** 2)
-            terms[i] = {
-                "progress": prog,
-                "goal": goal,
-                "collision": coll,
-                "control_effort": effort,
-                "time": -1.0,
-            }
-            togo_now[i] = togo
-            # RewardWeights.combine without its key check (the same sum, term by term).
-            rewards[names[i]] = float(
-                sum((w_prog * prog, w_goal * goal, w_coll * coll, w_eff * effort, w_time * -1.0))
+            togo = self._distance_to_go(i, states[i][0], states[i][1])
+            a, omega = acts[i]
+            t = terms[i] = model.terms(
+                progress_m=togo_now[i] - togo,
+                reached=reached[i],
+                collided=bool(collisions[i]),
+                a=a,
+                omega=omega,
             )
+            togo_now[i] = togo
+            rewards[names[i]] = model.reward(t)
         return rewards, terms
 
     def _observe(self, rows: list[int]) -> dict[str, np.ndarray]:
