@@ -86,7 +86,7 @@ def validate_configuration(configuration: str) -> None:
         return
     coordination, formulation = parse_configuration(configuration)
     from controllers.coordination import available_strategies
-    from controllers.mpc.params import FORMULATIONS
+    from controllers.mpc.formulations import formulation_class
 
     if coordination not in available_strategies():
         raise ValueError(
@@ -94,11 +94,10 @@ def validate_configuration(configuration: str) -> None:
             f"{coordination!r}; use one of {available_strategies()} or "
             f"{POLICY_CONFIGURATIONS}"
         )
-    if formulation not in FORMULATIONS:
-        raise ValueError(
-            f"configuration {configuration!r}: unknown formulation "
-            f"{formulation!r}; use one of {FORMULATIONS}"
-        )
+    try:
+        formulation_class(formulation)
+    except ValueError as exc:
+        raise ValueError(f"configuration {configuration!r}: {exc}") from None
 
 
 def make_policy(configuration: str) -> Any:

@@ -10,8 +10,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-FORMULATIONS = ("fast", "paper")
-
 
 @dataclass(frozen=True, kw_only=True)
 class MPCConfig:

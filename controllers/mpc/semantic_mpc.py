@@ -34,6 +34,7 @@ from controllers.mpc.formulations import (
     ProblemShape,
     SetInputs,
     SetSolution,
+    formulation_class,
 )
 from controllers.mpc.geometry import (
     consistent_hyperplanes_batch,
@@ -46,7 +47,7 @@ from controllers.mpc.geometry import (
     points_in_polygon,
 )
 from controllers.mpc.model import rk4_numpy, rk4_rollout, wrap_angle
-from controllers.mpc.params import FORMULATIONS, MPCConfig
+from controllers.mpc.params import MPCConfig
 from controllers.mpc.traffic import JunctionArbiter
 from semnav_env.api import SolveStatus
 from semnav_env.robot import RobotParams
@@ -97,8 +98,9 @@ class SemanticMPC:
     Args:
         coordination: strategy name (``never``, ``always``, ``dynamic``, ``distance``,
             ``learned``) or a strategy object.
-        formulation: ``"fast"`` (fixed hyperplanes from the shifted plan, default) or
-            ``"paper"`` (hyperplane variables, IPOPT max_iter 150).
+        formulation: a registered formulation (:mod:`controllers.mpc.formulations`):
+            ``"fast"`` (fixed hyperplanes from the shifted plan, default) or ``"paper"``
+            (hyperplane variables, IPOPT max_iter 150).
         config: MPC parameters (Table I).
         cache: a :class:`ProblemCache` to share compiled solvers between policies.
 
@@ -120,8 +122,8 @@ class SemanticMPC:
         *,
         cache: ProblemCache | None = None,
     ) -> None:
-        if formulation not in FORMULATIONS:
-            raise ValueError(f"unknown formulation {formulation!r}; use one of {FORMULATIONS}")
+        # What the formulation needs prepared (vertices, segment hyperplanes, ...): its class.
+        self._form = formulation_class(formulation)
         self.config = config or MPCConfig()
         self.formulation = formulation
         kw = {}
@@ -220,7 +222,7 @@ class SemanticMPC:
             reserves.append(reserves[0] + cfg.peer_slots)
         slots = sorted({_pad(n + r, cfg.slot_multiple) for n, _, _ in per_agent for r in reserves})
         n_obj = _pad(max(o for _, o, _ in per_agent), cfg.objective_multiple)
-        n_vert = _pad(max(v for _, _, v in per_agent), 4) if self.formulation == "paper" else 0
+        n_vert = _pad(max(v for _, _, v in per_agent), 4) if self._form.needs_vertices else 0
         shapes = [ProblemShape(self.formulation, k, s, n_obj, n_vert) for k in sizes for s in slots]
         for sh in shapes:
             self.cache.get(sh)
@@ -545,7 +547,7 @@ class SemanticMPC:
         n_pieces = max((len(self._setups[a].pieces) for a in names), default=0) + reserve
         n_obj = max((len(self._setups[a].obj_offset) for a in names), default=0)
         n_vert = 0
-        if self.formulation == "paper":
+        if self._form.needs_vertices:
             nv = max((len(p) for a in names for p in self._pieces_of(a)), default=2)
             n_vert = _pad(nv, 4)
         return ProblemShape(
@@ -681,12 +683,13 @@ class SemanticMPC:
         r_soft = np.array([self._setups[a].r_soft for a in names])
         # Fast: one hyperplane per prediction segment (both ends constrained); paper: the warm
         # start of a, b at the sampled positions 1..N. One numpy pass for all agents.
-        seg = cfg.segment_constraints and shape.formulation == "fast"
-        offsets = self._piece_offsets(names, S) if shape.formulation == "fast" else None
+        form = self._form
+        seg = cfg.segment_constraints and form.segment_hyperplanes
+        offsets = self._piece_offsets(names, S) if form.moving_pieces else None
         wn, sup = consistent_hyperplanes_batch(
             gx[:, :, :2], pieces, segments=seg, r_hard=robot.mpc_radius_m, offsets=offsets
         )
-        if shape.formulation == "fast" and cfg.open_hyperplanes:
+        if form.opens_hyperplanes and cfg.open_hyperplanes:
             wn, sup = self._open(names, gx, pieces, wn, sup, r_soft, offsets)
         wo = sup + r_soft[:, None, None]
         pairs = [(i, j) for i in range(A) for j in range(i + 1, A)]
@@ -756,9 +759,9 @@ class SemanticMPC:
             wall_offset=wo,
             pair_normal=pn,
             piece_offsets=offsets,
-            lanes=lanes if shape.formulation == "fast" else None,
+            lanes=lanes if form.uses_lanes else None,
             goals=goals,
-            funnels=funnels if shape.formulation == "fast" else None,
+            funnels=funnels if form.uses_funnels else None,
         )
 
     def _open(
@@ -854,7 +857,7 @@ class SemanticMPC:
         wkey = (_set_key(names), shape)
         warm = self._warm.get(wkey)
         cfg = self.config
-        fast = self.formulation == "fast"
+        fast = self._form.real_time_iteration
         rounds = cfg.first_solve_rounds if cold and fast else 1
         # Fast formulation = real-time iteration: one short SQP call (MPCConfig.sqp_iter_per_call
         # QPs) from the shifted plan per control step, and its result is applied when converged

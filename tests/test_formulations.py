@@ -1,0 +1,113 @@
+"""Every registered formulation against the shared interface (controllers.mpc.formulations)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controllers.mpc.formulations import (
+    CompiledProblem,
+    FastFormulation,
+    ProblemShape,
+    SetSolution,
+    available_formulations,
+    formulation_class,
+    register_formulation,
+)
+from controllers.mpc.params import MPCConfig
+from controllers.mpc.sandbox import intersection_case
+from controllers.mpc.semantic_mpc import SemanticMPC
+from semnav_env.api import SolveStatus
+
+
+def _set_inputs(formulation: str, n_agents: int):
+    """A policy's real inputs for the first ``n_agents`` of the sandbox intersection."""
+    view = intersection_case()
+    mpc = SemanticMPC(
+        coordination="always", formulation=formulation, config=MPCConfig(precompile=False)
+    )
+    mpc.reset(view)
+    mpc.predict({}, view)  # configures the setups
+    names = sorted(view.agents)[:n_agents]
+    states = view.states()
+    shape = mpc._shape(names)
+    guesses = [mpc._guess(a, states[a])[:2] for a in names]
+    inp = mpc._inputs(names, shape, states, guesses, [g[0][:, :2] for g in guesses])
+    return mpc, shape, inp
+
+
+@pytest.mark.parametrize("name", available_formulations())
+@pytest.mark.parametrize("n_agents", [1, 2])
+def test_formulation_builds_packs_solves_and_unpacks(name: str, n_agents: int) -> None:
+    mpc, shape, inp = _set_inputs(name, n_agents)
+    prob = mpc.cache.get(shape)
+    cls = formulation_class(name)
+    assert type(prob) is cls and isinstance(prob, CompiledProblem)
+    names = [n for n, _ in prob.param_layout]
+    assert len(names) == len(set(names)), "parameter names must be unique"
+    p = prob.pack(inp)
+    assert p.shape == (sum(s for _, s in prob.param_layout),)
+    assert p.size == prob.solver.size_in("p")[0]
+    assert np.all(np.isfinite(p))
+    sol = prob.solve(inp)
+    assert isinstance(sol, SetSolution) and isinstance(sol.status, SolveStatus)
+    N = mpc.config.horizon_steps
+    assert sol.x.shape == (n_agents, N + 1, 4) and sol.u.shape == (n_agents, N, 2)
+    assert np.array_equal(sol.x[:, 0], inp.x0)
+    xs, us = prob.unpack(sol.w, inp)
+    if sol.status is SolveStatus.OK:  # the plan is the decision vector's
+        assert np.array_equal(xs, sol.x) and np.array_equal(us, sol.u)
+        assert prob.dynamics_defect(sol) < 1e-3
+    lbx, ubx, w0 = prob.bounds_and_guess(inp)
+    assert lbx.shape == ubx.shape == w0.shape == (prob.layout.n_w,)
+    assert np.all(lbx <= ubx)
+
+
+@pytest.mark.parametrize("name", available_formulations())
+def test_pack_names_a_missing_or_misshapen_parameter(name: str) -> None:
+    mpc, shape, inp = _set_inputs(name, 1)
+    prob = mpc.cache.get(shape)
+    first = prob.param_layout[1][0]
+    parts = prob.pack_parts(inp)
+    broken = type(prob).pack_parts
+
+    def drop(self, inp):
+        out = broken(self, inp)
+        del out[first]
+        return out
+
+    prob.pack_parts = drop.__get__(prob)
+    with pytest.raises(ValueError, match=repr(first)):
+        prob.pack(inp)
+
+    def short(self, inp):
+        out = dict(parts)
+        out[first] = out[first][:-1]
+        return out
+
+    prob.pack_parts = short.__get__(prob)
+    with pytest.raises(ValueError, match=f"{first!r} has"):
+        prob.pack(inp)
+
+
+def test_registry_rejects_duplicates_and_unknown_names() -> None:
+    class Again(FastFormulation):
+        name = "fast"
+
+    with pytest.raises(ValueError, match="already registered"):
+        register_formulation(Again)
+
+    class Plus(FastFormulation):
+        name = "fast+x"
+
+    with pytest.raises(ValueError, match="plain name"):
+        register_formulation(Plus)
+    with pytest.raises(TypeError):
+        register_formulation(int)
+    with pytest.raises(ValueError, match="unknown formulation 'nope'"):
+        formulation_class("nope")
+    with pytest.raises(ValueError, match="unknown formulation"):
+        SemanticMPC(formulation="nope")
+    with pytest.raises(ValueError, match="unknown formulation"):
+        CompiledProblem(ProblemShape("nope", 1, 2, 4), MPCConfig(), None)
+    assert available_formulations() == ("fast", "paper")
