@@ -56,13 +56,17 @@ def test_spaces_are_equal_but_one_object_per_agent():
     assert all(env.observation_space(a) == env.observation_space("robot_0") for a in agents)
     assert env.action_space("robot_0") == env.action_space("robot_3")
     assert env.action_space("robot_0") is env.action_space("robot_0")  # stable per agent
-    # Seeding one agent's space leaves the others' samples alone.
-    env.action_space("robot_0").seed(1)
+    # Seeding or sampling one agent's space leaves the others' samples alone: robot_1's
+    # sequence after seed(1) is the same whatever robot_0's space does in between.
+    env.action_space("robot_1").seed(1)
+    alone = [env.action_space("robot_1").sample() for _ in range(3)]
     env.action_space("robot_1").seed(1)
     first = env.action_space("robot_1").sample()
     env.action_space("robot_0").seed(2)
-    env.action_space("robot_1").seed(1)
-    assert np.array_equal(env.action_space("robot_1").sample(), first)
+    _ = [env.action_space("robot_0").sample() for _ in range(5)]
+    rest = [env.action_space("robot_1").sample() for _ in range(2)]
+    assert all(np.array_equal(a, b) for a, b in zip(alone, [first, *rest], strict=True))
+    assert not np.array_equal(alone[0], alone[1])  # a real sequence, not a constant
     assert env.observation_space("robot_0").shape == (env.observation_layout.size,)
     lo, hi = env.action_space("robot_0").low, env.action_space("robot_0").high
     assert lo.tolist() == [-0.5, -0.5] and hi.tolist() == [0.5, 0.5]

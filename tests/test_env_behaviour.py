@@ -146,7 +146,12 @@ def test_runtime_obstacle_edit_changes_physics_and_view():
     assert results[0][4]["robot_0"]["graph_changed"]
     assert not results[1][4]["robot_0"]["graph_changed"]
     hits = [c for *_, infos in results for c in infos["robot_0"]["collisions"]]
-    assert hits and hits[0] == {"with": "box", "kind": "obstacle", "depth_m": hits[0]["depth_m"]}
+    assert hits and set(hits[0]) == {"with", "kind", "depth_m"}
+    assert (hits[0]["with"], hits[0]["kind"]) == ("box", "obstacle")
+    # Touching counts (depth >= 0); the contact solver keeps the footprint out of the box to
+    # within a few cm (the robot's centre stops short of its face by the footprint radius).
+    depths = [c["depth_m"] for c in hits]
+    assert all(isinstance(d, float) and 0.0 <= d < 0.03 for d in depths)
     assert env.world_view.state("robot_0")[0] < 4.5 - 0.3 + 0.03
     # Move it away, then remove it: the agent drives on.
     env.move_boundary("box", [(4.5, 5.0), (5.0, 5.0), (5.0, 5.5), (4.5, 5.5)])

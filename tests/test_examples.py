@@ -35,4 +35,16 @@ def test_custom_policy_drives_through_the_same_loop():
 @pytest.mark.slow
 def test_sb3_policy_trains_and_evaluates():
     summary = _load("sb3_policy").main(["--timesteps", "512", "--max-cycles", "40"])
-    assert summary["configuration"] == "ppo"
+    assert (summary["scenario"], summary["configuration"], summary["seed"]) == (
+        "scenario1",
+        "ppo",
+        0,
+    )
+    done, total = map(int, summary["completed agents"].split("/"))
+    assert total == 2 and 0 <= done <= total
+    # The episode ran to its end through the policy loop: completed within the 40 cycles, or
+    # not every agent completed (then there is no task time).
+    steps = summary["task time [steps]"]
+    assert (done == total and 1 <= steps <= 40) or (done < total and steps is None)
+    assert summary["T_mpc [ms] min/avg/max"] == "–"  # a network, not an MPC
+    assert summary["failed set-solves"] == 0

@@ -61,15 +61,12 @@ def test_exact_unicycle_is_consistent_over_half_steps() -> None:
 
 
 def test_prediction_model_matches_env_physics_step() -> None:
-    semnav_env = pytest.importorskip("semnav_env")
-    if not hasattr(semnav_env, "parallel_env"):
-        pytest.skip("env not available")
+    import semnav_env
+
     env = semnav_env.parallel_env("scenario1")
     env.reset(seed=3)
     view = env.world_view
     a = view.agents[0]
-    x = view.state(a)
-    x[3] = 0.0
     u = np.array([0.4, 0.3], dtype=np.float32)
     for _ in range(4):
         x_prev = view.state(a)
@@ -315,9 +312,18 @@ def test_forced_infeasible_start_takes_fallback_without_crash() -> None:
     assert tel["status"]["robot_0"] in ("infeasible", "solver_failed")
     assert tel["fallback"]["robot_0"]
     assert actions["robot_0"][0] == pytest.approx(-0.5)  # braking
+    robot = view.robot
     for _ in range(3):
         view.step(actions)
         actions, tel = mpc.predict({}, view)
+        # Every later step still gives a usable action and a readable status (no crash, no
+        # NaN): within the action bounds, with a status the MPC reports and a fallback flag.
+        u = actions["robot_0"]
+        assert u.shape == (2,) and np.all(np.isfinite(u))
+        assert np.all(u >= np.array(robot.action_low) - 1e-6)
+        assert np.all(u <= np.array(robot.action_high) + 1e-6)
+        assert tel["status"]["robot_0"] in {s.value for s in SolveStatus}
+        assert isinstance(tel["fallback"]["robot_0"], bool | np.bool_)
 
 
 def test_an_agent_pushed_inside_the_hard_radius_drives_out() -> None:
