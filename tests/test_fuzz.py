@@ -28,7 +28,7 @@ from rdflib.namespace import XSD
 
 from semnav_env.env import EnvConfig, SemnavParallelEnv
 from semnav_env.semantics import BoundaryKind, MapError, ScenarioError
-from semnav_env.semantics.loader import load_map_from_graph
+from semnav_env.semantics.maps import load_map_from_graph
 from semnav_env.semantics.model import Route, Scenario
 from semnav_env.semantics.scenario import load_scenario, maps_dir
 from semnav_env.semantics.vocab import GEO, SEMNAV

@@ -15,7 +15,7 @@ Example:
 """
 
 from semnav_env.semantics.errors import MapError, Problem, ScenarioError
-from semnav_env.semantics.loader import load_map, load_map_from_string
+from semnav_env.semantics.maps import load_map, load_map_from_string
 from semnav_env.semantics.model import (
     Area,
     Boundary,

@@ -79,7 +79,7 @@ from dataclasses import dataclass, field
 from decimal import Decimal
 from numbers import Real
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import shapely
 from rdflib import BNode, Graph, Literal, Namespace
@@ -90,16 +90,10 @@ from shapely.geometry.polygon import orient
 from shapely.ops import split
 from shapely.validation import explain_validity
 
-from semnav_env.semantics.loader import (
-    OVERLAP_TOLERANCE_M2,
-    linestring_wkt,
-    load_map_from_graph,
-    polygon_wkt,
-)
+from semnav_env.semantics.loader import OVERLAP_TOLERANCE_M2, linestring_wkt, polygon_wkt
+from semnav_env.semantics.maps import load_map_from_graph
+from semnav_env.semantics.semantic_map import SemanticMap
 from semnav_env.semantics.vocab import GEO, SEMNAV
-
-if TYPE_CHECKING:
-    from semnav_env.semantics.semantic_map import SemanticMap
 
 Point = tuple[float, float]
 

@@ -39,7 +39,13 @@ import shapely
 from shapely.geometry import MultiPoint, Polygon
 from shapely.strtree import STRtree
 
-from semnav_env.semantics.builder import AreaSpec, FloorPlan, ObstacleSpec, build_turtle
+from semnav_env.semantics.builder import (
+    AreaSpec,
+    FloorPlan,
+    ObstacleSpec,
+    build_map,
+    build_turtle,
+)
 from semnav_env.semantics.generate import scenario_toml
 from semnav_env.semantics.model import Point, Route
 
@@ -1206,8 +1212,7 @@ def main(argv: Sequence[str] | None = None) -> None:
                 parser.error(str(exc))
             path = write_layout(layout, args.output)
             if args.pictures is not None:
-                from semnav_env.plot import save_map_png
-                from semnav_env.semantics.builder import build_map
+                from semnav_env.plot import save_map_png  # matplotlib: only for --pictures
 
                 world = build_map(layout.plan).world
                 png = save_map_png(

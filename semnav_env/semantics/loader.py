@@ -28,11 +28,10 @@ import functools
 import math
 import re
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
 from decimal import Decimal
 from importlib import resources
-from pathlib import Path
 from types import SimpleNamespace
-from typing import TYPE_CHECKING
 
 import shapely
 from rdflib import RDF, BNode, Graph, Literal, URIRef
@@ -53,9 +52,6 @@ from semnav_env.semantics.model import (
     WorldModel,
 )
 from semnav_env.semantics.vocab import GEO, SEMNAV, SEMNAV_IRI
-
-if TYPE_CHECKING:
-    from semnav_env.semantics.semantic_map import SemanticMap
 
 EDGE_TOLERANCE_M = 1e-3  # an interface line may sit this far off its areas' shared edge
 OVERLAP_TOLERANCE_M2 = 1e-6  # interior intersection of two areas allowed (float noise)
@@ -394,18 +390,59 @@ def clearance_problem(clearance: float, polygon: tuple[Point, ...] | None) -> st
     return None
 
 
+@dataclass
+class _Derivation:
+    """What the steps of :func:`derive_world` share: the indexed graph, the problems found so
+    far, every named node's name and classes, and the named nodes by class (sorted by name)."""
+
+    graph: Graph
+    problems: list[Problem] = field(default_factory=list)
+    names: dict[Node, str] = field(default_factory=dict)
+    classes: dict[Node, list[URIRef]] = field(default_factory=dict)
+    by_class: dict[str, list[tuple[Node, str]]] = field(default_factory=dict)
+
+    def nodes_of(self, cls: URIRef) -> list[tuple[Node, str]]:
+        return self.by_class.get(str(cls), [])
+
+
 def derive_world(
     graph: Graph, source: str, version: int = 0
 ) -> tuple[WorldModel | None, list[Problem]]:
     """Build the typed snapshot from the graph, collecting problems instead of raising.
 
-    Returns ``(world, problems)``; ``world`` is None when there are problems.
+    Returns ``(world, problems)``; ``world`` is None when there are problems. One step per
+    node class, in this order (problems come out in it): naming, boundaries, interface lines,
+    areas, objectives, events, then the interfaces assembled.
     """
-    graph = _Index(graph)  # type: ignore[assignment]  # one pass, then dict lookups
-    problems: list[Problem] = []
-    names: dict[Node, str] = {}
+    d = _Derivation(_Index(graph))  # type: ignore[arg-type]  # one pass, then dict lookups
+    _name_nodes(d)
+    boundaries = _derive_boundaries(d)
+    iface_lines = _derive_interface_lines(d)
+    areas = _derive_areas(d)
+    objectives = _derive_objectives(d, iface_lines)
+    events = _derive_events(d)
+    interfaces = _assemble_interfaces(d, iface_lines, areas, objectives, events)
+    problems = d.problems
+    if not areas and not problems:
+        problems.append(Problem("", "the map has no sn:Area"))
+    if problems:
+        return None, problems
+    world = WorldModel(
+        source=source,
+        areas=areas,
+        interfaces=interfaces,
+        boundaries=boundaries,
+        objectives=objectives,
+        events=events,
+        version=version,
+    )
+    return world, []
+
+
+def _name_nodes(d: _Derivation) -> None:
+    """Every node of a leaf class: its name (unique, an IRI) and its classes (exactly one)."""
+    graph, problems, names, classes = d.graph, d.problems, d.names, d.classes
     by_name: dict[str, Node] = {}
-    classes: dict[Node, list[URIRef]] = {}
     for cls in LEAF_CLASSES:
         for node in graph.subjects(_T.type, cls):
             classes.setdefault(node, []).append(cls)
@@ -435,36 +472,37 @@ def derive_world(
             continue
         by_name[name] = node
         names[node] = name
-
-    by_class: dict[str, list[tuple[Node, str]]] = {}
     for n, c in classes.items():
         if n in names:
-            by_class.setdefault(str(c[0]), []).append((n, names[n]))
-    for members in by_class.values():
+            d.by_class.setdefault(str(c[0]), []).append((n, names[n]))
+    for members in d.by_class.values():
         members.sort(key=lambda t: t[1])
 
-    def nodes_of(cls: URIRef) -> list[tuple[Node, str]]:
-        return by_class.get(str(cls), [])
 
-    # Boundaries
+def _derive_boundaries(d: _Derivation) -> dict[str, Boundary]:
+    """Walls, obstacles (polygons) and virtual boundaries (polygons or polylines)."""
     boundaries: dict[str, Boundary] = {}
     for cls, kind in BOUNDARY_CLASSES.items():
-        for node, name in nodes_of(cls):
-            g = _geometry(graph, node, name, kind.value, problems)
+        for node, name in d.nodes_of(cls):
+            g = _geometry(d.graph, node, name, kind.value, d.problems)
             if g is None:
                 continue
             wkt_kind, pts = g
             if kind.physical and wkt_kind != "POLYGON":
-                problems.append(Problem(name, f"a {kind.value} needs a POLYGON, got {wkt_kind}"))
+                d.problems.append(Problem(name, f"a {kind.value} needs a POLYGON, got {wkt_kind}"))
                 continue
             boundaries[name] = Boundary(
                 name=name, kind=kind, vertices=pts, closed=wkt_kind == "POLYGON"
             )
+    return boundaries
 
-    # Interfaces (before areas: areas list only their interfaces' names)
-    interfaces: dict[str, Interface] = {}
+
+def _derive_interface_lines(d: _Derivation) -> dict[str, tuple[Point, Point]]:
+    """Each interface's line (before areas: areas list only their interfaces' names), and the
+    check that it joins exactly two areas."""
+    graph, problems, names = d.graph, d.problems, d.names
     iface_lines: dict[str, tuple[Point, Point]] = {}
-    for node, name in nodes_of(_T.Interface):
+    for node, name in d.nodes_of(_T.Interface):
         g = _geometry(graph, node, name, "Interface", problems)
         if g is not None:
             if g[0] != "LINESTRING" or len(g[1]) != 2:
@@ -486,10 +524,14 @@ def derive_world(
                     f"{len(joined)}: {', '.join(joined) or 'none'})",
                 )
             )
+    return iface_lines
 
-    # Areas
+
+def _derive_areas(d: _Derivation) -> dict[str, Area]:
+    """Areas: polygon, interfaces, boundaries and labels (speed limit, clearance, keep-out)."""
+    graph, problems, names, classes = d.graph, d.problems, d.names, d.classes
     areas: dict[str, Area] = {}
-    for node, name in nodes_of(_T.Area):
+    for node, name in d.nodes_of(_T.Area):
         g = _geometry(graph, node, name, "Area", problems)
         if g is not None and g[0] != "POLYGON":
             problems.append(Problem(name, f"an Area needs a POLYGON, got {g[0]}"))
@@ -550,11 +592,17 @@ def derive_world(
             clearance_m=clearance,
             keep_out=keep_value is True,
         )
+    return areas
 
-    # Objectives and events, then assemble interfaces
+
+def _derive_objectives(
+    d: _Derivation, iface_lines: Mapping[str, tuple[Point, Point]]
+) -> dict[str, Objective]:
+    """Objectives: each belongs to exactly one interface; its line is its own geometry or
+    else its interface's."""
+    graph, problems, names = d.graph, d.problems, d.names
     objectives: dict[str, Objective] = {}
-    events: dict[str, Event] = {}
-    for node, name in nodes_of(_T.Objective):
+    for node, name in d.nodes_of(_T.Objective):
         owners = sorted(names[i] for i in graph.subjects(_T.hasObjective, node) if i in names)
         if len(owners) != 1:
             problems.append(
@@ -576,10 +624,16 @@ def derive_world(
             line = (g[1][0], g[1][1])
         if line is not None:
             objectives[name] = Objective(name=name, line=line, interface=owners[0])
-    for node, name in nodes_of(_T.Event):
-        owners = sorted(names[i] for i in graph.subjects(_T.hasEvent, node) if i in names)
+    return objectives
+
+
+def _derive_events(d: _Derivation) -> dict[str, Event]:
+    """Events: each belongs to exactly one interface."""
+    events: dict[str, Event] = {}
+    for node, name in d.nodes_of(_T.Event):
+        owners = sorted(d.names[i] for i in d.graph.subjects(_T.hasEvent, node) if i in d.names)
         if len(owners) != 1:
-            problems.append(
+            d.problems.append(
                 Problem(
                     name,
                     f"an Event must belong to exactly 1 interface (sn:hasEvent from {len(owners)})",
@@ -587,13 +641,26 @@ def derive_world(
             )
             continue
         events[name] = Event(name=name, interface=owners[0])
+    return events
+
+
+def _assemble_interfaces(
+    d: _Derivation,
+    iface_lines: Mapping[str, tuple[Point, Point]],
+    areas: Mapping[str, Area],
+    objectives: Mapping[str, Objective],
+    events: Mapping[str, Event],
+) -> dict[str, Interface]:
+    """The interfaces with a line and two derived areas, with their objectives and events."""
+    graph, problems, names, classes = d.graph, d.problems, d.names, d.classes
     objectives_of: dict[str, list[str]] = {}
     events_of: dict[str, list[str]] = {}
     for o in objectives.values():
         objectives_of.setdefault(o.interface, []).append(o.name)
     for e in events.values():
         events_of.setdefault(e.interface, []).append(e.name)
-    for node, name in nodes_of(_T.Interface):
+    interfaces: dict[str, Interface] = {}
+    for node, name in d.nodes_of(_T.Interface):
         joined = sorted(
             names[a] for a in graph.subjects(_T.hasInterface, node) if names.get(a) in areas
         )
@@ -614,20 +681,7 @@ def derive_world(
             objectives=tuple(sorted(objectives_of.get(name, ()))),
             events=tuple(sorted(events_of.get(name, ()))),
         )
-    if not areas and not problems:
-        problems.append(Problem("", "the map has no sn:Area"))
-    if problems:
-        return None, problems
-    world = WorldModel(
-        source=source,
-        areas=areas,
-        interfaces=interfaces,
-        boundaries=boundaries,
-        objectives=objectives,
-        events=events,
-        version=version,
-    )
-    return world, []
+    return interfaces
 
 
 # ------------------------------------------------------------------------------------ geometry
@@ -738,68 +792,6 @@ def validate_graph(graph: Graph, source: str, *, shacl: bool = True) -> WorldMod
     return world
 
 
-def load_map_from_string(data: str, source: str = "<string>", *, shacl: bool = True) -> SemanticMap:
-    """Parse and validate Turtle text (e.g. in tests); see :func:`load_map`."""
-    return load_map_from_graph(parse_turtle(data, source), source, shacl=shacl)
-
-
-def load_map_from_graph(
-    graph: Graph, source: str = "<graph>", *, shacl: bool = True
-) -> SemanticMap:
-    """Validate an rdflib graph (e.g. one built in memory) and wrap it; see :func:`load_map`.
-
-    The returned map owns ``graph``: run-time edits change it in place.
-    """
-    from semnav_env.semantics.semantic_map import SemanticMap  # SemanticMap uses this module
-
-    world = validate_graph(graph, source, shacl=shacl)
-    return SemanticMap(graph, world)
-
-
-def load_map(path: str | Path, *, shacl: bool = True) -> SemanticMap:
-    """Load a Turtle semantic map, validate it and return the live :class:`SemanticMap`.
-
-    Args:
-        path: the ``.ttl`` file. A bare file name not found as given is looked up in
-            :func:`~semnav_env.semantics.maps_dir`.
-        shacl: run the SHACL shapes (on by default; the geometric checks always run).
-
-    Raises:
-        MapError: naming the file and every problem found (node and what is wrong).
-
-    Example:
-        >>> from semnav_env.semantics import load_map
-        >>> m = load_map("example.ttl")
-        >>> sorted(m.world.areas)
-        ['S0', 'S1', 'S2', 'S_end', 'S_out']
-    """
-    p = Path(path)
-    if not p.exists() and not p.is_absolute() and len(p.parts) == 1:
-        from semnav_env.semantics.scenario import maps_dir
-
-        if (maps_dir() / p).exists():
-            p = maps_dir() / p
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise MapError(
-            str(p), [Problem("", f"cannot read map file: {exc.strerror or exc}")]
-        ) from None
-    except UnicodeDecodeError as exc:
-        byte = exc.object[exc.start]
-        raise MapError(
-            str(p),
-            [
-                Problem(
-                    "",
-                    f"not a Turtle text file: byte 0x{byte:02x} at "
-                    f"offset {exc.start} is not UTF-8 (a binary file?)",
-                )
-            ],
-        ) from None
-    return load_map_from_string(text, str(p), shacl=shacl)
-
-
 __all__ = [
     "BOUNDARY_MARGIN_M",
     "EDGE_TOLERANCE_M",
@@ -815,9 +807,6 @@ __all__ = [
     "clearance_problem",
     "derive_world",
     "linestring_wkt",
-    "load_map",
-    "load_map_from_graph",
-    "load_map_from_string",
     "local_name",
     "parse_turtle",
     "parse_wkt",

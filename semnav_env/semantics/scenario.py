@@ -22,7 +22,9 @@ from pathlib import Path
 from typing import Any
 
 from semnav_env.semantics.errors import ScenarioError
+from semnav_env.semantics.maps import load_map
 from semnav_env.semantics.model import FINISH_MODES, GoalPose, Route, Scenario, WorldModel
+from semnav_env.semantics.paths import maps_dir
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -46,21 +48,6 @@ _GOAL_KEYS = ("position", "heading_rad", "tolerance_m", "heading_tolerance_rad")
 _AGENT_NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_.\-]{0,63}$")
 # Clearance a goal needs from every wall and obstacle: the default robot's footprint radius.
 _GOAL_CLEARANCE_M = 0.3
-
-
-def maps_dir() -> Path:
-    """The folder of the built-in maps and scenarios.
-
-    The installed copy ``semnav_env/maps`` (the wheel force-includes ``maps/`` there) if present,
-    else the repository's top-level ``maps/`` (editable and development installs).
-
-    Example:
-        >>> (maps_dir() / "example.ttl").exists()
-        True
-    """
-    package = Path(__file__).resolve().parent.parent
-    installed = package / "maps"
-    return installed if installed.is_dir() else package.parent / "maps"
 
 
 def _natural(name: str) -> list[Any]:
@@ -117,8 +104,6 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         >>> s.agents
         ('robot_0', 'robot_1')
     """
-    from semnav_env.semantics.loader import load_map  # loader -> scenario.maps_dir at call time
-
     path = _resolve(name_or_path)
     src = str(path)
     try:
