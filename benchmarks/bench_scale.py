@@ -23,20 +23,37 @@ Method:
   ``always`` is tried at every size with ``--always-step-limit-s``: once one step's solve takes
   longer than that, the strategy is declared infeasible at that size and larger ones are skipped.
 
+* Parallel set solving (issue 20): ``--workers N [N ...]`` and ``--backend process|ray``
+  (``MPCConfig.solve_workers`` / ``solve_backend``; ``0`` workers: serial in this process) or
+  ``--lanes serial process:1 process:2 ray:2``. With more than one lane the lanes run in
+  lockstep on one env: every step each lane's policy predicts from the same view (the order
+  rotates from step to step, so no lane always goes first on a loaded machine), the env steps
+  with the first lane's actions and the other lanes' actions are compared with them (their
+  hashes must match: ``action_mismatch_steps``). Per lane and step: the predict wall time, the
+  max and sum over sets, the shipping overhead (round trips less the workers' solve time) and
+  the solve phase's wall time. The JSON then also holds ``lanes`` (per run and lane) and the
+  plot is the wall time per step against the fleet size, one line per lane.
+
 Example:
     python benchmarks/bench_scale.py --sizes 8 16 32 --seeds 0 \
         --strategies dynamic distance never always --steps never=40 distance=40 always=10
+    python benchmarks/bench_scale.py --sizes 64 --seeds 0 --strategies dynamic --grid 9 \
+        --lanes serial process:1 process:2 ray:2
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import hashlib
 import itertools
 import json
 import math
 import platform
+import signal
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -58,6 +75,161 @@ ROOT = Path(__file__).resolve().parents[1]
 
 class _StepLimitExceeded(Exception):
     """Raised from the rollout's callback to abandon an episode that is too slow to run."""
+
+
+def parse_lane(text: str) -> tuple[str, int]:
+    """``serial`` or ``BACKEND:WORKERS`` (``process:2``, ``ray:2``) -> (backend, workers)."""
+    if text == "serial":
+        return ("serial", 0)
+    backend, _, n = text.partition(":")
+    if backend not in ("process", "ray") or not n.isdigit() or int(n) < 1:
+        raise argparse.ArgumentTypeError(
+            f"lane {text!r}: use 'serial' or process:N / ray:N with N >= 1"
+        )
+    return (backend, int(n))
+
+
+def lane_name(lane: tuple[str, int]) -> str:
+    return "serial" if lane[1] == 0 else f"{lane[0]}:{lane[1]}"
+
+
+def _action_hash(actions: Mapping[str, np.ndarray]) -> str:
+    h = hashlib.sha256()
+    for a in sorted(actions):
+        h.update(a.encode())
+        h.update(np.asarray(actions[a], dtype=np.float32).tobytes())
+    return h.hexdigest()
+
+
+CORES = (1, 2, 4, 8, 16, 32)  # core counts of the projected step time
+
+
+def makespan(times: Sequence[float], cores: int) -> float:
+    """Longest-job-first schedule of ``times`` on ``cores`` workers: when the last ends."""
+    load = [0.0] * cores
+    for t in sorted(times, reverse=True):
+        load[load.index(min(load))] += t
+    return max(load, default=0.0)
+
+
+class Lockstep:
+    """Several policies (lanes) on one env: each predicts from the same view every step, in
+    an order that rotates; the first lane's actions and telemetry are returned, the others'
+    actions are compared with them. ``timing[lane]`` holds per-step figures."""
+
+    def __init__(self, policies: Sequence[Any], names: Sequence[str]) -> None:
+        self.policies, self.names = list(policies), list(names)
+        self.timing: dict[str, dict[str, list[float]]] = {
+            n: {
+                k: []
+                for k in (
+                    "wall",
+                    "solve_max",
+                    "solve_sum",
+                    "ship",
+                    "solve_wall",
+                    "local",
+                    *(f"cores{c}" for c in CORES),
+                )
+            }
+            for n in names
+        }
+        self.mismatch_steps = 0
+        self._step = 0
+
+    def reset(self, view: Any) -> None:
+        for pol in self.policies:
+            pol.reset(view)
+
+    def predict(self, observations: Mapping[str, np.ndarray], view: Any):
+        k = len(self.policies)
+        out: list[Any] = [None] * k
+        for j in range(k):
+            i = (self._step + j) % k
+            t0 = time.perf_counter()
+            out[i] = self.policies[i].predict(observations, view)
+            wall = time.perf_counter() - t0
+            tel = out[i][1]
+            times = list((tel.get("solve_time_s") or {}).values())
+            row = self.timing[self.names[i]]
+            row["wall"].append(wall)
+            row["solve_max"].append(max(times, default=0.0))
+            row["solve_sum"].append(float(sum(times)))
+            row["ship"].append(float(tel.get("ship_time_s", 0.0)))
+            row["solve_wall"].append(float(tel.get("solve_wall_s", sum(times))))
+            row["local"].append(float(tel.get("solve_local_s", 0.0)))
+            for c in CORES:  # this step on c dedicated cores, from its measured set times
+                row[f"cores{c}"].append(max(makespan(times, c), row["local"][-1]))
+        ref = _action_hash(out[0][0])
+        self.mismatch_steps += any(_action_hash(o[0]) != ref for o in out[1:])
+        self._step += 1
+        return out[0]
+
+    def close(self) -> None:
+        for pol in self.policies:
+            close = getattr(pol, "close", None)
+            if close is not None:
+                close()
+
+
+def lane_summary(timing: Mapping[str, list[float]]) -> dict[str, Any]:
+    """Medians over the steps of one lane (seconds), and the overhead as a share of wall."""
+    wall = np.asarray(timing["wall"])
+    ship = np.asarray(timing["ship"])
+    return {
+        "steps": len(wall),
+        "wall_median_s": _pct(wall, 50),
+        "wall_p95_s": _pct(wall, 95),
+        "wall_total_s": float(wall.sum()),
+        "solve_max_median_s": _pct(timing["solve_max"], 50),
+        "solve_max_p95_s": _pct(timing["solve_max"], 95),
+        "solve_sum_median_s": _pct(timing["solve_sum"], 50),
+        "solve_wall_median_s": _pct(timing["solve_wall"], 50),
+        "ship_median_s": _pct(ship, 50),
+        "ship_share_median": _pct(ship / np.maximum(wall, 1e-9), 50),
+        "solve_local_median_s": _pct(timing["local"], 50),
+        # the step on c dedicated cores: the longest-first schedule of its measured set times,
+        # at least the geometry done in the policy's process (solve_local)
+        **{f"cores{c}_median_s": _pct(timing[f"cores{c}"], 50) for c in CORES},
+        **{f"cores{c}_p95_s": _pct(timing[f"cores{c}"], 95) for c in CORES},
+    }
+
+
+def _paired(timing: Mapping[str, Mapping[str, list[float]]], name: str) -> dict[str, Any]:
+    """Step-by-step against the other lanes of the same steps: the median of
+    ``(wall - wall_serial) / wall`` (the cost of shipping, for one worker) and of
+    ``wall_process1 / wall`` (the speedup over one worker)."""
+    w = np.asarray(timing[name]["wall"])
+    out: dict[str, Any] = {"overhead_share_vs_serial": None, "speedup_vs_process1_paired": None}
+    if "serial" in timing and name != "serial" and len(w):
+        out["overhead_share_vs_serial"] = _pct((w - np.asarray(timing["serial"]["wall"])) / w, 50)
+    if "process:1" in timing and len(w):
+        out["speedup_vs_process1_paired"] = _pct(np.asarray(timing["process:1"]["wall"]) / w, 50)
+    return out
+
+
+def auto_grid(agents: int) -> int:
+    """Smallest ``g`` whose ``g x g`` warehouse has ``2 g (g - 1) >= 2 agents`` corridors."""
+    g = 2
+    while 2 * g * (g - 1) < 2 * agents:
+        g += 1
+    return g
+
+
+def _routes_found(world: Any, agents: int, args: argparse.Namespace) -> bool:
+    """Does every seed find ``agents`` routes of the requested lengths on ``world``?"""
+    try:
+        for seed in args.seeds:
+            random_scenario(
+                world,
+                agents=agents,
+                seed=seed,
+                min_length_m=args.min_route_m,
+                max_length_m=args.max_route_m,
+            )
+    except ValueError:
+        return False
+    return True
 
 
 def warehouse(grid: int) -> GridWarehouse:
@@ -85,8 +257,10 @@ def run_one(
     max_route_m: float,
     config: MPCConfig,
     step_limit_s: float | None,
+    lanes: Sequence[tuple[str, int]] = (("serial", 0),),
 ) -> dict[str, Any]:
-    """One episode; returns its row of ``scale.json`` (times in seconds)."""
+    """One episode (all ``lanes`` in lockstep); returns its row of ``scale.json`` (times in
+    seconds)."""
     routes = random_scenario(
         world, agents=agents, seed=seed, min_length_m=min_route_m, max_length_m=max_route_m
     )
@@ -96,7 +270,19 @@ def run_one(
         encoding="utf-8",
     )
     env = semnav_env.parallel_env(str(toml), max_cycles=max_cycles)
-    policy = SemanticMPC(coordination=strategy, config=config)
+    names = [lane_name(lane) for lane in lanes]
+    policy = Lockstep(
+        [
+            SemanticMPC(
+                coordination=strategy,
+                config=dataclasses.replace(
+                    config, solve_workers=n, solve_backend="process" if n == 0 else backend
+                ),
+            )
+            for backend, n in lanes
+        ],
+        names,
+    )
     extra: dict[str, list] = {"max_set": [], "compile": [], "config_nocompile": []}
     aborted = False
 
@@ -124,6 +310,8 @@ def run_one(
     except _StepLimitExceeded:
         aborted = True
         record = None
+    finally:
+        policy.close()  # the lanes' solver workers
     wall = time.perf_counter() - t0
     route_m = [_route_length(world, r.areas) for r in routes]
     row: dict[str, Any] = {
@@ -134,6 +322,8 @@ def run_one(
         "route_length_m": [round(x, 1) for x in route_m],
         "wall_time_s": wall,
         "aborted_step_too_slow": aborted,
+        "lanes": {n: lane_summary(policy.timing[n]) | _paired(policy.timing, n) for n in names},
+        "action_mismatch_steps": policy.mismatch_steps,
     }
     if record is None:
         row["first_step_solve_s"] = None
@@ -213,6 +403,103 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def summarise_lanes(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per (strategy, agents, lane): medians over runs of the lane's per-step medians; the
+    speedup of every lane over ``process:1`` (ratio of median wall per step, same runs)."""
+    out = []
+    for strategy, agents in sorted({(r["strategy"], r["agents"]) for r in rows}):
+        rs = [r for r in rows if (r["strategy"], r["agents"]) == (strategy, agents)]
+        rs = [r for r in rs if r.get("lanes")]
+        for name in sorted({n for r in rs for n in r["lanes"]}):
+            runs = [r for r in rs if name in r["lanes"]]
+
+            def med(key: str, runs: list[dict[str, Any]] = runs, name: str = name) -> Any:
+                vals = [r["lanes"][name][key] for r in runs if r["lanes"][name][key] is not None]
+                return float(np.median(vals)) if vals else None
+
+            speed = [
+                r["lanes"]["process:1"]["wall_median_s"] / r["lanes"][name]["wall_median_s"]
+                for r in runs
+                if "process:1" in r["lanes"]
+            ]
+            out.append(
+                {
+                    "strategy": strategy,
+                    "agents": agents,
+                    "lane": name,
+                    "runs": len(runs),
+                    "seeds": [r["seed"] for r in runs],
+                    "completed_runs": sum(bool(r.get("completed")) for r in runs),
+                    "collision_runs": sum((r.get("collision_contacts") or 0) > 0 for r in runs),
+                    "solver_failure_step_share": float(
+                        np.mean([r["solver_failure_steps"] / max(r["steps"], 1) for r in runs])
+                    )
+                    if all("steps" in r for r in runs)
+                    else None,
+                    "action_mismatch_steps": sum(r["action_mismatch_steps"] for r in runs),
+                    **{
+                        k: med(k)
+                        for k in (
+                            "wall_median_s",
+                            "wall_p95_s",
+                            "solve_max_median_s",
+                            "solve_max_p95_s",
+                            "solve_sum_median_s",
+                            "solve_wall_median_s",
+                            "ship_median_s",
+                            "ship_share_median",
+                            "solve_local_median_s",
+                            "overhead_share_vs_serial",
+                            "speedup_vs_process1_paired",
+                            *(f"cores{c}_median_s" for c in CORES),
+                            *(f"cores{c}_p95_s" for c in CORES),
+                        )
+                    },
+                    "speedup_vs_process1": float(np.median(speed)) if speed else None,
+                }
+            )
+    return out
+
+
+def plot_lanes(fleet: list[dict[str, Any]], path: Path) -> Path:
+    """Wall time per step, critical path (max over sets) and shipping overhead against the
+    fleet size, one line per lane."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 3.6), dpi=130)
+    axes = fig.subplots(1, 3)
+    panels = (
+        ("wall_median_s", "wall time per step (predict) [ms]"),
+        ("solve_max_median_s", "critical path: solve max over sets [ms]"),
+        ("ship_median_s", "shipping overhead per step [ms]"),
+    )
+    for ax, (key, label) in zip(axes, panels, strict=True):
+        for lane in sorted({s["lane"] for s in fleet}):
+            pts = [(s["agents"], s[key]) for s in fleet if s["lane"] == lane and s[key]]
+            if pts:
+                xs, ys = zip(*sorted(pts), strict=True)
+                ax.plot(xs, np.asarray(ys) * 1e3, marker="o", label=lane)
+        if key == "wall_median_s":
+            ax.axhline(250.0, color="0.5", ls=":", lw=1, label="control period 250 ms")
+        if key == "solve_max_median_s":
+            ax.axhline(50.0, color="0.5", ls=":", lw=1, label="target 50 ms")
+        ax.set_xlabel("robots")
+        ax.set_ylabel(label, fontsize=8)
+        ax.set_yscale("log")
+        ax.set_xticks(sorted({s["agents"] for s in fleet}))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(
+        "median over steps (median over runs), lanes in lockstep in one process; 2 cores "
+        "shared with other jobs: " + platform.processor()[:30],
+        fontsize=8,
+    )
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    return path
+
+
 def plot(summary: list[dict[str, Any]], path: Path) -> Path:
     """Solve time (max and sum over sets) and configuration time against the fleet size."""
     from matplotlib.figure import Figure
@@ -256,7 +543,14 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--sizes", type=int, nargs="+", default=[8, 16, 32])
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
     p.add_argument("--strategies", nargs="+", default=["dynamic", "distance", "never", "always"])
-    p.add_argument("--grid", type=int, default=7)
+    p.add_argument(
+        "--grid",
+        type=lambda v: v if v == "auto" else int(v),
+        default=7,
+        help="intersections per side, or 'auto': per fleet size, the smallest grid with at "
+        "least two corridor areas per robot on which every seed finds its routes (32: 7, "
+        "64: 9, 128: 13 at 15-60 m)",
+    )
     p.add_argument("--max-cycles", type=int, default=400)
     p.add_argument(
         "--steps",
@@ -268,6 +562,24 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--min-route-m", type=float, default=15.0)
     p.add_argument("--max-route-m", type=float, default=60.0)
     p.add_argument("--always-step-limit-s", type=float, default=5.0)
+    p.add_argument(
+        "--workers",
+        type=int,
+        nargs="+",
+        default=None,
+        help="solver workers per lane (0: serial); one lane per value and backend",
+    )
+    p.add_argument("--backend", nargs="+", choices=("process", "ray"), default=["process"])
+    p.add_argument(
+        "--lanes",
+        nargs="+",
+        type=parse_lane,
+        default=None,
+        help="lanes run in lockstep: serial, process:N, ray:N (instead of --workers)",
+    )
+    p.add_argument(
+        "--max-set-size", type=int, default=None, help="MPCConfig.max_set_size (default: off)"
+    )
     # MPCConfig.fast_hessian (the SQP loop's Hessian); None keeps MPCConfig's default.
     p.add_argument("--hessian", default=None, help="MPCConfig.fast_hessian (default: its own)")
     p.add_argument(
@@ -279,6 +591,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     add_update_flag(p, "figures (results/scale, quoted in the README)")
     p.add_argument("--quick", action="store_true", help="8 agents, 10 steps per strategy")
     args = p.parse_args(argv)
+    if threading.current_thread() is threading.main_thread():
+        # kill / a job runner's TERM: unwind (stop the solver workers, Ray) as on Ctrl-C
+        signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     args.out = choose_output(
         args.out,
         default=OUT / "scale",
@@ -289,16 +604,46 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     if args.quick:
         args.sizes, caps = [8], dict.fromkeys(args.strategies, 10)
     extra = {} if args.hessian is None else {"fast_hessian": args.hessian}
+    if args.max_set_size is not None:
+        extra["max_set_size"] = args.max_set_size
     config = MPCConfig(precompile=False, **extra)
-    wh = warehouse(args.grid)
+    if args.lanes is not None and args.workers is not None:
+        p.error("give --lanes or --workers/--backend, not both")
+    lanes = args.lanes or [
+        ("serial", 0) if n == 0 else (b, n) for b in args.backend for n in (args.workers or [0])
+    ]
+    lanes = list(dict.fromkeys(lanes))  # serial once
+    args.lanes = [lane_name(lane) for lane in lanes]
+    ray_lanes = [n for b, n in lanes if b == "ray"]
+    if ray_lanes:  # one local Ray instance for every Ray lane (a cluster: RAY_ADDRESS)
+        import os
+
+        import ray
+
+        if os.environ.get("RAY_ADDRESS"):
+            ray.init(log_to_driver=False)
+        else:
+            ray.init(num_cpus=max(ray_lanes), include_dashboard=False, log_to_driver=False)
     rows: list[dict[str, Any]] = []
     infeasible_from: dict[str, int] = {}
     t_start = time.perf_counter()
+    args.out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        (folder / "map.ttl").write_text(wh.to_turtle(), encoding="utf-8")
-        world = load_map(folder / "map.ttl").world
+        grid = None
         for agents in args.sizes:
+            if args.grid == "auto" or grid is None:
+                want = auto_grid(agents) if args.grid == "auto" else args.grid
+                while True:
+                    if want != grid:
+                        grid = want
+                        (folder / "map.ttl").write_text(
+                            warehouse(grid).to_turtle(), encoding="utf-8"
+                        )
+                        world = load_map(folder / "map.ttl").world
+                    if args.grid != "auto" or _routes_found(world, agents, args):
+                        break
+                    want = grid + 1  # some seed finds too few routes: one row more
             for strategy in args.strategies:
                 if strategy in infeasible_from:
                     continue
@@ -321,8 +666,15 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                         max_route_m=args.max_route_m,
                         config=config,
                         step_limit_s=limit,
+                        lanes=lanes,
                     )
+                    row["grid"] = grid
                     rows.append(row)
+                    # after every run, so an interrupted benchmark keeps what it measured
+                    (args.out / "scale.json").write_text(
+                        json.dumps({"partial": True, "runs": rows}, indent=1, default=str),
+                        encoding="utf-8",
+                    )
                     brief = {
                         k: row.get(k)
                         for k in (
@@ -338,10 +690,25 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                         )
                     }
                     print(f"    -> {json.dumps(brief)}", flush=True)
+                    if len(lanes) > 1 or lanes[0][1] > 0:
+                        for name, ls in row["lanes"].items():
+                            print(
+                                f"       {name:10s} wall {ls['wall_median_s'] * 1e3:.0f} ms, "
+                                f"max {ls['solve_max_median_s'] * 1e3:.0f}, "
+                                f"sum {ls['solve_sum_median_s'] * 1e3:.0f}, "
+                                f"ship {ls['ship_median_s'] * 1e3:.1f} ms "
+                                f"(median per step); mismatches {row['action_mismatch_steps']}",
+                                flush=True,
+                            )
                     if row["aborted_step_too_slow"]:
                         infeasible_from[strategy] = agents
                         break
+    if ray_lanes:
+        import ray
+
+        ray.shutdown()
     summary = summarise(rows)
+    fleet = summarise_lanes(rows) if len(lanes) > 1 or lanes[0][1] > 0 else None
     result = {
         "machine": {
             "processor": platform.processor(),
@@ -351,13 +718,17 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "settings": {**vars(args), "out": str(args.out), "caps": caps, "mpc_config": repr(config)},
         "infeasible_from": infeasible_from,
         "summary": summary,
+        "fleet": fleet,
         "runs": rows,
     }
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "scale.json").write_text(
         json.dumps(result, indent=1, default=str), encoding="utf-8"
     )
-    plot(summary, args.out / "scale.png")
+    if fleet is not None:
+        plot_lanes(fleet, args.out / "scale.png")
+    else:
+        plot(summary, args.out / "scale.png")
     print(f"wrote {args.out / 'scale.json'} and scale.png ({time.perf_counter() - t_start:.0f} s)")
     return result
 

@@ -164,6 +164,12 @@ class MPCConfig:
     # Set sizes compiled at reset; larger sets (big fleets) compile when first formed, since
     # compiling every size 1..N at reset takes minutes at 16-32 agents.
     precompile_max_set_size: int = 4
+    # Issue 20: the sets of a step solved concurrently by this many worker processes (or Ray
+    # actors), each keeping its compiled problems (controllers.mpc.parallel); the actions are
+    # the serial solve's. 0 (default): solved one after another in this process.
+    solve_workers: int = 0
+    solve_backend: str = "process"  # "process" (local workers) or "ray" (actors)
+    solve_timeout_s: float = 120.0  # a worker silent this long on one problem is restarted
 
     def __post_init__(self) -> None:
         checks = {
@@ -196,6 +202,9 @@ class MPCConfig:
             "fast_solver in (sqp, ipopt)": self.fast_solver in ("sqp", "ipopt"),
             "slot_multiple >= 1": self.slot_multiple >= 1,
             "objective_multiple >= 1": self.objective_multiple >= 1,
+            "solve_workers >= 0": self.solve_workers >= 0,
+            "solve_backend in (process, ray)": self.solve_backend in ("process", "ray"),
+            "solve_timeout_s > 0": self.solve_timeout_s > 0.0,
         }
         failed = [name for name, ok in checks.items() if not ok]
         if failed:

@@ -21,7 +21,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Generator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -47,6 +47,7 @@ from controllers.mpc.geometry import (
     points_in_polygon,
 )
 from controllers.mpc.model import rk4_numpy, rk4_rollout, wrap_angle
+from controllers.mpc.parallel import SetSolverPool, SolveRequest, make_pool, solve_here
 from controllers.mpc.params import MPCConfig
 from controllers.mpc.traffic import JunctionArbiter
 from semnav_env.api import SolveStatus
@@ -137,6 +138,7 @@ class SemanticMPC:
         self.strategy: Strategy = make_strategy(coordination, **kw)
         self._cache = cache
         self._robot: RobotParams | None = None
+        self._pool: SetSolverPool | None = None  # MPCConfig.solve_workers > 0
         self.reset_state()
 
     # ------------------------------------------------------------------ protocol
@@ -168,6 +170,10 @@ class SemanticMPC:
         if self._cache is None or self._cache.robot != robot or self._cache.config != self.config:
             self._cache = ProblemCache(self.config, robot)
         self._robot = robot
+        if self._pool is not None and not self._pool.serves(self.config, robot):
+            self.close()
+        if self._pool is None:
+            self._pool = make_pool(self.config, robot)
         timing = getattr(view, "timing", None)
         self.control_period_s = timing.control_period_s if timing is not None else 0.25
         passing = (
@@ -225,8 +231,27 @@ class SemanticMPC:
         n_vert = _pad(max(v for _, _, v in per_agent), 4) if self._form.needs_vertices else 0
         shapes = [ProblemShape(self.formulation, k, s, n_obj, n_vert) for k in sizes for s in slots]
         for sh in shapes:
-            self.cache.get(sh)
+            self._prepare(sh)
         return shapes
+
+    def _prepare(self, shape: ProblemShape) -> None:
+        """Compile ``shape`` where it will be solved: here, or on a worker (not waited for)."""
+        if self._pool is None:
+            self.cache.get(shape)
+        else:
+            self._pool.prepare(shape)
+
+    def close(self) -> None:
+        """Stop the solver workers, if any (the next reset starts new ones)."""
+        if self._pool is not None:
+            self._pool.close()
+            self._pool = None
+
+    def __enter__(self) -> SemanticMPC:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     def _relevant_at(
         self, view: Any, world: WorldModel, agent: str, route: tuple[str, ...], mode: int
@@ -281,12 +306,8 @@ class SemanticMPC:
             "compile_time_s": self._last_compile if config_time is not None else None,
             "yielding": sorted(self._stop_lines),
         }
-        for members in groups:
-            names = sorted(members)
+        for names, (sol, status, iters, dt) in self._solve_all(groups, states, view, tel):
             key = _set_key(names)
-            t0 = time.perf_counter()
-            sol, status, iters = self._solve_set(names, states, view)
-            dt = time.perf_counter() - t0
             tel["solve_time_s"][key] = dt
             tel["iterations"][key] = iters
             tel["status"][key] = status
@@ -404,7 +425,7 @@ class SemanticMPC:
         # Set-up of one problem per set: shapes and compiled solvers (cached by shape).
         for members in sets:
             if not self._splits(len(members)):  # a split set is solved as smaller groups
-                self.cache.get(self._shape(sorted(members)))
+                self._prepare(self._shape(sorted(members)))
         for a in list(self._plans):
             if a not in agents:
                 del self._plans[a]
@@ -841,11 +862,35 @@ class SemanticMPC:
         pieces += [disc for disc, _ in self._peers.get(agent, ())]
         return pieces
 
+    def _solve_all(
+        self, groups: Partition, states: Mapping[str, np.ndarray], view: Any, tel: dict
+    ) -> list[tuple[list[str], tuple[SetSolution | None, SolveStatus, int, float]]]:
+        """Solve the step's groups: one after another, or concurrently on the worker pool
+        (:mod:`controllers.mpc.parallel`, ``MPCConfig.solve_workers``); the same results."""
+        names = [sorted(m) for m in groups]
+        if self._pool is None:
+            out = []
+            for n in names:
+                t0 = time.perf_counter()
+                out.append((n, (*self._solve_set(n, states, view), time.perf_counter() - t0)))
+            return out
+        gens = [self._set_solver(n, states, view) for n in names]
+        return list(zip(names, self._pool.run(gens, tel), strict=True))
+
     def _solve_set(
         self, names: list[str], states: Mapping[str, np.ndarray], view: Any
     ) -> tuple[SetSolution | None, SolveStatus, int]:
+        """Solve one set here, in this process."""
+        return solve_here(self._set_solver(names, states, view), self.cache)
+
+    def _set_solver(
+        self, names: list[str], states: Mapping[str, np.ndarray], view: Any
+    ) -> Generator[SolveRequest, SetSolution, tuple[SetSolution | None, SolveStatus, int]]:
+        """One set's solve as a generator: it yields each problem to solve (a
+        :class:`SolveRequest`) and is sent the solution, or has the solve's exception thrown
+        in; it returns ``(solution, status, QPs)``. Whoever drives it solves the problems
+        (here: :func:`solve_here`; a worker pool: :mod:`controllers.mpc.parallel`)."""
         shape = self._shape(names)
-        prob = self.cache.get(shape)
         guesses, cold = [], False
         paths = []
         for a in names:
@@ -876,13 +921,13 @@ class SemanticMPC:
             # linearisation then starts from paths that already show who reaches a conflict
             # first (a stationary guess gives "everybody waits" hyperplanes: a deadlock). The
             # single-agent problems are a fraction of the joint one's cost.
-            guesses, paths, solo_qps = self._solo_guesses(names, states, guesses, paths)
+            guesses, paths, solo_qps = yield from self._solo_guesses(names, states, guesses, paths)
             r = 1
         while r < max_rounds and (budget is None or iters < budget):
             inp = self._inputs(names, shape, states, guesses, paths)
             left = None if budget is None else budget - iters
             try:
-                sol = prob.solve(inp, warm, max_qp=left)
+                sol = yield SolveRequest(shape, inp, warm, left)
             except Exception as exc:  # never crash the episode (DESIGN 5)
                 self._errors[_set_key(names)] = f"{type(exc).__name__}: {exc}"
                 return None, SolveStatus.SOLVER_FAILED, iters + solo_qps
@@ -919,15 +964,17 @@ class SemanticMPC:
         states: Mapping[str, np.ndarray],
         guesses: list[tuple[np.ndarray, np.ndarray]],
         paths: list[np.ndarray],
-    ) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[np.ndarray], int]:
+    ) -> Generator[
+        SolveRequest, SetSolution, tuple[list[tuple[np.ndarray, np.ndarray]], list[np.ndarray], int]
+    ]:
         """Each agent's plan when alone (one short solve each), as the joint problem's guess;
-        and the QPs it took."""
+        and the QPs it took (a generator like :meth:`_set_solver`)."""
         guesses, paths, qps = list(guesses), list(paths), 0
         for i, a in enumerate(names):
             shape = self._shape([a])
             inp = self._inputs([a], shape, states, [guesses[i]], [paths[i]])
             try:
-                sol = self.cache.get(shape).solve(inp, None, max_qp=self.config.sqp_iter_per_call)
+                sol = yield SolveRequest(shape, inp, None, self.config.sqp_iter_per_call)
             except Exception:  # keep the rolled-out guess; the joint solve reports trouble
                 continue
             qps += max(sol.iterations, 0)
