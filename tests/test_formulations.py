@@ -111,3 +111,47 @@ def test_registry_rejects_duplicates_and_unknown_names() -> None:
     with pytest.raises(ValueError, match="unknown formulation"):
         CompiledProblem(ProblemShape("nope", 1, 2, 4), MPCConfig(), None)
     assert available_formulations() == ("fast", "paper")
+
+
+@pytest.mark.parametrize("n_agents", [1, 2])
+def test_paper_formulation_matches_do_mpc_on_the_sandbox_intersection(n_agents: int) -> None:
+    """The same problem built in do-mpc (the paper's tool) reaches the same optimum."""
+    pytest.importorskip("do_mpc", reason="do-mpc is not installed (pip install -e '.[test]')")
+    from controllers.mpc.dompc_reference import solve_with_dompc
+
+    mpc, shape, inp = _set_inputs("paper", n_agents)
+    prob = mpc.cache.get(shape)
+    sol = prob.solve(inp)
+    assert sol.status is SolveStatus.OK, sol.solver_status
+    ref = solve_with_dompc(prob, inp)
+    assert ref["success"], ref["status"]
+    cost_ours, viol_ours = ref["cost_at_ours"](sol)  # ours, measured by do-mpc's objective
+    assert viol_ours < 1e-6
+    assert abs(cost_ours - ref["cost"]) <= 1e-4 * max(1.0, abs(ref["cost"]))
+    assert np.max(np.abs(ref["x"][..., :2] - sol.x[..., :2])) < 1e-3
+    assert np.max(np.abs(ref["u"] - sol.u)) < 1e-2  # the last input barely moves the cost
+
+
+def test_paper_as_written_and_its_additions_by_name() -> None:
+    paper = SemanticMPC(formulation="paper")
+    assert paper.config.progress_stage_weight == 0.0 and not paper.config.junction_yield
+    assert paper.config.paper_ipopt_options == {}
+    both = SemanticMPC(formulation="paper+traffic+stage")
+    assert both.config.junction_yield and both.config.progress_stage_weight == 1.0
+    assert SemanticMPC(formulation="fast").config == MPCConfig()  # fast: the config as given
+    with pytest.raises(ValueError, match="no addition 'lanes'"):
+        SemanticMPC(formulation="paper+lanes")
+    with pytest.raises(ValueError, match="no addition"):
+        SemanticMPC(formulation="fast+traffic")
+
+
+@pytest.mark.slow
+def test_closed_loop_scenario2_dynamic_paper_completes() -> None:
+    semnav_env = pytest.importorskip("semnav_env")
+    from semnav_bench.rollout import run_episode
+
+    env = semnav_env.parallel_env("scenario2")
+    policy = SemanticMPC(coordination="dynamic", formulation="paper")
+    rec = run_episode(env, policy, seed=0, scenario="scenario2", configuration="dynamic/paper")
+    assert rec.completed and len(rec.completion_step) == 2, rec.completion_step
+    assert rec.collisions == []

@@ -34,6 +34,9 @@ class MPCConfig:
     # (controllers.coordination.Dynamic); None: 2 r_soft; 0: the paper's reading.
     coordination_min_depth_m: float | None = None
     ipopt_max_iter: int = 150  # the paper's IPOPT setting (Implementation)
+    # Paper formulation: IPOPT options on top of IPOPT's defaults and max_iter (the paper's
+    # do-mpc set-up passes no others); the "tuned" addition (paper+tuned) sets ours.
+    paper_ipopt_options: dict = field(default_factory=dict)
 
     # Eq. (7) sums n_i inside the sum over k, the text calls it a final cost: "terminal"
     # (default, the text) or "all" (eq. (7) literally).

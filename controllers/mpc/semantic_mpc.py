@@ -34,7 +34,7 @@ from controllers.mpc.formulations import (
     ProblemShape,
     SetInputs,
     SetSolution,
-    formulation_class,
+    parse_formulation,
 )
 from controllers.mpc.geometry import (
     consistent_hyperplanes_batch,
@@ -101,7 +101,8 @@ class SemanticMPC:
             ``learned``) or a strategy object.
         formulation: a registered formulation (:mod:`controllers.mpc.formulations`):
             ``"fast"`` (fixed hyperplanes from the shifted plan, default) or ``"paper"``
-            (hyperplane variables, IPOPT max_iter 150).
+            (the paper's as written: hyperplane variables, IPOPT max_iter 150), optionally
+            with additions by name (``"paper+traffic+stage"``).
         config: MPC parameters (Table I).
         cache: a :class:`ProblemCache` to share compiled solvers between policies.
 
@@ -123,9 +124,10 @@ class SemanticMPC:
         *,
         cache: ProblemCache | None = None,
     ) -> None:
-        # What the formulation needs prepared (vertices, segment hyperplanes, ...): its class.
-        self._form = formulation_class(formulation)
-        self.config = config or MPCConfig()
+        # What the formulation needs prepared (vertices, segment hyperplanes, ...): its class;
+        # it sets its own MPCConfig fields and those of the additions named ("paper+traffic").
+        self._form, additions = parse_formulation(formulation)
+        self.config = self._form.configure(config or MPCConfig(), additions)
         self.formulation = formulation
         kw = {}
         if coordination == "dynamic":

@@ -8,7 +8,8 @@ Every formulation is a subclass of :class:`CompiledProblem` (the shared interfac
     Hyperplanes fixed from the shifted previous plan, linear constraints, SQP real-time
     iteration.
 ``paper`` (:mod:`.paper`)
-    The paper's: hyperplane variables per boundary and step, IPOPT.
+    The paper's: hyperplane variables per boundary and step, IPOPT, none of our additions;
+    they are available to it by name: ``paper+traffic``, ``paper+stage``, ``paper+tuned``.
 
 A new formulation is a new module with a subclass and one :func:`register_formulation` call.
 
@@ -21,6 +22,8 @@ Example:
     ('fast', 'paper')
     >>> formulation_class("paper").__name__
     'PaperFormulation'
+    >>> sorted(formulation_class("paper").additions)
+    ['stage', 'traffic', 'tuned']
 """
 
 from __future__ import annotations
@@ -69,12 +72,34 @@ def available_formulations() -> tuple[str, ...]:
     return tuple(sorted(_REGISTRY))
 
 
-def formulation_class(name: str) -> type[CompiledProblem]:
-    """The registered class of formulation ``name``; an unknown name is a ``ValueError``."""
-    cls = _REGISTRY.get(name) if isinstance(name, str) else None
+def parse_formulation(name: str) -> tuple[type[CompiledProblem], tuple[str, ...]]:
+    """``"paper+traffic+stage"`` -> (the ``paper`` class, ``("traffic", "stage")``); an
+    unknown formulation or addition is a ``ValueError`` naming it.
+
+    Example:
+        >>> cls, extra = parse_formulation("paper+traffic")
+        >>> cls.name, extra
+        ('paper', ('traffic',))
+    """
+    base, *extra = name.split("+") if isinstance(name, str) else [name]
+    cls = _REGISTRY.get(base) if isinstance(base, str) else None
     if cls is None:
         raise ValueError(f"unknown formulation {name!r}; use one of {available_formulations()}")
-    return cls
+    for add in extra:
+        if add not in cls.additions:
+            known = tuple(sorted(cls.additions)) or "none"
+            raise ValueError(
+                f"formulation {name!r}: {base!r} has no addition {add!r}; known: {known}"
+            )
+    if len(set(extra)) != len(extra):
+        raise ValueError(f"formulation {name!r}: an addition is named twice")
+    return cls, tuple(extra)
+
+
+def formulation_class(name: str) -> type[CompiledProblem]:
+    """The registered class of formulation ``name`` (with or without ``+additions``); an
+    unknown name is a ``ValueError``."""
+    return parse_formulation(name)[0]
 
 
 register_formulation(FastFormulation)
@@ -127,5 +152,6 @@ __all__ = [
     "SetSolution",
     "available_formulations",
     "formulation_class",
+    "parse_formulation",
     "register_formulation",
 ]

@@ -17,10 +17,12 @@ registered by name (:func:`controllers.mpc.formulations.register_formulation`).
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import casadi as ca
 import numpy as np
@@ -147,6 +149,29 @@ class CompiledProblem:
     # Real-time iteration (SemanticMPC._solve_set): cold-start rounds, repair rounds and the
     # QP budget per set and step; keep the last unapplied iterate to continue from.
     real_time_iteration: ClassVar[bool] = False
+    # MPCConfig fields the formulation sets (the paper's own settings), and the additions
+    # available to it by name ("paper+traffic"): each a set of MPCConfig fields.
+    config_overrides: ClassVar[dict[str, Any]] = {}
+    additions: ClassVar[dict[str, dict[str, Any]]] = {}
+
+    @classmethod
+    def configure(cls, config: MPCConfig, additions: Sequence[str] = ()) -> MPCConfig:
+        """``config`` with the formulation's own settings, then each addition's, applied.
+
+        Example:
+            >>> from controllers.mpc.formulations import formulation_class
+            >>> formulation_class("fast").configure(MPCConfig()) == MPCConfig()
+            True
+        """
+        changes = dict(cls.config_overrides)
+        for name in additions:
+            if name not in cls.additions:
+                raise ValueError(
+                    f"formulation {cls.name!r} has no addition {name!r}; "
+                    f"known: {tuple(sorted(cls.additions))}"
+                )
+            changes.update(cls.additions[name])
+        return dataclasses.replace(config, **changes) if changes else config
 
     def __new__(cls, shape: ProblemShape, *args, **kwargs):
         if cls is CompiledProblem:
@@ -187,8 +212,11 @@ class CompiledProblem:
         """Bounds and guess of the formulation's own variables (in place)."""
 
     def hard_violation(self, xs: np.ndarray, inp: SetInputs) -> float:
-        """Deepest intrusion inside ``r_v`` of a plan ``xs (A,N+1,4)`` on the true geometry."""
-        return hard_radius_violation(xs[:, :, :2], inp.pieces, self.robot.mpc_radius_m)
+        """Deepest intrusion inside ``r_v`` of a plan ``xs (A,N+1,4)`` on the true geometry, at
+        the positions 1..N (where the constraints are imposed)."""
+        return hard_radius_violation(
+            xs[:, :, :2], inp.pieces, self.robot.mpc_radius_m, midpoints=False
+        )
 
     def recover(self, inp: SetInputs, us: np.ndarray) -> tuple[np.ndarray, float, bool, str] | None:
         """A plan for a solve that failed with its iterate violating the constraints:

@@ -4,15 +4,31 @@ For every agent, relevant boundary (convex piece) and prediction step a hyperpla
 is a decision variable with ``a·v - b >= 0`` for the piece's vertices, ``a·p_k - b <= -r_v``
 and ``||a|| <= 1`` (eq. (10)-(12)); agent-agent ``||p_i - p_j||² >= (2 r_v)²``; both
 augmented with soft constraints at ``r_soft``. IPOPT, ``max_iter`` 150 (Implementation).
-Unused piece slots are inert through a zero mask.
+Unused piece slots and padding vertices are inert through a zero mask (and held strictly
+inactive, see ``build``); the hyperplanes of unused slots are fixed by their bounds.
 """
 
 from __future__ import annotations
+
+from typing import Any, ClassVar
 
 import casadi as ca
 import numpy as np
 
 from controllers.mpc.formulations.base import _INF, GOAL_ROW, CompiledProblem, SetInputs
+
+TUNED_IPOPT = {
+    "tol": 1e-6,
+    "acceptable_tol": 1e-3,
+    "acceptable_iter": 5,
+    "acceptable_constr_viol_tol": 1e-3,
+    "mu_strategy": "adaptive",
+    "warm_start_init_point": "yes",
+    "warm_start_bound_push": 1e-5,
+    "warm_start_mult_bound_push": 1e-5,
+    "bound_push": 1e-5,
+    "nlp_scaling_method": "gradient-based",
+}
 
 
 class PaperFormulation(CompiledProblem):
@@ -24,11 +40,26 @@ class PaperFormulation(CompiledProblem):
         >>> from semnav_env.robot import RobotParams
         >>> prob = PaperFormulation(ProblemShape("paper", 1, 2, 4, 4), MPCConfig(), RobotParams())
         >>> [name for name, _ in prob.param_layout]
-        ['x0', 'vertex_x0', 'vertex_y0', 'mask', 'r_soft', 'objectives', 'goals']
+        ['x0', 'vertex_x0', 'vertex_y0', 'vertex_mask0', 'mask', 'r_soft', 'objectives', 'goals']
     """
 
     name = "paper"
     needs_vertices = True
+    # As the paper wrote it: the terminal cost eq. (9) alone (no stage progress term), no
+    # junction stop lines, IPOPT's defaults and max_iter 150 (the paper's do-mpc set-up).
+    config_overrides: ClassVar[dict[str, Any]] = {
+        "progress_stage_weight": 0.0,
+        "junction_yield": False,
+        "paper_ipopt_options": {},
+    }
+    additions: ClassVar[dict[str, dict[str, Any]]] = {
+        # junction right of way: stop lines as virtual boundaries (controllers/mpc/traffic.py)
+        "traffic": {"junction_yield": True},
+        # earlier progress is cheaper: eq. (9)'s linear term at every step (MPCConfig)
+        "stage": {"progress_stage_weight": 1.0},
+        # the IPOPT options this formulation had before issue 15 (warm start, adaptive mu)
+        "tuned": {"paper_ipopt_options": TUNED_IPOPT},
+    }
 
     def build(self) -> dict:
         sh, cfg, rb = self.shape, self.cfg, self.robot
@@ -43,6 +74,8 @@ class PaperFormulation(CompiledProblem):
         p_vx = [ca.SX.sym(f"vx{i}", S, V) for i in range(A)]
         p_vy = [ca.SX.sym(f"vy{i}", S, V) for i in range(A)]
         p_mask = ca.SX.sym("mask", S, A)
+        # 1 for a piece's own vertices, 0 for the repeats that pad it to V (pad_pieces)
+        p_vm = [ca.SX.sym(f"vmask{i}", S, V) for i in range(A)]
         p_rs = ca.SX.sym("rsoft", A)
         p_ob = ca.SX.sym("ob", 4 * n_obj, A)
         p_goal = ca.SX.sym("goal", GOAL_ROW, A)
@@ -50,6 +83,7 @@ class PaperFormulation(CompiledProblem):
         params = [d("x0", p_x0)]
         for i in range(A):
             params += [d(f"vertex_x{i}", p_vx[i]), d(f"vertex_y{i}", p_vy[i])]
+            params.append(d(f"vertex_mask{i}", p_vm[i]))
         params += [d("mask", p_mask), d("r_soft", p_rs), d("objectives", p_ob)]
         params.append(d("goals", p_goal))
         r_v = rb.mpc_radius_m
@@ -74,7 +108,12 @@ class PaperFormulation(CompiledProblem):
                 # eq. (10): the piece's vertices on the far side, -(a·v - b) <= 0
                 vx = ca.repmat(p_vx[i][:, v], 1, N)
                 vy = ca.repmat(p_vy[i][:, v], 1, N)
-                g_ineq.append(ca.vec(-(ax * vx + ay * vy - b) * m))
+                mv = ca.repmat(p_vm[i][:, v], 1, N)
+                # Unused slots and padding vertices (mv = 0): -1 <= 0, strictly inactive. A
+                # constant 0 row would hold its slack on the bound (a zero Jacobian row), and
+                # a repeated vertex is a duplicate row (a rank-deficient Jacobian): measured,
+                # either keeps IPOPT from converging in 150 iterations from a cold start.
+                g_ineq.append(ca.vec(-(ax * vx + ay * vy - b) * mv - (1 - mv)))
             ap = ax * ca.repmat(x[0, :], S, 1) + ay * ca.repmat(x[1, :], S, 1) - b
             g_ineq.append(ca.vec(ap + r_v * m))  # eq. (11), hard radius
             g_ineq.append(ca.vec(ap + p_rs[i] * m - ca.repmat(sw.T, S, 1)))  # soft radius
@@ -104,22 +143,19 @@ class PaperFormulation(CompiledProblem):
         return {"x": w, "p": ca.vertcat(*params), "f": cost, "g": g}
 
     def make_solver(self, nlp: dict) -> ca.Function:
-        opts = self._ipopt_options(self.cfg.ipopt_max_iter)
-        # Warm-started from the fast formulation's geometry (a = -n, b = -support) and the
-        # previous primal-dual solution; adaptive barrier for the many (A*S*N*V) hyperplane
-        # inequalities, which start strictly feasible.
-        opts["ipopt"].update(
-            {
-                "mu_strategy": "adaptive",
-                "warm_start_init_point": "yes",
-                "warm_start_bound_push": 1e-5,
-                "warm_start_mult_bound_push": 1e-5,
-                "bound_push": 1e-5,
-                "nlp_scaling_method": "gradient-based",
-                "acceptable_tol": 1e-3,
-                "acceptable_constr_viol_tol": 1e-3,
-            }
-        )
+        # IPOPT's defaults (MUMPS; the paper's MA27 is not on PyPI), the paper's max_iter,
+        # silent; MPCConfig.paper_ipopt_options on top (paper+tuned: TUNED_IPOPT).
+        opts = {
+            "expand": True,
+            "print_time": False,
+            "error_on_fail": False,
+            "ipopt": {
+                "max_iter": self.cfg.ipopt_max_iter,
+                "print_level": 0,
+                "sb": "yes",
+                **self.cfg.paper_ipopt_options,
+            },
+        }
         self.kind = "ipopt"
         return ca.nlpsol("mpc", "ipopt", nlp, opts)
 
@@ -128,9 +164,13 @@ class PaperFormulation(CompiledProblem):
         parts = {"x0": inp.x0.T.reshape(-1, order="F")}
         mask = ~np.isnan(inp.pieces[:, :, 0, 0])  # (A,S)
         verts = np.nan_to_num(inp.pieces)
+        # a vertex equal to the one before it pads the piece (pad_pieces repeats the last)
+        vmask = mask[:, :, None] & np.ones(verts.shape[:3], dtype=bool)
+        vmask[:, :, 1:] &= np.any(verts[:, :, 1:] != verts[:, :, :-1], axis=-1)
         for i in range(A):
             parts[f"vertex_x{i}"] = verts[i, :, :, 0].reshape(-1, order="F")
             parts[f"vertex_y{i}"] = verts[i, :, :, 1].reshape(-1, order="F")
+            parts[f"vertex_mask{i}"] = vmask[i].astype(float).reshape(-1, order="F")
         parts["mask"] = mask.T.astype(float).reshape(-1, order="F")
         parts["r_soft"] = inp.r_soft
         parts["objectives"] = inp.objectives.reshape(A, 4 * n_obj).T.reshape(-1, order="F")
@@ -141,14 +181,21 @@ class PaperFormulation(CompiledProblem):
     def bounds_extra(
         self, inp: SetInputs, lbx: np.ndarray, ubx: np.ndarray, w0: np.ndarray
     ) -> None:
-        lay = self.layout
-        if inp.wall_normal is None:
-            return
+        lay, N = self.layout, self.cfg.horizon_steps
         for i in range(self.shape.n_agents):
-            # Warm start of a, b from the numpy hyperplanes: a = -n, b = -support.
-            nrm = inp.wall_normal[i]  # (N,S,2)
-            w0[lay.sl("ax", i)] = -nrm[:, :, 0].T.reshape(-1, order="F")
-            w0[lay.sl("ay", i)] = -nrm[:, :, 1].T.reshape(-1, order="F")
-            fin = np.isfinite(inp.wall_offset[i])
-            sup = np.where(fin, inp.wall_offset[i], 0.0) - inp.r_soft[i]
-            w0[lay.sl("b", i)] = np.where(fin, -sup, 0.0).T.reshape(-1, order="F")
+            if inp.wall_normal is not None:
+                # Warm start of a, b from the numpy hyperplanes: a = -n, b = -support.
+                nrm = inp.wall_normal[i]  # (N,S,2)
+                w0[lay.sl("ax", i)] = -nrm[:, :, 0].T.reshape(-1, order="F")
+                w0[lay.sl("ay", i)] = -nrm[:, :, 1].T.reshape(-1, order="F")
+                fin = np.isfinite(inp.wall_offset[i])
+                sup = np.where(fin, inp.wall_offset[i], 0.0) - inp.r_soft[i]
+                w0[lay.sl("b", i)] = np.where(fin, -sup, 0.0).T.reshape(-1, order="F")
+            # Unused slots: a = 0, b = 1 fixed (every row then holds; IPOPT drops fixed
+            # variables). Free, they are variables the cost never sees (a singular Hessian
+            # block) started on the boundary a·p - b = 0.
+            unused = np.repeat(np.isnan(inp.pieces[i, :, 0, 0])[:, None], N, axis=1)
+            idx = np.flatnonzero(unused.reshape(-1, order="F"))
+            for name, value in (("ax", 0.0), ("ay", 0.0), ("b", 1.0)):
+                start = lay.blocks[(name, i)][0]
+                lbx[start + idx] = ubx[start + idx] = w0[start + idx] = value
