@@ -129,6 +129,232 @@ def run_env(scenario: str, coordination: str, seed: int, formulation: str = "fas
     }
 
 
+class _SolveLog:
+    """Every CompiledProblem.solve of a run: IPOPT return status, iterations, CPU and wall."""
+
+    def __init__(self) -> None:
+        from controllers.mpc.formulations.base import CompiledProblem
+
+        self.rows: list[tuple[str, int, float, float, str]] = []
+        self._cls, self._orig = CompiledProblem, CompiledProblem.solve
+        log = self
+
+        def solve(prob, inp, warm=None, max_qp=None):
+            c = time.process_time()
+            sol = log._orig(prob, inp, warm, max_qp)
+            cpu = time.process_time() - c
+            log.rows.append((sol.solver_status, sol.iterations, cpu, sol.solve_time_s, sol.status))
+            return sol
+
+        CompiledProblem.solve = solve
+
+    def close(self) -> None:
+        self._cls.solve = self._orig
+
+    def summary(self) -> str:
+        if not self.rows:
+            return "no solves"
+        st = Counter(r[0] for r in self.rows)
+        it = np.array([r[1] for r in self.rows])
+        cpu = np.array([r[2] for r in self.rows]) * 1e3
+        wall = np.array([r[3] for r in self.rows]) * 1e3
+        return (
+            f"{len(self.rows)} solves {dict(st)}; iterations median {np.median(it):.0f} max "
+            f"{it.max()}; CPU median {np.median(cpu):.0f} max {cpu.max():.0f} ms; wall median "
+            f"{np.median(wall):.0f} ms"
+        )
+
+
+PAPER_VARIANTS = (
+    "paper",
+    "paper+tuned",
+    "paper+tuned+traffic",
+    "paper+tuned+stage",
+    "paper+tuned+traffic+stage",
+)
+
+
+def paper_diagnosis(steps: int, variants: tuple[str, ...] = PAPER_VARIANTS) -> None:
+    """Issue 15's figures for the paper formulation on the sandbox's 4-agent intersection
+    (``always``): per variant, IPOPT's return statuses, iterations and CPU per solve in closed
+    loop; the cold first problem's initial guess, scaling and linear solver; do-mpc's time and
+    optimum on the same problem."""
+    from controllers.mpc.sandbox import run_closed_loop
+
+    print(f"closed loop, sandbox intersection, always, {steps} steps (CPU: this process)")
+    for form in variants:
+        log = _SolveLog()
+        try:
+            res = run_closed_loop(
+                SemanticMPC(coordination="always", formulation=form),
+                intersection_case(),
+                max_steps=steps,
+            )
+        finally:
+            log.close()
+        print(
+            f"  {form:26s} done {len(res['done'])}/4 in {res['steps']} steps, collisions "
+            f"{len(res['collisions'])}: {log.summary()}"
+        )
+    _cold_problem_figures()
+
+
+def _cold_problem_figures() -> None:
+
+    view = intersection_case()
+
+    def problem(form: str, **cfg):
+        mpc = SemanticMPC(
+            coordination="always", formulation=form, config=MPCConfig(precompile=False, **cfg)
+        )
+        mpc.reset(view)
+        mpc.predict({}, view)
+        names = sorted(view.agents)
+        states = view.states()
+        shape = mpc._shape(names)
+        guesses = [mpc._guess(a, states[a])[:2] for a in names]
+        inp = mpc._inputs(names, shape, states, guesses, [g[0][:, :2] for g in guesses])
+        return mpc.cache.get(shape), inp
+
+    def solve(prob, inp) -> tuple:
+        c = time.process_time()
+        sol = prob.solve(inp)
+        return sol, (time.process_time() - c) * 1e3
+
+    print("cold first problem of the 4-agent set (one solve each, CPU of this process):")
+    prob, inp = problem("paper")
+    sol, cpu = solve(prob, inp)
+    print(
+        f"  paper: {sol.solver_status}, {sol.iterations} iterations, {cpu:.0f} ms CPU, "
+        f"{prob.layout.n_w} variables, {prob.lbg.size} constraints"
+    )
+    # The initial guess: how far the hyperplanes and the trajectory move to the optimum.
+    w0 = prob.bounds_and_guess(inp)[2]
+    lay = prob.layout
+    hyp = np.concatenate(
+        [np.r_[lay.sl(n, i)] for i in range(prob.shape.n_agents) for n in ("ax", "ay", "b")]
+    )
+    traj = np.concatenate([np.r_[lay.sl("x", i)] for i in range(prob.shape.n_agents)])
+    nlp_g = prob.solver.get_function("nlp_g")
+    p = prob.pack(inp)
+
+    def viol(w: np.ndarray) -> float:
+        g = np.asarray(nlp_g(x=w, p=p)["g"]).reshape(-1)
+        return float(np.max(np.r_[prob.lbg - g, g - prob.ubg, 0.0]))
+
+    print(
+        f"  initial guess: constraint violation {viol(w0):.3g} (solution {viol(sol.w):.2g}); "
+        f"max change to the optimum: hyperplanes {np.abs(sol.w - w0)[hyp].max():.3g}, "
+        f"states {np.abs(sol.w - w0)[traj].max():.3g}"
+    )
+    for label, opts in (
+        ("scaling none", {"nlp_scaling_method": "none"}),
+        ("linear solver spral", {"linear_solver": "spral"}),
+    ):
+        pr, ip = problem("paper", paper_ipopt_options=opts)
+        s2, c2 = solve(pr, ip)
+        print(f"  paper, {label}: {s2.solver_status}, {s2.iterations} iterations, {c2:.0f} ms CPU")
+    pt, it_ = problem("paper+tuned")
+    s3, c3 = solve(pt, it_)
+    print(f"  paper+tuned: {s3.solver_status}, {s3.iterations} iterations, {c3:.0f} ms CPU")
+    try:
+        from controllers.mpc.dompc_reference import solve_with_dompc
+    except ImportError as exc:
+        print(f"  do-mpc: not installed ({exc})")
+        return
+    ref = solve_with_dompc(prob, inp)
+    cost, v = ref["cost_at_ours"](sol)
+    print(
+        f"  do-mpc (same problem, same guess): {ref['status']}, {ref['iterations']} iterations, "
+        f"make_step CPU {ref['solve_cpu_s'] * 1e3:.0f} ms (wall "
+        f"{ref['solve_time_s'] * 1e3:.0f} ms); objective {ref['cost']:.6f}, ours "
+        f"{cost:.6f} (violation {v:.1g}); max position difference "
+        f"{np.abs(ref['x'][..., :2] - sol.x[..., :2]).max():.2g} m"
+    )
+    print(f"  ours / do-mpc CPU: {cpu / (ref['solve_cpu_s'] * 1e3):.2f}")
+
+
+def paper_tables(paper_results: Path, fast_results: Path) -> str:
+    """Tables II–VI with three figures per cell: the paper's, ours with the paper formulation
+    (``<coordination>/paper`` records), ours with ``fast`` (``<coordination>`` records)."""
+    from semnav_bench.metrics import cell_metrics
+    from semnav_bench.report import PAPER
+    from semnav_bench.sweep import load_records
+
+    def cells(results: Path) -> dict:
+        groups: dict = {}
+        for r in load_records(results):
+            groups.setdefault((r.scenario, r.configuration), []).append(r)
+        return {k: cell_metrics(v) for k, v in groups.items()}
+
+    ours_p, ours_f = cells(paper_results), cells(fast_results)
+    coords = ("always", "dynamic", "never")
+    scen = sorted({s for s, _ in ours_p} | {s for s, _ in ours_f})
+
+    def stat(st, scale=1.0, fmt="{:.0f}") -> str:
+        if st is None or not st.n:
+            return "–"
+        return "/".join(fmt.format(v * scale) for v in (st.min, st.avg, st.max))
+
+    def fig(name: str, paper_fn, ours_fn) -> str:
+        head = "| scenario | " + " | ".join(f"{c}: paper's · ours paper · fast" for c in coords)
+        lines = [f"**{name}**", "", head + " |", "|---|" + "---|" * len(coords)]
+        for sc in scen:
+            row = []
+            for c in coords:
+                pp = PAPER.get((sc, c))
+                a = ours_p.get((sc, f"{c}/paper"))
+                b = ours_f.get((sc, c))
+                three = (paper_fn(pp) if pp else "–", ours_fn(a) if a else "–")
+                row.append(" · ".join((*three, ours_fn(b) if b else "–")))
+            lines.append(f"| {sc} | " + " | ".join(row) + " |")
+        return "\n".join(lines)
+
+    runs = ", ".join(
+        f"{s} {c}: {m.runs}" for (s, c), m in sorted(ours_p.items()) if c.endswith("/paper")
+    )
+    out = [
+        f"Runs per /paper cell: {runs}. fast cells: {fast_results}.",
+        "",
+        fig(
+            "Table II: failed runs, infeasible / collision (fast and paper: of the runs above)",
+            lambda p: f"{p['fail'][0]}/{p['fail'][1]} of 25",
+            lambda m: f"{m.infeasible_runs}/{m.collision_runs} of {m.runs}",
+        ),
+        "",
+        fig(
+            "Table III: task completion time [steps], min/avg/max",
+            lambda p: "/".join(f"{v:g}" for v in p["task"]),
+            lambda m: stat(m.task_time_steps),
+        ),
+        "",
+        fig(
+            "Table IV: MPC solve time per step, max over sets [ms], min/avg/max",
+            lambda p: "/".join(f"{v:g}" for v in p["mpc"]),
+            lambda m: stat(m.solve_time_s, 1e3),
+        ),
+        "",
+        fig(
+            "Table V: configuration time [ms], min/avg/max",
+            lambda p: "/".join(f"{v * 1e3:g}" for v in p["conf"]),
+            lambda m: stat(m.config_time_s, 1e3, "{:.1f}"),
+        ),
+        "",
+        fig(
+            "Table VI: sets / set size",
+            lambda p: f"{p['sets'][0]:g}/{p['sets'][1]:g}",
+            lambda m: f"{m.set_count:.1f}/{m.set_size:.1f}",
+        ),
+        "",
+        fig(
+            "Beyond the paper: completed runs; failed solves per step",
+            lambda p: "–",
+            lambda m: f"{m.completed_runs}/{m.runs}; {100 * m.failed_solve_fraction:.1f}%",
+        ),
+    ]
+    return "\n".join(out)
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer steps")
@@ -136,7 +362,26 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--no-paper", action="store_true", help="skip the paper formulation")
     ap.add_argument("--no-targets", action="store_true", help="skip the issue's env figures")
+    ap.add_argument(
+        "--paper-diagnosis",
+        type=int,
+        metavar="STEPS",
+        help="only issue 15's figures of the paper formulation (closed loop of STEPS steps)",
+    )
+    ap.add_argument(
+        "--paper-tables",
+        nargs=2,
+        type=Path,
+        metavar=("PAPER_RESULTS", "FAST_RESULTS"),
+        help="only Tables II-VI with the paper's, ours /paper and ours fast figures per cell",
+    )
     args = ap.parse_args(argv)
+    if args.paper_tables:
+        print(paper_tables(*args.paper_tables))
+        return
+    if args.paper_diagnosis:
+        paper_diagnosis(args.paper_diagnosis)
+        return
     steps = 40 if args.quick else 80
     import platform
 

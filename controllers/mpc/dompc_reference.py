@@ -33,7 +33,8 @@ def solve_with_dompc(
 
     Returns ``x (A,N+1,4)``, ``u (A,N,2)``, ``cost`` (do-mpc's objective), ``cost_at_ours``
     (the same objective at a point of ours: a callable of a :class:`SetSolution`), the IPOPT
-    ``status`` and ``iterations``, ``solve_time_s`` (the solver call) and ``setup_time_s``.
+    ``status`` and ``iterations``, ``solve_time_s`` and ``solve_cpu_s`` (do-mpc's
+    ``make_step``: the solver call and its own bookkeeping) and ``setup_time_s``.
     """
 
     sh, cfg, rb = prob.shape, prob.cfg, prob.robot
@@ -176,9 +177,9 @@ def solve_with_dompc(
         gu[i] = w0[lay.sl("u", i)].reshape(N, 2)
     mpc.x0 = inp.x0.reshape(-1)
     mpc.opt_x_num = fill(w0, gx, gu)
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     mpc.make_step(inp.x0.reshape(-1, 1))
-    solve_time = time.perf_counter() - t1
+    solve_time, solve_cpu = time.perf_counter() - t1, time.process_time() - c1
     stats = mpc.solver_stats
     opt = mpc.opt_x_num
     xs = np.stack([np.asarray(opt["_x", k, 0, -1]).reshape(A, 4) for k in range(N + 1)], axis=1)
@@ -208,8 +209,7 @@ def solve_with_dompc(
         "success": bool(stats.get("success", False)),
         "iterations": int(stats.get("iter_count", -1)),
         "solve_time_s": solve_time,
-        "ipopt_cpu_s": float(stats.get("t_proc_total", np.nan)),
-        "ipopt_wall_s": float(stats.get("t_wall_total", np.nan)),
+        "solve_cpu_s": solve_cpu,
         "setup_time_s": setup_time,
         "n_w": int(mpc._opt_x.shape[0]),
         "n_g": int(mpc.nlp["g"].shape[0]),
