@@ -182,14 +182,29 @@ _REGISTRY: dict[str, Callable[..., Strategy]] = {
 }
 
 
-def register_strategy(name: str, factory: Callable[..., Strategy]) -> None:
+def register_strategy(
+    name: str, factory: Callable[..., Strategy], *, replace: bool = False
+) -> None:
     """Register a strategy factory by name (the hook for ``learned``).
+
+    A name already registered is an error unless ``replace=True``: two strategies of one
+    name would otherwise overwrite each other silently, depending on import order.
 
     Example:
         >>> register_strategy("everyone", Always)
         >>> make_strategy("everyone").name
         'always'
+        >>> register_strategy("everyone", Never)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: coordination strategy 'everyone' is already registered (Always); ...
     """
+    if name in _REGISTRY and not replace:
+        raise ValueError(
+            f"coordination strategy {name!r} is already registered "
+            f"({getattr(_REGISTRY[name], '__name__', _REGISTRY[name])}); "
+            "pass replace=True to replace it"
+        )
     _REGISTRY[name] = factory
 
 

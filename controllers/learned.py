@@ -25,7 +25,7 @@ Pair features (:data:`PAIR_FEATURES`, symmetric in the two agents, scaled to O(1
 =====================  ======================================================================
 
 The network is a PPO policy trained with the semantic MPC in the loop
-(``python -m controllers.train_coordination``); its policy head is exported to
+(``python -m training.coordination``); its policy head is exported to
 ``controllers/models/coordination.npz`` and evaluated here in NumPy, so the strategy costs
 microseconds per step and needs no torch.
 
@@ -225,7 +225,7 @@ class PairNetwork:
             raise ValueError(
                 f"coordination weights were trained on features {tuple(names)}, "
                 f"this code computes {PAIR_FEATURES}: retrain (python -m "
-                "controllers.train_coordination)"
+                "training.coordination)"
             )
         self.hidden: list[tuple[np.ndarray, np.ndarray]] = []
         k = 0
@@ -281,7 +281,7 @@ class LearnedCoordination:
             if not path.exists():
                 raise FileNotFoundError(
                     f"{path}: no trained coordination model; train one with "
-                    "`python -m controllers.train_coordination`"
+                    "`python -m training.coordination`"
                 )
             self.network = PairNetwork.load(path)
         self.features = PairFeatures()

@@ -4,7 +4,7 @@ observation, run through the policy protocol (:class:`controllers.policy.SB3Poli
 The network does not see the env's raw observation: :func:`nav_features` turns it into a
 frame-invariant, scaled feature vector (world x, y and heading are dropped, so what is learned
 on one route transfers to others; distances are scaled to O(1), because PPO's MLP does not
-normalise its inputs). Training (``python -m controllers.train_navigation``) and inference use
+normalise its inputs). Training (``python -m training.navigation``) and inference use
 the same function, so the shipped model needs no normalisation statistics beside it.
 
 Example:
@@ -151,7 +151,7 @@ def load_model(path: str | Path | None = None) -> Any:
     if not path.exists():
         raise FileNotFoundError(
             f"{path}: no trained navigation model; train one with "
-            "`python -m controllers.train_navigation`"
+            "`python -m training.navigation`"
         )
     return PPO.load(path, device="cpu")
 

@@ -27,7 +27,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     import torch
     from stable_baselines3 import PPO
 
-    from controllers.train_navigation import sb3_vec_env
+    from training.navigation import sb3_vec_env
 
     torch.set_num_threads(1)
     train_env = semnav_env.parallel_env(args.scenario, max_cycles=args.max_cycles)

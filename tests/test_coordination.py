@@ -82,6 +82,18 @@ def test_learned_hook():
     assert make_strategy("learned_test")(v) == (frozenset("abcd"),)
 
 
+def test_a_registered_name_is_not_overwritten_silently():
+    register_strategy("dup_test", lambda **kw: make_strategy("always"))
+    with pytest.raises(ValueError, match="'dup_test' is already registered"):
+        register_strategy("dup_test", lambda **kw: make_strategy("never"))
+    v = View(ROUTES, dict.fromkeys(ROUTES, 0))
+    assert make_strategy("dup_test")(v) == (frozenset("abcd"),)  # still the first
+    register_strategy("dup_test", lambda **kw: make_strategy("never"), replace=True)
+    assert len(make_strategy("dup_test")(v)) == 4  # replaced on request
+    with pytest.raises(ValueError, match="already registered"):
+        register_strategy("always", lambda **kw: make_strategy("never"))  # built-ins too
+
+
 def test_normalise_rejects_overlap():
     with pytest.raises(ValueError):
         normalise([{"a", "b"}, {"b"}], ["a", "b"])

@@ -89,7 +89,7 @@ def test_bench_accepts_learned_configuration():
 
 
 def test_smoke_training_writes_loadable_weights(tmp_path):
-    from controllers.train_coordination import train
+    from training.coordination import train
 
     out = train(steps=24, seed=0, output=tmp_path / "c.npz", results=tmp_path, smoke=True)
     strat = LearnedCoordination(out)

@@ -127,14 +127,14 @@ COMMANDS = [
     ),
     (
         "train_navigation",
-        ["-m", "controllers.train_navigation", "--smoke"],
+        ["-m", "training.navigation", "--smoke"],
         ["out/models/rl_navigation.zip", "out/training/rl_navigation.csv"],
     ),
     (
         "evaluate_navigation",
         [
             "-m",
-            "controllers.train_navigation",
+            "training.navigation",
             "--evaluate",
             "--runs",
             "1",
@@ -145,7 +145,7 @@ COMMANDS = [
     ),
     (
         "train_coordination",
-        ["-m", "controllers.train_coordination", "--smoke"],
+        ["-m", "training.coordination", "--smoke"],
         ["out/models/coordination.npz", "out/training/coordination_smoke.csv"],
     ),
     (

@@ -69,7 +69,7 @@ def test_rl_policy_runs_through_the_bench_loop():
 
 
 def test_smoke_training_of_a_few_hundred_steps(tmp_path):
-    from controllers.train_navigation import train
+    from training.navigation import train
 
     out = train(
         steps=256,

@@ -17,9 +17,9 @@ The model goes to ``out/models/rl_navigation.zip`` and the curve to
 
 Usage::
 
-    python -m controllers.train_navigation --steps 500000 --seed 0    # ~6.5 min, 1 core
-    python -m controllers.train_navigation --smoke                    # a few hundred steps
-    python -m controllers.train_navigation --evaluate --runs 25       # scenarios 1-4, seeds 0-24
+    python -m training.navigation --steps 500000 --seed 0    # ~6.5 min, 1 core
+    python -m training.navigation --smoke                    # a few hundred steps
+    python -m training.navigation --evaluate --runs 25       # scenarios 1-4, seeds 0-24
 """
 
 from __future__ import annotations
@@ -161,7 +161,7 @@ def evaluate(
         env.close()
         done = [r for r in recs if r.completed]
         agents_done = sum(len(r.completion_step) for r in recs)
-        times = [r.task_time_steps for r in done]
+        times = [t for r in done if (t := r.task_time_steps) is not None]  # all: completed
         rows.append(
             {
                 "scenario": scenario,
@@ -337,7 +337,7 @@ def train(
 
         def _evaluate(self) -> None:
             row = evaluate(self.model, ["scenario1"], eval_runs, base_seed=10_000)[0]
-            eps = [e["r"] for e in self.model.ep_info_buffer]
+            eps = [e["r"] for e in self.model.ep_info_buffer or ()]
             writer.writerow(
                 {
                     "timesteps": self.num_timesteps,
@@ -390,7 +390,7 @@ def train(
 def main(argv: Sequence[str] | None = None) -> None:
     """Command line: train (default) or ``--evaluate`` a model."""
     p = argparse.ArgumentParser(
-        prog="python -m controllers.train_navigation", description=__doc__.splitlines()[0]
+        prog="python -m training.navigation", description=__doc__.splitlines()[0]
     )
     p.add_argument("--steps", type=int, default=1_500_000, help="agent steps (all slots)")
     p.add_argument("--seed", type=int, default=0)

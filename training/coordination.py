@@ -27,8 +27,8 @@ curves to ``out/training`` (``--results``; committed: ``results/training``).
 
 Usage::
 
-    python -m controllers.train_coordination --steps 40000 --max-minutes 11 --warm-episodes 1
-    python -m controllers.train_coordination --smoke                  # a few hundred steps
+    python -m training.coordination --steps 40000 --max-minutes 11 --warm-episodes 1
+    python -m training.coordination --smoke                  # a few hundred steps
 
 Measured on this machine (2 cores shared with other jobs): about 12-20 fleet steps/s on
 scenarios 3-4 (4 robots: 6 pair samples per fleet step).
@@ -152,7 +152,7 @@ class PairCoordinationEnv(ParallelEnv):
         self.mpc.reset(self.view)
         self._coordinated: set[tuple[str, str]] = set()
         self.agents = list(self.possible_agents)
-        self._stats = {
+        self._stats: dict[str, Any] = {
             "scenario": scenario,
             "steps": 0,
             "collision_steps": 0,
@@ -253,7 +253,7 @@ def export_policy(model: Any, path: Path) -> None:
     arrays["bout"] = policy.action_net.bias.detach().cpu().numpy().astype(np.float32)
     arrays["feature_names"] = np.array(PAIR_FEATURES)
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(path, **arrays)
+    np.savez(path, **arrays)  # type: ignore[arg-type]  # numpy stubs: savez(file, *args, **kwds)
 
 
 def _plot(csv_path: Path, png_path: Path) -> None:
@@ -303,7 +303,7 @@ def make_vec_env(env: PairCoordinationEnv) -> Any:
     from stable_baselines3.common.vec_env import VecMonitor
     from supersuit.vector import ConcatVecEnv
 
-    from controllers.train_navigation import sb3_vec_env
+    from training.navigation import sb3_vec_env
 
     vec = ss.pettingzoo_env_to_vec_env_v1(env)
     return VecMonitor(
@@ -424,7 +424,7 @@ def train(
         # Start cautious: P(coordinate) ~ 0.2 per pair, else the closure of 6 random pairs
         # makes almost every step an all-robot set.
         with torch.no_grad():
-            model.policy.action_net.bias[:] = torch.tensor([0.7, -0.7])
+            model.policy.action_net.bias[:] = torch.tensor([0.7, -0.7])  # type: ignore[operator]
     results.mkdir(parents=True, exist_ok=True)
     csv_path = results / ("coordination_smoke.csv" if smoke else "coordination.csv")
     fields = [
@@ -453,7 +453,7 @@ def train(
         def _on_step(self) -> bool:
             while self.logged < len(env.episode_stats):
                 st = env.episode_stats[self.logged]
-                eps = list(self.model.ep_info_buffer)[-env.n_slots :]
+                eps = list(self.model.ep_info_buffer or ())[-env.n_slots :]
                 self.logged += 1
                 writer.writerow(
                     {
@@ -490,7 +490,7 @@ def train(
 def main(argv: Sequence[str] | None = None) -> None:
     """Command line of the trainer."""
     p = argparse.ArgumentParser(
-        prog="python -m controllers.train_coordination", description=__doc__.splitlines()[0]
+        prog="python -m training.coordination", description=__doc__.splitlines()[0]
     )
     p.add_argument("--steps", type=int, default=20_000, help="fleet control steps")
     p.add_argument("--seed", type=int, default=0)
