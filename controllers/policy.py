@@ -1,4 +1,5 @@
-"""The one policy protocol for everything that acts: MPC, RL (stable-baselines3), heuristics.
+"""The one policy protocol for everything that acts (``semnav_env.api.Policy``: MPC, RL,
+heuristics), and the adapter that makes a stable-baselines3 model one.
 
 Example:
     >>> import numpy as np
@@ -13,22 +14,14 @@ Example:
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import numpy as np
 
+# The protocol lives in the env package (the contracts between the layers); re-exported here.
+from semnav_env.api import Policy, WorldView
 
-@runtime_checkable
-class Policy(Protocol):
-    """What the env's evaluation loop calls (``semnav_env/env_contract.md``)."""
-
-    def reset(self, view: Any) -> None:
-        """Called after ``env.reset``, with the env's read-only world view."""
-
-    def predict(
-        self, observations: Mapping[str, np.ndarray], view: Any
-    ) -> tuple[dict[str, np.ndarray], dict]:
-        """Actions ``{agent: [a, ω] float32}`` for the active agents, and a telemetry dict."""
+__all__ = ["Policy", "SB3Policy"]
 
 
 class SB3Policy:
@@ -53,16 +46,17 @@ class SB3Policy:
         self._low = np.array([-0.5, -0.5], dtype=np.float32)
         self._high = np.array([0.5, 0.5], dtype=np.float32)
 
-    def reset(self, view: Any) -> None:
-        robot = getattr(view, "robot", None)
+    def reset(self, view: WorldView | None) -> None:
+        robot = None if view is None else view.robot
         if robot is not None:
             self._low = np.asarray(robot.action_low, dtype=np.float32)
             self._high = np.asarray(robot.action_high, dtype=np.float32)
 
     def predict(
-        self, observations: Mapping[str, np.ndarray], view: Any
-    ) -> tuple[dict[str, np.ndarray], dict]:
-        agents = [a for a in observations if view is None or a in getattr(view, "agents", (a,))]
+        self, observations: Mapping[str, np.ndarray], view: WorldView | None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        live = None if view is None else set(view.agents)
+        agents = [a for a in observations if live is None or a in live]
         if not agents:
             return {}, {}
         batch = np.stack([np.asarray(observations[a]) for a in agents])

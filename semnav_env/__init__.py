@@ -17,6 +17,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
+from pettingzoo import AECEnv
 from pettingzoo.utils import conversions, wrappers
 
 from semnav_env.env import ENV_OPTIONS, EnvConfig, SemnavParallelEnv
@@ -89,7 +90,7 @@ def parallel_env(
     return SemnavParallelEnv(scenario, config)
 
 
-def raw_env(scenario: str | Path | Scenario = "scenario1", **options: Any):
+def raw_env(scenario: str | Path | Scenario = "scenario1", **options: Any) -> AECEnv:
     """The AEC env through PettingZoo's ``parallel_to_aec_wrapper`` (no order enforcing).
 
     ``options`` are :func:`parallel_env`'s keyword options, which check them (a misspelled option
@@ -104,7 +105,7 @@ def raw_env(scenario: str | Path | Scenario = "scenario1", **options: Any):
     return conversions.parallel_to_aec_wrapper(parallel_env(scenario, **options))
 
 
-def env(scenario: str | Path | Scenario = "scenario1", **options: Any):
+def env(scenario: str | Path | Scenario = "scenario1", **options: Any) -> AECEnv:
     """The AEC env with PettingZoo's order-enforcing wrapper.
 
     ``options`` as for :func:`parallel_env`. Out-of-bound finite actions are clipped, as in the

@@ -1,9 +1,13 @@
 """Contracts between the env, the policies and the benchmark: small, typed, dependency-free.
 
 It holds the values that cross those boundaries, so that producers and consumers agree on
-them by type rather than by spelling. For now: the status of a solve (:class:`SolveStatus`)
-and the telemetry a policy returns with its actions (:class:`Telemetry`). The ``WorldView``
-and ``Policy`` protocols will move here too.
+them by type rather than by spelling:
+
+* :class:`WorldView`: what a controller may read of the world (the env's
+  :class:`semnav_env.world_view.WorldView` and test sandboxes implement it);
+* :class:`Policy`: what acts (the MPC, RL policies, heuristics);
+* :class:`RouteLeg`: one interface of an agent's route;
+* :class:`SolveStatus` and :class:`Telemetry`: what a policy reports beside its actions.
 
 Example:
     >>> from semnav_env.api import SolveStatus
@@ -19,9 +23,18 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Mapping, Sequence
-from typing import Any, TypedDict
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol, TypedDict, runtime_checkable
 
-__all__ = ["SolveStatus", "Telemetry"]
+if TYPE_CHECKING:  # annotations only: this module stays free of heavy imports
+    import numpy as np
+
+    from semnav_env.moving import MovingObstacle
+    from semnav_env.robot import RobotParams, Timing
+    from semnav_env.semantics.model import GoalPose, RelevantElements, WorldModel
+    from semnav_env.semantics.semantic_map import SemanticMap
+
+__all__ = ["Policy", "RouteLeg", "SolveStatus", "Telemetry", "WorldView"]
 
 
 class SolveStatus(enum.StrEnum):
@@ -89,3 +102,109 @@ class Telemetry(TypedDict, total=False):
     fallback: Mapping[str, bool]  # per agent: a fallback action was applied
     solve_time_max_s: float  # max over sets [s]
     solve_time_sum_s: float  # sum over sets [s]
+
+
+@dataclass(frozen=True)
+class RouteLeg:
+    """Geometry of one route step: the interface from ``route[j]`` into ``route[j + 1]``.
+
+    Read-only (frozen); the world view hands them out (``WorldView.legs``).
+
+    Attributes:
+        interface: Name of the interface.
+        area: The area it leads into (``route[j + 1]``).
+        p0: First endpoint of the interface line, metres.
+        p1: Second endpoint, metres.
+        side: Sign of ``cross(p1 - p0, q - p0)`` for points ``q`` in ``area``.
+        togo_after: Distance to go from this interface's midpoint to the goal, metres
+            (midpoint to midpoint over the later interfaces).
+
+    Example:
+        >>> import semnav_env
+        >>> env = semnav_env.parallel_env("scenario1")
+        >>> leg = env.world_view.legs("robot_0")[0]
+        >>> leg.area == env.world_view.route("robot_0")[1]
+        True
+    """
+
+    interface: str
+    area: str
+    p0: tuple[float, float]
+    p1: tuple[float, float]
+    side: float
+    togo_after: float
+
+
+@runtime_checkable
+class WorldView(Protocol):
+    """What controllers may read of the world: live, read-only (``semnav_env/env_contract.md``).
+
+    The env's :class:`semnav_env.world_view.WorldView` implements it, and so does the MPC's test
+    sandbox (``controllers.mpc.sandbox.SandboxView``). States are copies; the world model is a
+    frozen snapshot with moving obstacles where they are now.
+    """
+
+    @property
+    def robot(self) -> RobotParams: ...
+
+    @property
+    def timing(self) -> Timing: ...
+
+    @property
+    def world(self) -> WorldModel: ...
+
+    @property
+    def semantic_map(self) -> SemanticMap: ...
+
+    @property
+    def graph_version(self) -> int: ...
+
+    @property
+    def step_count(self) -> int: ...
+
+    @property
+    def agents(self) -> tuple[str, ...]: ...
+
+    @property
+    def possible_agents(self) -> tuple[str, ...]: ...
+
+    @property
+    def moving_obstacles(self) -> Mapping[str, MovingObstacle]: ...
+
+    def route(self, agent: str) -> tuple[str, ...]: ...
+
+    def legs(self, agent: str) -> tuple[RouteLeg, ...]: ...
+
+    def goal(self, agent: str) -> GoalPose | None: ...
+
+    def mode(self, agent: str) -> int: ...
+
+    def state(self, agent: str) -> np.ndarray: ...
+
+    def states(self) -> dict[str, np.ndarray]: ...
+
+    def relevant_elements(self, agent: str, horizon: int = 2) -> RelevantElements: ...
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """What the env's evaluation loop calls (``semnav_bench.rollout.run_episode``).
+
+    Example:
+        >>> import numpy as np
+        >>> class Brake:
+        ...     def reset(self, view): pass
+        ...     def predict(self, observations, view):
+        ...         return {a: np.zeros(2, np.float32) for a in observations}, {}
+        >>> isinstance(Brake(), Policy)
+        True
+    """
+
+    def reset(self, view: WorldView) -> None:
+        """Called after ``env.reset``, with the env's read-only world view."""
+
+    def predict(
+        self, observations: Mapping[str, np.ndarray], view: WorldView
+    ) -> tuple[dict[str, np.ndarray], Mapping[str, Any]]:
+        """Actions ``{agent: [a, omega] float32}`` for the active agents, and the telemetry
+        (:class:`Telemetry`'s keys)."""

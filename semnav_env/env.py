@@ -17,21 +17,26 @@ import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from semnav_env.api import RouteLeg
 from semnav_env.moving import MovingObstacle
 from semnav_env.observations import ObservationConfig, ObservationLayout, _observation_rows
 from semnav_env.physics import PhysicsWorld, point_segment_distance
 from semnav_env.rewards import REWARD_TERMS, Rewards, RewardWeights
 from semnav_env.robot import RobotParams, Timing
+from semnav_env.routes import crosses, point_in_polygon, route_legs
 from semnav_env.semantics import UNCHANGED
 from semnav_env.semantics.errors import StartPlacementError
 from semnav_env.semantics.model import BoundaryKind, GoalPose, Point, Scenario, WorldModel
 from semnav_env.world_view import WorldView
+
+if TYPE_CHECKING:
+    from semnav_env.render import Overlay, Renderer
 
 RENDER_MODES = ("human", "rgb_array")
 COLLISION_MODES = ("record", "terminate")
@@ -122,57 +127,9 @@ class EnvConfig:
 ENV_OPTIONS = tuple(f.name for f in fields(EnvConfig))
 
 
-def _cross(o: np.ndarray | Sequence[float], a: Sequence[float], b: Sequence[float]) -> float:
-    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-
-
-def point_in_polygon(p: Sequence[float], poly: Sequence[Point]) -> bool:
-    """Even-odd test of a point against a polygon ring (not closed)."""
-    x, y = p
-    inside = False
-    n = len(poly)
-    for i in range(n):
-        x0, y0 = poly[i]
-        x1, y1 = poly[(i + 1) % n]
-        if (y0 > y) != (y1 > y) and x < x0 + (y - y0) * (x1 - x0) / (y1 - y0):
-            inside = not inside
-    return inside
-
-
 def _polygon_segments(poly: Sequence[Point]) -> np.ndarray:
     pts = list(poly)
     return np.array([(*pts[i], *pts[(i + 1) % len(pts)]) for i in range(len(pts))], dtype=float)
-
-
-@dataclass(frozen=True)
-class RouteLeg:
-    """Geometry of one route step: the interface from ``route[j]`` into ``route[j + 1]``.
-
-    Read-only (frozen); the world view hands them out (``WorldView.legs``).
-
-    Attributes:
-        interface: Name of the interface.
-        area: The area it leads into (``route[j + 1]``).
-        p0: First endpoint of the interface line, metres.
-        p1: Second endpoint, metres.
-        side: Sign of ``cross(p1 - p0, q - p0)`` for points ``q`` in ``area``.
-        togo_after: Distance to go from this interface's midpoint to the goal, metres
-            (midpoint to midpoint over the later interfaces).
-
-    Example:
-        >>> import semnav_env
-        >>> env = semnav_env.parallel_env("scenario1")
-        >>> leg = env.world_view.legs("robot_0")[0]
-        >>> leg.area == env.world_view.route("robot_0")[1]
-        True
-    """
-
-    interface: str
-    area: str
-    p0: tuple[float, float]
-    p1: tuple[float, float]
-    side: float
-    togo_after: float
 
 
 _Leg = RouteLeg  # former private name
@@ -188,7 +145,7 @@ def _resolve_scenario(scenario: str | Path | Scenario) -> Scenario:
     return load_scenario(scenario)
 
 
-class SemnavParallelEnv(ParallelEnv):
+class SemnavParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo is untyped
     """Multi-robot navigation over a semantic map (PettingZoo ``ParallelEnv``).
 
     Build it through :func:`semnav_env.parallel_env`. What controllers may rely on beyond this
@@ -356,8 +313,8 @@ class SemnavParallelEnv(ParallelEnv):
             a_bound=max(abs(self.robot.a_min_mps2), abs(self.robot.a_max_mps2)),
             omega_bound=max(abs(self.robot.omega_min_radps), abs(self.robot.omega_max_radps)),
         )
-        self._overlay = None
-        self._renderer = None
+        self._overlay: Overlay | None = None
+        self._renderer: Renderer | None = None
         self.world_view = WorldView(self)
         self._map_version0 = self.semantic_map.version
         self._moving: dict[str, MovingObstacle] = {}
@@ -469,7 +426,8 @@ class SemnavParallelEnv(ParallelEnv):
         """A copy of one agent's ``(x, y, theta, v)`` (``world_view.state(agent)`` reads it;
         ``state()`` is PettingZoo's global state)."""
         self._check_known(agent)
-        return self.physics.states[self._index[agent]].copy()
+        row: np.ndarray = self.physics.states[self._index[agent]].copy()
+        return row
 
     # -- run-time graph edits -------------------------------------------------------------------
 
@@ -682,49 +640,13 @@ class SemnavParallelEnv(ParallelEnv):
     def _route_legs(
         world: WorldModel, route: tuple[str, ...], goal: GoalPose | None = None
     ) -> tuple[RouteLeg, ...]:
-        legs = []
-        for j in range(len(route) - 1):
-            iface = world.interface_between(route[j], route[j + 1])
-            if iface is None:
-                raise ValueError(
-                    f"{world.source}: route areas {route[j]!r} and "
-                    f"{route[j + 1]!r} share no interface"
-                )
-            p0, p1 = iface.line
-            mx, my = (p0[0] + p1[0]) / 2, (p0[1] + p1[1]) / 2
-            nx, ny = -(p1[1] - p0[1]), p1[0] - p0[0]
-            norm = math.hypot(nx, ny) or 1.0
-            q = (mx + 0.05 * nx / norm, my + 0.05 * ny / norm)
-            inside = point_in_polygon(q, world.areas[route[j + 1]].polygon)
-            side = 1.0 if inside else -1.0
-            legs.append(RouteLeg(iface.name, route[j + 1], p0, p1, side, 0.0))
-        # Distance to go beyond each interface: midpoint to midpoint to the last one (and on
-        # to the goal position, where there is one).
-        last = legs[-1]
-        togo = (
-            0.0
-            if goal is None
-            else math.dist(
-                ((last.p0[0] + last.p1[0]) / 2, (last.p0[1] + last.p1[1]) / 2), goal.position
-            )
-        )
-        out = []
-        for j in range(len(legs) - 1, -1, -1):
-            leg = legs[j]
-            out.append(RouteLeg(leg.interface, leg.area, leg.p0, leg.p1, leg.side, togo))
-            if j > 0:
-                prev = legs[j - 1]
-                togo += math.dist(
-                    ((leg.p0[0] + leg.p1[0]) / 2, (leg.p0[1] + leg.p1[1]) / 2),
-                    ((prev.p0[0] + prev.p1[0]) / 2, (prev.p0[1] + prev.p1[1]) / 2),
-                )
-        return tuple(out[::-1])
+        return route_legs(world, route, goal)
 
     # -- reset ----------------------------------------------------------------------------------
 
     def reset(
         self, seed: int | None = None, options: Mapping[str, Any] | None = None
-    ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
         """Start an episode; ``seed`` makes it reproducible bit for bit.
 
         Args:
@@ -893,7 +815,11 @@ class SemnavParallelEnv(ParallelEnv):
 
     # -- step -----------------------------------------------------------------------------------
 
-    def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+    def step(
+        self, actions: Mapping[str, Any]
+    ) -> tuple[
+        dict[str, np.ndarray], dict[str, float], dict[str, bool], dict[str, bool], dict[str, Any]
+    ]:
         """Advance one control period (0.25 s) for all live agents.
 
         Raises:
@@ -912,7 +838,7 @@ class SemnavParallelEnv(ParallelEnv):
         self.step_count += 1
         self._moved()  # the world now has the obstacles at their new poses (no graph edit)
         events = self._stage_events(live, prev_pos)
-        collisions: dict[int, list[dict]] = {i: [] for i in live}
+        collisions: dict[int, list[dict[str, Any]]] = {i: [] for i in live}
         for c in contacts:
             collisions[c.agent].append({"with": c.other, "kind": c.kind, "depth_m": c.depth_m})
         modes = self._modes
@@ -1052,10 +978,12 @@ class SemnavParallelEnv(ParallelEnv):
         caps, modes = self._caps, self._modes
         return [caps[i][modes[i]] for i in rows]
 
-    def _stage_events(self, live: list[int], prev_pos: list[list[float]]) -> dict[int, list[dict]]:
+    def _stage_events(
+        self, live: list[int], prev_pos: list[list[float]]
+    ) -> dict[int, list[dict[str, Any]]]:
         """Mode increments of the live agents; ``prev_pos[i]`` starts with agent i's x, y
         at the start of the step."""
-        events: dict[int, list[dict]] = {}
+        events: dict[int, list[dict[str, Any]]] = {}
         pos = self.physics.states.tolist()
         modes = self._modes
         for i in live:
@@ -1063,9 +991,9 @@ class SemnavParallelEnv(ParallelEnv):
             p, q = prev_pos[i], pos[i]
             ev = []
             m = modes[i]
-            while m < len(legs):
+            while m < len(legs):  # routes.advance, inline: the env's rule for the next area
                 leg = legs[m]
-                if not _crosses(p, q, leg):
+                if not crosses(p, q, leg):
                     break
                 m += 1
                 ev.append({"type": "entered_area", "area": leg.area, "interface": leg.interface})
@@ -1125,7 +1053,7 @@ class SemnavParallelEnv(ParallelEnv):
         self,
         live: list[int],
         act: np.ndarray,
-        collisions: dict[int, list[dict]],
+        collisions: dict[int, list[dict[str, Any]]],
         reached: dict[int, bool],
     ) -> tuple[dict[str, float], dict[int, dict[str, float]]]:
         """Each live agent's reward terms and reward (:class:`semnav_env.rewards.Rewards`); the
@@ -1201,7 +1129,7 @@ class SemnavParallelEnv(ParallelEnv):
         episode state are not carried over."""
         return (type(self), (self.scenario, self.config))
 
-    def __deepcopy__(self, memo: dict) -> SemnavParallelEnv:
+    def __deepcopy__(self, memo: dict[int, Any]) -> SemnavParallelEnv:
         """A fresh env of the same scenario and config, while that equals this one.
 
         That is before the first ``reset`` and before any edit of the map (run-time edits,
@@ -1279,21 +1207,3 @@ def _segments_of(vertices: Sequence[Point], closed: bool) -> list[tuple[float, .
     if closed and len(pts) > 2:
         pts.append(pts[0])
     return [(*pts[i], *pts[i + 1]) for i in range(len(pts) - 1)]
-
-
-def _crosses(p: Sequence[float], q: Sequence[float], leg: RouteLeg) -> bool:
-    """Does the motion p -> q cross the leg's interface line into the next area?"""
-    a, b = leg.p0, leg.p1
-    dq = _cross(a, b, q)
-    if dq * leg.side <= 0.0:  # q is not on the next area's side
-        return False
-    dp = _cross(a, b, p)
-    if dp * leg.side > 0.0:  # p was already on that side: no crossing in this step
-        return False
-    # p -> q crosses the infinite line; is the crossing point within the segment?
-    t = dp / (dp - dq)
-    x = p[0] + t * (q[0] - p[0])
-    y = p[1] + t * (q[1] - p[1])
-    ex, ey = b[0] - a[0], b[1] - a[1]
-    u = ((x - a[0]) * ex + (y - a[1]) * ey) / (ex * ex + ey * ey)
-    return -1e-9 <= u <= 1.0 + 1e-9

@@ -67,6 +67,7 @@ class MovingObstacle:
     motion: Literal["pingpong", "loop"] = "pingpong"
     start_time_s: float = 0.0
     _cum: np.ndarray = field(init=False, repr=False, compare=False)
+    _path: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         outline = tuple((float(x), float(y)) for x, y in self.outline)
@@ -115,7 +116,8 @@ class MovingObstacle:
         path, cum = self._path, self._cum
         j = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(cum) - 2)
         u = (s - cum[j]) / (cum[j + 1] - cum[j])
-        return path[j] + u[:, None] * (path[j + 1] - path[j])
+        out: np.ndarray = path[j] + u[:, None] * (path[j + 1] - path[j])
+        return out
 
     def position(self, time_s: float) -> Point:
         """Position of the reference point at env time ``time_s``."""

@@ -23,7 +23,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -82,10 +82,11 @@ class Renderer:
         self.mode = mode
         self.width = width_px
         self.fps = fps
-        self._window = None
-        self._clock = None
-        self._surface = None
-        self._font = None
+        # pygame objects, made by _setup on the first draw (pygame is imported lazily).
+        self._window: Any = None
+        self._clock: Any = None
+        self._surface: Any = None
+        self._font: Any = None
 
     def _setup(self, env: SemnavParallelEnv) -> None:
         pg = self._pg
@@ -103,7 +104,7 @@ class Renderer:
         pg.font.init()
         self._font = pg.font.Font(None, max(12, self.width // 60))
 
-    def _px(self, p: Sequence[float]) -> tuple[int, int]:
+    def _px(self, p: Sequence[float] | np.ndarray) -> tuple[int, int]:
         return (
             round((p[0] - self._origin[0]) * self._scale),
             round((self._origin[1] - p[1]) * self._scale),
@@ -177,9 +178,13 @@ class Renderer:
             for s_i, group in enumerate(overlay.sets):
                 members = [a for a in sorted(group) if a in env.agents]
                 colour = SET_COLOURS[s_i % len(SET_COLOURS)]
-                for a, b in itertools.pairwise(members):
+                for one, two in itertools.pairwise(members):
                     pg.draw.line(
-                        surf, colour, self._px(view.state(a)[:2]), self._px(view.state(b)[:2]), 1
+                        surf,
+                        colour,
+                        self._px(view.state(one)[:2]),
+                        self._px(view.state(two)[:2]),
+                        1,
                     )
         for k, agent in enumerate(env.possible_agents):
             if agent not in env.agents:

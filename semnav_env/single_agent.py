@@ -22,7 +22,7 @@ Example:
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium
 import numpy as np
@@ -51,7 +51,7 @@ class Brake:
 
     def predict(
         self, observations: ObservationDict, view: Any
-    ) -> tuple[dict[str, np.ndarray], dict]:
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """``[a_min, 0]`` for every agent in ``observations``, and empty telemetry."""
         act = np.array([view.robot.a_min_mps2, 0.0], dtype=np.float32)
         return {a: act.copy() for a in observations}, {}
@@ -66,7 +66,9 @@ class _CallablePolicy:
     def reset(self, view: Any) -> None:
         pass
 
-    def predict(self, observations: ObservationDict, view: Any) -> tuple[dict, dict]:
+    def predict(
+        self, observations: ObservationDict, view: Any
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         return dict(self.fn(observations)), {}
 
 
@@ -109,7 +111,7 @@ class SingleAgentEnv(gymnasium.Env):
         ('robot_0', True)
     """
 
-    metadata: ClassVar[dict[str, Any]] = {
+    metadata: dict[str, Any] = {  # noqa: RUF012  # gymnasium declares it an instance variable
         "render_modes": list(SemnavParallelEnv.metadata["render_modes"]),
         "render_fps": SemnavParallelEnv.metadata["render_fps"],
     }

@@ -19,18 +19,20 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from semnav_env.api import RouteLeg
 from semnav_env.observations import ObservationLayout
 from semnav_env.robot import RobotParams, Timing
 from semnav_env.semantics.model import GoalPose, RelevantElements, Scenario, WorldModel
 
 if TYPE_CHECKING:
-    from semnav_env.env import RouteLeg, SemnavParallelEnv
+    from semnav_env.env import SemnavParallelEnv
     from semnav_env.moving import MovingObstacle
     from semnav_env.semantics import SemanticMap
 
 
 class WorldView:
-    """Read-only view of one env (see ``semnav_env/env_contract.md``).
+    """Read-only view of one env (see ``semnav_env/env_contract.md``); implements the
+    :class:`semnav_env.api.WorldView` protocol.
 
     Args:
         env: The env it reads; controllers get the view from ``env.world_view``.

@@ -1,8 +1,9 @@
 """A tiny closed-loop world for developing and testing the MPC without the env.
 
-It mirrors the env's world view (``semnav_env/env_contract.md``) on the paper's grid warehouse
-(the real semantic map and its Algorithm 1), with exact unicycle integration over the 0.25 s
-control period instead of the physics.
+It implements the env's world view protocol (``semnav_env.api.WorldView``) on the paper's grid
+warehouse (the real semantic map and its Algorithm 1), with exact unicycle integration over the
+0.25 s control period instead of the physics, and the env's rule for entering the next area
+(``semnav_env.routes.advance``: the centre's motion over a step crosses the active interface).
 
 Example:
     >>> view = corridor_case()
@@ -19,12 +20,14 @@ from typing import Any
 import numpy as np
 import shapely
 
-from controllers.mpc.geometry import points_in_polygon
 from controllers.mpc.model import unicycle_exact, wrap_angle
+from semnav_env.api import RouteLeg, WorldView
+from semnav_env.moving import MovingObstacle
 from semnav_env.robot import RobotParams, Timing
+from semnav_env.routes import advance, route_legs
 from semnav_env.semantics import SemanticMap, load_map_from_string
 from semnav_env.semantics.generate import paper_warehouse
-from semnav_env.semantics.model import RelevantElements, WorldModel
+from semnav_env.semantics.model import GoalPose, RelevantElements, WorldModel
 
 
 def sandbox_map() -> SemanticMap:
@@ -55,7 +58,12 @@ class SandboxView:
         phys = [b for b in self.world.boundaries.values() if b.kind.physical]
         self._walls = shapely.polygons([list(b.vertices) for b in phys])
         self._wall_names = [b.name for b in phys]
-        self._update_modes()
+        self._legs = {a: route_legs(self.world, r) for a, r in self.routes.items()}
+        self._update_done()
+
+    def as_world_view(self) -> WorldView:
+        """This view as the protocol controllers take (the type checker checks it does)."""
+        return self
 
     # --- world view API ---
     @property
@@ -70,10 +78,23 @@ class SandboxView:
     def agents(self) -> tuple[str, ...]:
         return tuple(a for a in self.possible_agents if a not in self.done)
 
+    @property
+    def moving_obstacles(self) -> Mapping[str, MovingObstacle]:
+        """The sandbox has none."""
+        return {}
+
+    @property
+    def time_s(self) -> float:
+        return self.step_count * self.timing.control_period_s
+
     def route(self, agent: str) -> tuple[str, ...]:
         return self.routes[agent]
 
-    def goal(self, agent: str) -> None:
+    def legs(self, agent: str) -> tuple[RouteLeg, ...]:
+        """The route's interfaces (``semnav_env.routes.route_legs``, as the env's)."""
+        return self._legs[agent]
+
+    def goal(self, agent: str) -> GoalPose | None:
         """Sandbox routes end on entering their last area (no goal poses)."""
         return None
 
@@ -92,23 +113,16 @@ class SandboxView:
         )
 
     # --- simulation ---
-    def _update_modes(self) -> None:
+    def _update_done(self) -> None:
+        """An agent is done on entering its route's last area (the env without goal poses)."""
         for a in self.agents:
-            r = self.routes[a]
-            p = self._states[a][None, :2]
-            while (
-                self.modes[a] + 1 < len(r)
-                and points_in_polygon(
-                    p, np.asarray(self.world.areas[r[self.modes[a] + 1]].polygon)
-                )[0]
-            ):
-                self.modes[a] += 1
-            if self.modes[a] == len(r) - 1:
+            if self.modes[a] == len(self.routes[a]) - 1:
                 self.done[a] = self.step_count
 
     def step(self, actions: Mapping[str, np.ndarray]) -> None:
         rb, dt = self.robot, self.timing.control_period_s
         active = self.agents
+        before = {a: self._states[a][:2].tolist() for a in active}
         for a in active:
             u = np.clip(np.asarray(actions[a], float), rb.action_low, rb.action_high)
             s = unicycle_exact(self._states[a], u, dt, rb.v_min_mps, rb.v_max_mps)
@@ -143,7 +157,11 @@ class SandboxView:
                             "depth_m": 2 * r - dd,
                         }
                     )
-        self._update_modes()
+        for a in active:  # the env's rule: the motion over the step crosses the interface
+            self.modes[a], _ = advance(
+                self._legs[a], self.modes[a], before[a], self._states[a][:2].tolist()
+            )
+        self._update_done()
 
 
 def run_closed_loop(policy: Any, view: SandboxView, max_steps: int = 400) -> dict:

@@ -72,13 +72,13 @@ _C_FUNCS = tuple(
 
 
 @intrinsic
-def _c_call(typingctx, fn, args):
+def _c_call(typingctx: Any, fn: Any, args: Any) -> Any:
     """``fn(*args)`` for the C function at address ``fn`` returning void; the ``args`` tuple
     holds pointers as integers (passed alike on 64-bit ABIs) and doubles."""
     if not isinstance(fn, types.Integer) or not isinstance(args, types.BaseTuple):
         return None
 
-    def codegen(context, builder, signature, llargs):
+    def codegen(context: Any, builder: Any, signature: Any, llargs: Any) -> Any:
         vals = [builder.extract_value(llargs[1], i) for i in range(len(args))]
         fnty = ir.FunctionType(ir.VoidType(), [v.type for v in vals])
         builder.call(builder.inttoptr(llargs[0], fnty.as_pointer()), vals)
@@ -89,8 +89,8 @@ def _c_call(typingctx, fn, args):
 
 @_jit
 def _run_substeps(
-    funcs: tuple,
-    reqs: tuple,
+    funcs: tuple[int, ...],
+    reqs: tuple[int, ...],
     movers: np.ndarray,
     dt: float,
     vel: np.ndarray,
@@ -123,8 +123,8 @@ def _run_substeps(
     for k in range(vel.shape[0]):
         vel_count[0] = k * m * 2  # the setter reads on from here: vel[k]
         for b in range(m):
-            _c_call(set_body, (movers[b], vel_req))
-        _c_call(step, (space, dt))
+            _c_call(set_body, (movers[b], vel_req))  # type: ignore[call-arg]  # numba intrinsic
+        _c_call(step, (space, dt))  # type: ignore[call-arg]
         if touching[0] > 0:
             _c_call(each_arbiter, (space, arb_iter, arb_req))
             body_count[0] = 0
@@ -140,7 +140,7 @@ def _run_substeps(
                     _c_call(set_body, (movers[r], body_req))
     body_count[0] = 0
     for r in range(n):
-        _c_call(get_body, (movers[r], body_req))
+        _c_call(get_body, (movers[r], body_req))  # type: ignore[call-arg]
         i = rows[r]
         th = states[i, 2] + actions[i, 1] * period
         states[i, 0] = bodies[r, 0]
@@ -237,7 +237,7 @@ class ArbiterBuffer:
         return list(zip(*(x.tolist() for x in pairs), strict=True))
 
 
-def batched_io(substeps: int, agents: int, movers: int, arbiters: ArbiterBuffer) -> tuple:
+def batched_io(substeps: int, agents: int, movers: int, arbiters: ArbiterBuffer) -> tuple[Any, ...]:
     """Buffers of the batched per-body calls for ``movers`` moving bodies: ``(velocities,
     velocity_count, velocity_request, states, state_count, state_request, keep)``, requests as
     addresses, and ``keep`` the C objects they need alive.
@@ -248,7 +248,7 @@ def batched_io(substeps: int, agents: int, movers: int, arbiters: ArbiterBuffer)
     """
     keep: list[Any] = []  # the C objects must live as long as the views
 
-    def c_array(fields: pymunk.batch.BodyFields, size: int) -> tuple:
+    def c_array(fields: pymunk.batch.BodyFields, size: int) -> tuple[Any, Any, int]:
         # chipmunk's own storage (the getter appends, and would realloc a borrowed numpy
         # buffer), with room to spare so that it never grows.
         arr = ffi.gc(lib.pmFloatArrayNew(size + 8), lib.pmFloatArrayFree)
@@ -276,7 +276,7 @@ def batched_io(substeps: int, agents: int, movers: int, arbiters: ArbiterBuffer)
 
 def run_substeps(
     space: int,
-    io: tuple,
+    io: tuple[Any, ...],
     arbiters: ArbiterBuffer,
     movers: np.ndarray,
     dt: float,

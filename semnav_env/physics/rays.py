@@ -65,7 +65,7 @@ def ray_cast(
 def _edge_columns(segments: np.ndarray) -> np.ndarray:
     """``(4, m)`` rows ``x0, y0, x1 - x0, y1 - y0`` of the segments (edge form, computed
     once)."""
-    out = np.array(segments, dtype=float).reshape(-1, 4).T.copy()
+    out: np.ndarray = np.array(segments, dtype=float).reshape(-1, 4).T.copy()
     out[2:4] -= out[0:2]
     return out
 
@@ -180,7 +180,8 @@ def point_segment_distance(points: np.ndarray, segments: np.ndarray) -> np.ndarr
     ee = np.maximum((e * e).sum(-1), 1e-18)
     u = np.clip(((p - a) * e).sum(-1) / ee, 0.0, 1.0)
     d = p - (a + u[..., None] * e)
-    return np.sqrt((d * d).sum(-1))
+    out: np.ndarray = np.sqrt((d * d).sum(-1))
+    return out
 
 
 def _grid_distances(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
@@ -257,6 +258,7 @@ class _StaticGrid:
         h = _RAY_CELL_M
         # The grid of the bounding box padded by the range (origins farther out see nothing):
         # the same cells, and so the same cell of each origin, as the dense table had.
+        assert self._bbox is not None  # ranges() builds tables only for segments
         xmin, ymin, xmax, ymax = self._bbox
         x0, y0 = xmin - max_range, ymin - max_range
         nx = math.ceil((xmax + max_range - x0) / h) + 1

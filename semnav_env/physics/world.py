@@ -6,8 +6,9 @@ pymunk's public API only; the hot loop goes through :mod:`semnav_env.physics.chi
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pymunk
@@ -43,7 +44,9 @@ class Contact:
     depth_m: float
 
 
-def _boundary_shapes(body: pymunk.Body, segments, collision_type: int) -> list[pymunk.Segment]:
+def _boundary_shapes(
+    body: pymunk.Body, segments: Iterable[Sequence[float]], collision_type: int
+) -> list[pymunk.Segment]:
     """Frictionless, inelastic segments of one boundary (x0, y0, x1, y1 each) on ``body``."""
     shapes = []
     for x0, y0, x1, y1 in segments:
@@ -97,11 +100,11 @@ class PhysicsWorld:
         self._owner: dict[pymunk.Shape, tuple[str, str, int]] = {}  # shape -> (kind, name, idx)
         self._who: dict[int, tuple[int, str, str]] = {}  # body id -> (agent or -1, name, kind)
         self._make_agents()
-        self._kinematic: dict[str, list] = {}  # name -> [kinematic body, *segments]
+        self._kinematic: dict[str, list[Any]] = {}  # name -> [kinematic body, *segments]
         self._kinematic_local: dict[str, np.ndarray] = {}  # name -> (m, 4) body-frame segments
         self._kinematic_paths: dict[str, np.ndarray] = {}  # name -> (substeps + 1, 2)
-        self._static: dict[str, list] = {}  # name -> [static body, *segments]
-        self._static_vertices: dict[str, tuple] = {}
+        self._static: dict[str, list[Any]] = {}  # name -> [static body, *segments]
+        self._static_vertices: dict[str, tuple[Any, ...]] = {}
         self.static_segments = np.zeros((0, 4))
         self._grid = _StaticGrid(self.static_segments)
         # Touching pairs (begin/separate handlers), read by the compiled substep loop.
@@ -110,7 +113,7 @@ class PhysicsWorld:
         self._space_addr = chipmunk.space_address(self.space)
         self._arbiters = chipmunk.ArbiterBuffer()
         self._active_list: list[int] = []
-        self._io: dict[int, tuple] = {}  # chipmunk.batched_io, by number of moving bodies
+        self._io: dict[int, tuple[Any, ...]] = {}  # chipmunk.batched_io, by number of moving bodies
         for ct in (CT_AGENT, CT_WALL, CT_OBSTACLE):
             self.space.on_collision(CT_AGENT, ct, begin=self._on_begin, separate=self._on_separate)
         self.set_world(world)
@@ -143,9 +146,9 @@ class PhysicsWorld:
             # One static body per boundary: contacts then name the boundary by body id.
             body = pymunk.Body(body_type=pymunk.Body.STATIC)
             self._who[body.id] = (-1, name, _KIND_OF_CT[ct])
-            segs: list = [body, *_boundary_shapes(body, boundary_segments(b), ct)]
-            self.space.add(*segs)
-            self._static[name] = segs
+            made: list[Any] = [body, *_boundary_shapes(body, boundary_segments(b), ct)]
+            self.space.add(*made)
+            self._static[name] = made
             self._static_vertices[name] = (b.vertices, b.closed, b.kind)
         rows = [s for name in sorted(wanted) for s in boundary_segments(wanted[name])]
         segments = np.array(rows, dtype=float).reshape(-1, 4)
@@ -183,7 +186,7 @@ class PhysicsWorld:
         self._who[body.id] = (-1, name, _KIND_OF_CT[CT_OBSTACLE])
         pts = [(float(x), float(y)) for x, y in vertices]
         local = [(*pts[i], *pts[(i + 1) % len(pts)]) for i in range(len(pts))]
-        shapes: list = [body, *_boundary_shapes(body, local, CT_OBSTACLE)]
+        shapes: list[Any] = [body, *_boundary_shapes(body, local, CT_OBSTACLE)]
         self.space.add(*shapes)
         self._kinematic[name] = shapes
         self._kinematic_local[name] = np.array(local, dtype=float)
@@ -393,7 +396,9 @@ class PhysicsWorld:
             out = np.minimum(out, ray_cast(origins, angles, self.kinematic_segments(), max_range))
         return out
 
-    def ranges_pymunk(self, origin: Sequence[float], angles: Sequence[float], max_range: float):
+    def ranges_pymunk(
+        self, origin: Sequence[float], angles: Sequence[float], max_range: float
+    ) -> np.ndarray:
         """Range readings of one origin with pymunk segment queries (reference for the tests)."""
         filt = pymunk.ShapeFilter(mask=pymunk.ShapeFilter.ALL_MASKS())
         out = []

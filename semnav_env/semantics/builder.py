@@ -203,11 +203,12 @@ def _ring(kind: str, name: str, points: object) -> tuple[Point, ...]:
 def _optional_number(name: str, what: str, value: object, *, positive: bool) -> float | None:
     if value is None:
         return None
-    ok = isinstance(value, Real) and not isinstance(value, bool) and math.isfinite(float(value))
-    if not ok or (float(value) <= 0 if positive else float(value) < 0):
+    # Not a real number (or a bool): NaN, so the finiteness check rejects it.
+    v = float(value) if isinstance(value, Real) and not isinstance(value, bool) else math.nan
+    if not math.isfinite(v) or (v <= 0 if positive else v < 0):
         need = "a finite number > 0" if positive else "a finite number >= 0"
         raise PlanError(f"area {name!r}: {what} must be {need}, got {value!r}", (name,))
-    return float(value)
+    return v
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -387,7 +388,12 @@ def plan_from_geojson(
         except PlanError as exc:
             problems.add(exc.features, exc.message)
             continue
-        {AreaSpec: areas, ObstacleSpec: obstacles, VirtualSpec: virtual}[type(spec)].append(spec)
+        buckets: dict[type, list[Any]] = {
+            AreaSpec: areas,
+            ObstacleSpec: obstacles,
+            VirtualSpec: virtual,
+        }
+        buckets[type(spec)].append(spec)
     problems.raise_if_any()
     kwargs: dict[str, Any] = {}
     if "wall_thickness_m" in data:
@@ -428,7 +434,7 @@ def _feature_spec(k: int, feature: object) -> AreaSpec | ObstacleSpec | VirtualS
         )
     geom = feature.get("geometry")
     gtype = geom.get("type") if isinstance(geom, Mapping) else None
-    coords = geom.get("coordinates") if isinstance(geom, Mapping) else None
+    coords: Any = geom.get("coordinates") if isinstance(geom, Mapping) else None
     wanted = ("LineString", "Polygon") if kind == "virtual" else ("Polygon",)
     if gtype not in wanted:
         raise PlanError(
@@ -473,7 +479,7 @@ def plan_to_geojson(plan: FloorPlan) -> dict[str, Any]:
             props["clearance_m"] = a.clearance_m
         if a.keep_out:
             props["keep_out"] = True
-        geometry = {"type": "Polygon", "coordinates": [ring(a.polygon)]}
+        geometry: dict[str, Any] = {"type": "Polygon", "coordinates": [ring(a.polygon)]}
         features.append({"type": "Feature", "properties": props, "geometry": geometry})
     for o in plan.obstacles:
         geometry = {"type": "Polygon", "coordinates": [ring(o.polygon)]}
@@ -725,7 +731,12 @@ def _derive(plan: FloorPlan) -> _Derived:
 
     # Derived names must not clash with the plan's names or each other (I_a_b_c is ambiguous).
     owners: dict[str, list[str]] = {}
-    for spec in (*plan.areas, *plan.obstacles, *plan.virtual):
+    specs: tuple[AreaSpec | ObstacleSpec | VirtualSpec, ...] = (
+        *plan.areas,
+        *plan.obstacles,
+        *plan.virtual,
+    )
+    for spec in specs:
         owners.setdefault(spec.name, []).append(spec.name)
     for a, b, _ in interfaces:
         for prefix in ("I", "O", "E"):
@@ -742,9 +753,9 @@ def _derive(plan: FloorPlan) -> _Derived:
     # Snapping that only inserted vertices on an edge changes nothing load_map sees: keep the
     # outline as drawn so the map reads like the plan.
     written = {}
-    for a in plan.areas:
-        drawn = orient(Polygon(a.polygon), 1.0)
-        written[a.name] = drawn if drawn.equals(polys[a.name]) else polys[a.name]
+    for area in plan.areas:
+        drawn = orient(Polygon(area.polygon), 1.0)
+        written[area.name] = drawn if drawn.equals(polys[area.name]) else polys[area.name]
     return _Derived(polys, written, interfaces, walls, obstacles, virtual)
 
 

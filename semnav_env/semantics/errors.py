@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 MAX_REPORTED = 20  # a broken generated map can have hundreds of problems; show the first ones
 
@@ -98,7 +99,7 @@ class ScenarioError(ValueError):
         prefix = f"{self.source}: " + (", ".join(where) + ": " if where else "")
         super().__init__(prefix + reason)
 
-    def __reduce__(self) -> tuple:
+    def __reduce__(self) -> tuple[Any, ...]:
         return (_scenario_error, (type(self), self.source, self.reason, self.agent, self.field))
 
 

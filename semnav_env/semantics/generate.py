@@ -19,7 +19,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from rdflib import BNode, Graph, Literal, Namespace
+from rdflib import BNode, Graph, Literal, Namespace, URIRef
 from rdflib.namespace import GEO, RDF
 
 from semnav_env.semantics.model import Route, WorldModel
@@ -79,7 +79,7 @@ class GridWarehouse:
         h, t = self.corridor_width_m / 2.0, self.wall_thickness_m
         xs, ys = self.columns_x_m, self.rows_y_m
 
-        def geometry(node, wkt: str) -> None:
+        def geometry(node: URIRef | BNode, wkt: str) -> None:
             geom = BNode()
             g.add((node, GEO.hasGeometry, geom))
             g.add((geom, GEO.asWKT, Literal(wkt, datatype=GEO.wktLiteral)))
@@ -94,7 +94,9 @@ class GridWarehouse:
             geometry(w, _polygon_wkt(box))
             g.add((ns[area_name], SEMNAV.hasBoundary, w))
 
-        def interface(a: str, b: str, line: tuple[tuple[float, float], tuple[float, float]]):
+        def interface(
+            a: str, b: str, line: tuple[tuple[float, float], tuple[float, float]]
+        ) -> None:
             suffix = f"{a}_{b}"
             i, o, e = ns[f"I_{suffix}"], ns[f"O_{suffix}"], ns[f"E_{suffix}"]
             g.add((i, RDF.type, SEMNAV.Interface))

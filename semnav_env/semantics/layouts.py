@@ -31,7 +31,7 @@ import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import networkx as nx
 import numpy as np
@@ -197,9 +197,9 @@ def _path(
 ) -> list[str]:
     """A shortest area path (by centre-to-interface length); ``rng`` picks among equal ones."""
     if rng is None:
-        return nx.shortest_path(graph, a, b, weight="cost")
+        return cast("list[str]", nx.shortest_path(graph, a, b, weight="cost"))
     paths = sorted(nx.all_shortest_paths(graph, a, b, weight="cost"))
-    return paths[int(rng.integers(len(paths)))]
+    return cast("list[str]", paths[int(rng.integers(len(paths)))])
 
 
 def _route_length_m(graph: nx.Graph, route: Sequence[str]) -> float:
@@ -491,7 +491,7 @@ def _obstacles(rng: np.random.Generator, robots: int) -> tuple[_Draft, list[list
     routes: list[list[str]] = []
     roles: list[str] = []
     east_first = bool(rng.random() < 0.5)
-    bay = d.notes.get("bay")
+    bay: Any = d.notes.get("bay")
     plan = ["east", "west"] if east_first else ["west", "east"]
     plan = (plan * robots)[:robots]
     if bay is not None:
@@ -678,16 +678,16 @@ def _ring(rng: np.random.Generator, robots: int) -> tuple[_Draft, list[list[str]
         if role == "hub" and hubs:
             h = hubs[int(rng.integers(len(hubs)))]
             p = parts[int(rng.integers(len(parts)))]
-            a, b = (h, p) if rng.random() < 0.5 else (p, h)
+            src, dst = (h, p) if rng.random() < 0.5 else (p, h)
             if mode == "inner" and rng.random() < 0.5:
                 # Across the block: from one spoke's side to the other's; through the hub is
                 # the shorter way (an alternative to going round).
                 side_a, side_b = sorted(t_sides)
-                a = str(rng.choice([q for q in parts if q[0] == side_a]))
-                b = str(rng.choice([q for q in parts if q[0] == side_b]))
-            if a != b and starts.take(a):
-                routes.append(_path(g, a, b))
-                kinds.append(f"hub {a}->{b}")
+                src = str(rng.choice([q for q in parts if q[0] == side_a]))
+                dst = str(rng.choice([q for q in parts if q[0] == side_b]))
+            if src != dst and starts.take(src):
+                routes.append(_path(g, src, dst))
+                kinds.append(f"hub {src}->{dst}")
                 continue
         s = starts.least_used(parts, rng)
         if s is None and starts.relax():
@@ -751,7 +751,9 @@ def _junctions_try(rng: np.random.Generator, d: _Draft) -> dict[str, Any]:
     stems: list[str] = []  # the arm areas before them: starts when the tips are full
     kinds: dict[str, str] = {}
 
-    def corridor(edge: tuple[Point, Point], theta: float, length: float) -> tuple[str, tuple]:
+    def corridor(
+        edge: tuple[Point, Point], theta: float, length: float
+    ) -> tuple[str, tuple[Point, Point]]:
         a, b = edge
         v = _dir(theta) * length
         fa, fb = _pt(np.array(a) + v), _pt(np.array(b) + v)
@@ -764,7 +766,9 @@ def _junctions_try(rng: np.random.Generator, d: _Draft) -> dict[str, Any]:
         leaves.append(tip)
         stems.append(inner)
 
-    def junction(name: str, kind: str, back: tuple[Point, Point], theta: float) -> list:
+    def junction(
+        name: str, kind: str, back: tuple[Point, Point], theta: float
+    ) -> list[tuple[tuple[Point, Point], float]]:
         """A junction entered along ``theta`` through ``back``; its outgoing arms (edge, dir)."""
         kinds[name] = kind
         fa, fb = (np.array(p) for p in back)
@@ -942,21 +946,25 @@ def _hall_geometry(
     slots = sorted({(s, k) for s in sides for k in range(counts[s])} - picked)
     extra = min(len(slots), int(rng.integers(0, len(sides) + 1)))
     picked |= {slots[int(k)] for k in rng.choice(len(slots), size=extra, replace=False)}
-    picked = sorted(picked)
     entries: dict[str, tuple[str, str]] = {}  # corridor -> (side, cell)
-    for e, (s, k) in enumerate(picked):
-        lo, hi = (xs[k], xs[k + 1]) if s in "SN" else (ys[k], ys[k + 1])
-        cw = min(_u(rng, 1.6, 2.4), _floor2(hi - lo - 0.6))
-        a = _u(rng, lo + 0.3, hi - 0.3 - cw)
+    for e, (edge_side, k) in enumerate(sorted(picked)):
+        lo_m, hi_m = (xs[k], xs[k + 1]) if edge_side in "SN" else (ys[k], ys[k + 1])
+        cw = min(_u(rng, 1.6, 2.4), _floor2(hi_m - lo_m - 0.6))
+        a = _u(rng, lo_m + 0.3, hi_m - 0.3 - cw)
         b, cl = _r(a + cw), _u(rng, 3.0, 5.0)
         poly = {
             "W": _rect(-cl, a, 0.0, b),
             "E": _rect(xs[-1], a, xs[-1] + cl, b),
             "S": _rect(a, -cl, b, 0.0),
             "N": _rect(a, ys[-1], b, ys[-1] + cl),
-        }[s]
-        cell = {"W": f"H0_{k}", "E": f"H{nx_ - 1}_{k}", "S": f"H{k}_0", "N": f"H{k}_{ny_ - 1}"}[s]
-        entries[d.area(f"E{e}", poly)] = (s, cell)
+        }[edge_side]
+        cell = {
+            "W": f"H0_{k}",
+            "E": f"H{nx_ - 1}_{k}",
+            "S": f"H{k}_0",
+            "N": f"H{k}_{ny_ - 1}",
+        }[edge_side]
+        entries[d.area(f"E{e}", poly)] = (edge_side, cell)
     d.notes.update(xs=xs, ys=ys, pillars=pillars, entries=entries, cells=(nx_, ny_))
     return d
 

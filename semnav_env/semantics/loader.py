@@ -317,7 +317,9 @@ class _Index:
         return values[0] if values else None
 
 
-def _one(graph: Graph, s: Node, p: URIRef, what: str, name: str, problems: list[Problem]):
+def _one(
+    graph: Graph, s: Node, p: URIRef, what: str, name: str, problems: list[Problem]
+) -> Node | None:
     values = list(graph.objects(s, p))
     if len(values) > 1:
         problems.append(Problem(name, f"has {len(values)} values of {what}, expected at most 1"))
@@ -666,14 +668,14 @@ def _assemble_interfaces(
         )
         if name not in iface_lines or len(joined) != 2:
             continue
-        for o in graph.objects(node, _T.hasObjective):
-            if _T.Objective not in classes.get(o, ()):
+        for on in graph.objects(node, _T.hasObjective):
+            if _T.Objective not in classes.get(on, ()):
                 problems.append(
-                    Problem(name, f"sn:hasObjective {local_name(o)} is not an Objective")
+                    Problem(name, f"sn:hasObjective {local_name(on)} is not an Objective")
                 )
-        for e in graph.objects(node, _T.hasEvent):
-            if _T.Event not in classes.get(e, ()):
-                problems.append(Problem(name, f"sn:hasEvent {local_name(e)} is not an Event"))
+        for en in graph.objects(node, _T.hasEvent):
+            if _T.Event not in classes.get(en, ()):
+                problems.append(Problem(name, f"sn:hasEvent {local_name(en)} is not an Event"))
         interfaces[name] = Interface(
             name=name,
             line=iface_lines[name],

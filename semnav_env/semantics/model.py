@@ -10,6 +10,7 @@ import enum
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
+from typing import Any
 
 Point = tuple[float, float]
 
@@ -74,7 +75,7 @@ class Event:
     interface: str
 
 
-def _frozen(d: Mapping) -> Mapping:
+def _frozen(d: Mapping[Any, Any]) -> Mapping[Any, Any]:
     return MappingProxyType(dict(d))
 
 

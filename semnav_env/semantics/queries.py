@@ -23,20 +23,23 @@ Readings (also in ``api_contract.md``):
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
+from typing import cast
 
-from rdflib import Graph, URIRef
+from rdflib import Graph, Literal, URIRef
 from rdflib.plugins.sparql import prepareQuery
 from rdflib.plugins.sparql.sparql import Query
+from rdflib.query import ResultRow
 
 from semnav_env.semantics.model import HorizonLeg, RelevantElements, WorldModel
 from semnav_env.semantics.vocab import SEMNAV_IRI
 
 
 def _prepare(name: str) -> Query:
-    text = resources.files("semnav_env.semantics").joinpath("queries", name).read_text("utf-8")
+    folder = resources.files("semnav_env.semantics").joinpath("queries")
+    text = folder.joinpath(name).read_text("utf-8")
     return prepareQuery(text, initNs={"sn": SEMNAV_IRI})
 
 
@@ -44,6 +47,11 @@ def _prepare(name: str) -> Query:
 AREA_BOUNDARIES = _prepare("area_boundaries.rq")
 AREA_INTERFACES = _prepare("area_interfaces.rq")
 INTERFACE_OUTCOMES = _prepare("interface_outcomes.rq")
+
+
+def _rows(result: object) -> Iterable[ResultRow]:
+    """A SELECT query's rows (rdflib types ``Graph.query`` for every query form)."""
+    return cast("Iterable[ResultRow]", result)
 
 
 def _name(iri: object) -> str:
@@ -69,7 +77,7 @@ def area_boundaries(graph: Graph, area: URIRef) -> tuple[str, ...]:
         >>> area_boundaries(m.graph, m.iri("S0"))
         ('W0', 'W1')
     """
-    rows = graph.query(AREA_BOUNDARIES, initBindings={"area": area})
+    rows = _rows(graph.query(AREA_BOUNDARIES, initBindings={"area": area}))
     return tuple(sorted(_name(r[0]) for r in rows))
 
 
@@ -82,12 +90,12 @@ def area_interfaces(graph: Graph, area: URIRef) -> tuple[InterfaceLink, ...]:
         >>> [(x.interface, x.other_area) for x in area_interfaces(m.graph, m.iri("S1"))]
         [('I1', 'S0'), ('I2', 'S2')]
     """
-    rows = graph.query(AREA_INTERFACES, initBindings={"area": area})
+    rows = _rows(graph.query(AREA_INTERFACES, initBindings={"area": area}))
     links = {
         InterfaceLink(
             interface=_name(r[0]),
             other_area=_name(r[1]),
-            other_keep_out=r[2] is not None and r[2].toPython() is True,
+            other_keep_out=isinstance(r[2], Literal) and r[2].toPython() is True,
         )
         for r in rows
     }
@@ -104,7 +112,8 @@ def interface_outcomes(graph: Graph, interface: URIRef) -> tuple[tuple[str, ...]
         (('O1',), ('E1',))
     """
     objectives, events = set(), set()
-    for objective, event in graph.query(INTERFACE_OUTCOMES, initBindings={"interface": interface}):
+    rows = _rows(graph.query(INTERFACE_OUTCOMES, initBindings={"interface": interface}))
+    for objective, event in rows:
         if objective is not None:
             objectives.add(_name(objective))
         if event is not None:

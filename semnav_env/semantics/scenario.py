@@ -151,6 +151,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                     continue
                 raise ScenarioError(src, "missing required field", agent=who, field=key)
             _check_type(src, entry[key], t, field=key, agent=who)
+        assert isinstance(agent, str)  # _check_type checked the "name" field
         if not _AGENT_NAME_RE.fullmatch(agent):
             raise ScenarioError(
                 src,
@@ -227,7 +228,7 @@ def _number(src: str, agent: str, field: str, value: Any) -> float:
     return float(value)
 
 
-def _goal(src: str, agent: str, table: dict) -> GoalPose:
+def _goal(src: str, agent: str, table: dict[str, Any]) -> GoalPose:
     """A goal table, its types and ranges checked (where it lies is checked on the map)."""
     for key in sorted(table):
         if key not in _GOAL_KEYS:
@@ -261,6 +262,7 @@ def _check_goal_on_map(src: str, route: Route, world: WorldModel) -> None:
     from shapely.geometry import LineString, Point, Polygon
 
     goal, last = route.goal, route.areas[-1]
+    assert goal is not None, "called for routes with a goal"
     where = Point(goal.position)
     if not Polygon(world.areas[last].polygon).covers(where):
         raise ScenarioError(

@@ -12,9 +12,11 @@ import math
 import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
+from typing import NoReturn
 
 from rdflib import RDF, BNode, Graph, Literal, URIRef
 from rdflib.namespace import XSD
+from rdflib.term import Node
 
 from semnav_env.semantics.errors import MapError, Problem
 from semnav_env.semantics.loader import (
@@ -61,7 +63,7 @@ class _Unset:
 
 UNCHANGED = _Unset()
 
-Triple = tuple[URIRef | BNode, URIRef, URIRef | BNode | Literal]
+Triple = tuple[Node, Node, Node]
 
 
 class SemanticMap:
@@ -399,7 +401,7 @@ class SemanticMap:
         first = self._iris[min(self._world.areas)]
         return str(first)[: len(str(first)) - len(local_name(first))]
 
-    def _fail(self, node: str, message: str) -> None:
+    def _fail(self, node: str, message: str) -> NoReturn:
         raise MapError(self.source, [Problem(node, message)])
 
     def _area_iri(self, area: str) -> URIRef:
@@ -411,7 +413,7 @@ class SemanticMap:
             )
         return self._iris[area]
 
-    def _boundary(self, name: str):
+    def _boundary(self, name: str) -> Boundary:
         b = self._world.boundaries.get(name) if isinstance(name, str) else None
         if b is None:
             self._fail(str(name), "unknown boundary")
