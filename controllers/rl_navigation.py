@@ -150,8 +150,7 @@ def load_model(path: str | Path | None = None) -> Any:
     path = Path(path) if path is not None else DEFAULT_MODEL
     if not path.exists():
         raise FileNotFoundError(
-            f"{path}: no trained navigation model; train one with "
-            "`python -m training.navigation`"
+            f"{path}: no trained navigation model; train one with `python -m training.navigation`"
         )
     return PPO.load(path, device="cpu")
 

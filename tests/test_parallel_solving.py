@@ -7,6 +7,7 @@ fallback applied, never a hang or an orphan process.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import signal
@@ -176,10 +177,8 @@ def test_an_interrupt_mid_step_stops_the_workers():
         yield SolveRequest(ProblemShape("fast", 9, 16, 4), None, None, None)
 
     def interrupted():
-        try:
+        with contextlib.suppress(AttributeError):  # no inputs given
             yield SolveRequest(ProblemShape("fast", 1, 8, 4), None, None, None)
-        except AttributeError:  # no inputs given
-            pass
         raise KeyboardInterrupt  # as Ctrl-C inside the step
 
     with pytest.raises(KeyboardInterrupt):
