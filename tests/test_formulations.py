@@ -155,3 +155,14 @@ def test_closed_loop_scenario2_dynamic_paper_completes() -> None:
     rec = run_episode(env, policy, seed=0, scenario="scenario2", configuration="dynamic/paper")
     assert rec.completed and len(rec.completion_step) == 2, rec.completion_step
     assert rec.collisions == []
+
+
+def test_sweep_configurations_name_formulations_with_additions() -> None:
+    from semnav_bench.sweep import make_policy, validate_configuration
+
+    validate_configuration("dynamic/paper+traffic")
+    assert make_policy("always/paper+stage").config.progress_stage_weight == 1.0
+    with pytest.raises(ValueError, match=r"'dynamic/paper\+nope'.*no addition 'nope'"):
+        validate_configuration("dynamic/paper+nope")
+    with pytest.raises(ValueError, match="unknown formulation 'quick'"):
+        validate_configuration("never/quick")
