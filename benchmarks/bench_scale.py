@@ -23,6 +23,8 @@ Method:
   ``always`` is tried at every size with ``--always-step-limit-s``: once one step's solve takes
   longer than that, the strategy is declared infeasible at that size and larger ones are skipped.
 
+* ``--merge A.json B.json ...`` runs nothing: it summarises the runs of earlier outputs into one
+  ``scale.json`` and plot (fleet sizes run with different step caps or lanes).
 * Parallel set solving (issue 20): ``--workers N [N ...]`` and ``--backend process|ray``
   (``MPCConfig.solve_workers`` / ``solve_backend``; ``0`` workers: serial in this process) or
   ``--lanes serial process:1 process:2 ray:2``. With more than one lane the lanes run in
@@ -414,7 +416,7 @@ def summarise_lanes(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             runs = [r for r in rs if name in r["lanes"]]
 
             def med(key: str, runs: list[dict[str, Any]] = runs, name: str = name) -> Any:
-                vals = [r["lanes"][name][key] for r in runs if r["lanes"][name][key] is not None]
+                vals = [v for r in runs if (v := r["lanes"][name].get(key)) is not None]
                 return float(np.median(vals)) if vals else None
 
             speed = [
@@ -488,7 +490,8 @@ def plot_lanes(fleet: list[dict[str, Any]], path: Path) -> Path:
         ax.set_yscale("log")
         ax.set_xticks(sorted({s["agents"] for s in fleet}))
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
     fig.suptitle(
         "median over steps (median over runs), lanes in lockstep in one process; 2 cores "
         "shared with other jobs: " + platform.processor()[:30],
@@ -535,6 +538,28 @@ def plot(summary: list[dict[str, Any]], path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     return path
+
+
+def merge(paths: Sequence[Path], out: Path) -> dict[str, Any]:
+    """One ``scale.json`` and plot from the runs of several (each run keeps its settings)."""
+    rows, sources = [], []
+    for path in paths:
+        try:
+            data = json.loads(Path(path).read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise SystemExit(f"--merge: cannot read {path}: {exc}") from exc
+        if not isinstance(data, dict) or not isinstance(data.get("runs"), list):
+            raise SystemExit(f"--merge: {path} is not a bench_scale output (no 'runs' list)")
+        rows += [{**row, "source": str(path)} for row in data["runs"]]
+        sources.append({"path": str(path), "settings": data.get("settings")})
+    fleet = summarise_lanes(rows)
+    result = {"merged_from": sources, "summary": summarise(rows), "fleet": fleet, "runs": rows}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "scale.json").write_text(json.dumps(result, indent=1, default=str), encoding="utf-8")
+    if fleet:
+        plot_lanes(fleet, out / "scale.png")
+    print(f"merged {len(rows)} runs into {out / 'scale.json'} and scale.png")
+    return result
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
@@ -588,6 +613,14 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         default=None,
         help="folder for scale.json / scale.png (default: out/scale)",
     )
+    p.add_argument(
+        "--merge",
+        type=Path,
+        nargs="+",
+        default=None,
+        metavar="JSON",
+        help="no runs: summarise the runs of earlier scale.json files into one (and its plot)",
+    )
     add_update_flag(p, "figures (results/scale, quoted in the README)")
     p.add_argument("--quick", action="store_true", help="8 agents, 10 steps per strategy")
     args = p.parse_args(argv)
@@ -600,6 +633,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         committed=ROOT / "results" / "scale",
         update_committed=args.update_committed,
     )
+    if args.merge:
+        return merge(args.merge, args.out)
     caps = {k: int(v) for k, v in (s.split("=") for s in args.steps)}
     if args.quick:
         args.sizes, caps = [8], dict.fromkeys(args.strategies, 10)

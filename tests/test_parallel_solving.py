@@ -198,3 +198,44 @@ def test_ray_actors_give_the_serial_actions():
         assert pool.closed and ray.is_initialized()  # a cluster it joined is left running
     finally:
         ray.shutdown()
+
+
+def test_bench_scale_lockstep_makespan_and_merge(tmp_path):
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import bench_scale
+
+    assert bench_scale.makespan([3.0, 2.0, 2.0, 1.0], 2) == 4.0
+    assert bench_scale.makespan([3.0, 2.0], 8) == 3.0
+    assert bench_scale.parse_lane("ray:2") == ("ray", 2)
+    with pytest.raises(Exception, match="lane 'threads:2'"):
+        bench_scale.parse_lane("threads:2")
+
+    class Const:  # a lane whose actions are fixed
+        def __init__(self, value):
+            self.value = value
+
+        def predict(self, observations, view):
+            return {"a": np.full(2, self.value, np.float32)}, {"solve_time_s": {"a": 0.01}}
+
+    lock = bench_scale.Lockstep([Const(0.1), Const(0.1), Const(0.2)], ["serial", "x", "y"])
+    for _ in range(3):
+        actions, _ = lock.predict({}, None)
+        assert float(actions["a"][0]) == pytest.approx(0.1)  # the first lane's
+    assert lock.mismatch_steps == 3 and len(lock.timing["y"]["wall"]) == 3
+
+    lanes = {"process:1": {"wall_median_s": 2.0}, "process:2": {"wall_median_s": 1.0}}
+    row = {"agents": 8, "strategy": "dynamic", "seed": 0, "steps": 10, "solver_failure_steps": 1}
+    row |= {"max_cycles": 10, "completed": False, "collision_contacts": 0, "solver_failures": 1}
+    row |= {"aborted_step_too_slow": False, "action_mismatch_steps": 0, "lanes": lanes}
+    (tmp_path / "a.json").write_text(json.dumps({"runs": [row]}))
+    out = bench_scale.merge([tmp_path / "a.json"], tmp_path / "m")
+    two = next(s for s in out["fleet"] if s["lane"] == "process:2")
+    assert two["speedup_vs_process1"] == 2.0 and two["solver_failure_step_share"] == 0.1
+    assert (tmp_path / "m" / "scale.png").exists()
+    (tmp_path / "bad.json").write_text("[]")
+    with pytest.raises(SystemExit, match="not a bench_scale output"):
+        bench_scale.merge([tmp_path / "bad.json"], tmp_path / "m2")

@@ -152,6 +152,11 @@ class _RaySolver:
     """The Ray actor: one ``ProblemCache`` per actor (wrapped by ``ray.remote`` at use)."""
 
     def __init__(self, config: MPCConfig, robot: RobotParams) -> None:
+        # Ray starts its workers at nice 15 (RAY_worker_niceness); a solver actor runs at the
+        # driver's priority, as the local worker processes do (an unprivileged user cannot
+        # lower it again: then it stays where Ray put it).
+        with contextlib.suppress(OSError, AttributeError):
+            os.setpriority(os.PRIO_PROCESS, 0, os.getpriority(os.PRIO_PROCESS, os.getppid()))
         self.cache = ProblemCache(config, robot)
 
     def handle(self, msg: tuple) -> tuple | None:
