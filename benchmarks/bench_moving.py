@@ -52,11 +52,18 @@ def _child(steps: int) -> dict[str, float]:
         {a: rng.uniform(-0.5, 0.5, 2).astype(np.float32) for a in env.agents}
         for _ in range(steps + 20)
     ]
+
+    def plain(k: int) -> None:
+        if not env.agents:  # everyone finished: a new episode, as a training loop would
+            env.reset(seed=k)
+        live = env.agents
+        env.step({a: u for a, u in acts[k].items() if a in live})
+
     for k in range(20):
-        env.step(acts[k])
+        plain(k)
     t0 = time.perf_counter()
     for k in range(steps):
-        env.step(acts[20 + k])
+        plain(20 + k)
     plain_s = (time.perf_counter() - t0) / steps
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -105,13 +112,16 @@ def main(argv: list[str] | None = None) -> int:
     for _ in range(args.rounds):
         for tree in args.trees:
             env = {**os.environ, "PYTHONPATH": str(tree.resolve())}
-            out = subprocess.run(
+            run = subprocess.run(
                 [sys.executable, __file__, "--child", "--steps", str(args.steps)],
                 env=env,
-                check=True,
+                check=False,
                 capture_output=True,
                 text=True,
-            ).stdout
+            )
+            if run.returncode != 0:
+                raise SystemExit(f"{tree}: the timing run failed:\n{run.stderr}")
+            out = run.stdout
             results[str(tree)].append(json.loads(out.strip().splitlines()[-1]))
     old, new = (results[str(t)] for t in args.trees)
     for key in ("env_step_s", "plain_step_s", "mpc_step_s"):
