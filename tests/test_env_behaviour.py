@@ -359,6 +359,7 @@ def test_rgb_render_with_overlay_and_video(tmp_path):
         env.set_overlay({"robot_0": 1})
     with pytest.raises(ValueError):
         Overlay(predicted={"robot_0": np.zeros(3)})
+    pytest.importorskip("imageio", reason="the video extra (pip install -e '.[video]')")
     path = save_video([plain, drawn], tmp_path / "ep.gif")
     assert path.stat().st_size > 0
     env.set_overlay(None)

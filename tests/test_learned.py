@@ -89,6 +89,8 @@ def test_bench_accepts_learned_configuration():
 
 
 def test_smoke_training_writes_loadable_weights(tmp_path):
+    for extra in ("torch", "stable_baselines3", "supersuit"):
+        pytest.importorskip(extra, reason="the rl extra (pip install -e '.[rl]')")
     from training.coordination import train
 
     out = train(steps=24, seed=0, output=tmp_path / "c.npz", results=tmp_path, smoke=True)
