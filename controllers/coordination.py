@@ -34,8 +34,14 @@ Partition = tuple[frozenset[str], ...]
 
 
 class Strategy(Protocol):
+    """``per_step``: the partition depends on the state (re-evaluated every control step).
+    ``shares_grants``: the fleet shares one table of junction and passage grants, so a robot
+    yields to a grant held by a robot of another set (``never`` is blind: it shares nothing).
+    """
+
     name: str
     per_step: bool
+    shares_grants: bool
 
     def __call__(self, view: Any) -> Partition: ...
 
@@ -57,14 +63,14 @@ def normalise(sets: Iterable[Iterable[str]], agents: Sequence[str]) -> Partition
 
 
 class Never:
-    name, per_step = "never", False
+    name, per_step, shares_grants = "never", False, False
 
     def __call__(self, view: Any) -> Partition:
         return normalise(({a} for a in view.agents), view.agents)
 
 
 class Always:
-    name, per_step = "always", False
+    name, per_step, shares_grants = "always", False, True
 
     def __call__(self, view: Any) -> Partition:
         return normalise([set(view.agents)], view.agents)
@@ -110,7 +116,7 @@ class Dynamic:
         (frozenset({'robot_0'}),)
     """
 
-    name, per_step = "dynamic", False
+    name, per_step, shares_grants = "dynamic", False, True
 
     def __init__(self, horizon: int = 1, min_depth_m: float = 0.0) -> None:
         self.horizon = horizon
@@ -158,7 +164,7 @@ class Dynamic:
 class Distance:
     """Agents within ``radius_m`` of each other coordinate, closed transitively."""
 
-    name, per_step = "distance", True
+    name, per_step, shares_grants = "distance", True, True
 
     def __init__(self, radius_m: float = 5.0) -> None:
         if radius_m <= 0:

@@ -271,7 +271,7 @@ class LearnedCoordination:
         True
     """
 
-    name, per_step = "learned", True
+    name, per_step, shares_grants = "learned", True, True
 
     def __init__(self, weights: str | Path | PairNetwork | None = None) -> None:
         if isinstance(weights, PairNetwork):

@@ -65,7 +65,7 @@ TRAIN_SCENARIOS = ("scenario3", "scenario4")
 class _GivenPartition:
     """A per-step strategy that returns whatever partition the training env set last."""
 
-    name, per_step = "given", True
+    name, per_step, shares_grants = "given", True, True
 
     def __init__(self) -> None:
         self.partition: tuple[frozenset[str], ...] = ()

@@ -191,6 +191,8 @@ class SemanticMPC:
             self.config.junction_max_size_m
             if self.config.junction_max_size_m is not None
             else 1.5 * passing,
+            # A strategy written before the attribute existed shares them, like all but never.
+            shared=getattr(self.strategy, "shares_grants", True),
         )
         self.precompile_time_s = 0.0
         if self.config.precompile:

@@ -9,11 +9,12 @@ mutually exclusive resource, granted in arrival order), stated on the semantic m
 * a *junction* is an area with at least ``MPCConfig.junction_min_interfaces`` (3) interfaces
   whose largest inscribed circle is narrower than ``junction_max_size_m`` (by default
   ``6 r_soft``: a confluence too small for robots to go round each other, not an open hall's
-  cell), or a *narrow passage*: an area whose free width (the narrowest of its interfaces and of its
-  span across the way between them, less what obstacles in it take) is below
-  ``passing_width_m`` (by default ``4 r_soft``: two robots abreast), such as a door, or a
-  corridor narrowed by a pallet or a parked robot to one lane. Robots from opposite sides
-  cannot pass each other there, so it is granted like a junction, one side at a time;
+  cell), or a *narrow passage*: an area with two interfaces whose free width (its span across
+  the way between them, less what obstacles in it take) is below ``passing_width_m`` (by
+  default ``4 r_soft``: two robots abreast), such as a door area, or a corridor narrowed by a
+  pallet or a parked robot to one lane -- not a room behind a narrow door, where robots pass
+  each other. Robots from opposite sides cannot pass each other there, so it is granted like
+  a junction, one side at a time;
 * an agent asks for the *chain* of exclusive areas it is about to enter (consecutive on its
   route: a door, the corridor junction behind it, the door across), granted whole or not at
   all. Granted one at a time, two agents each holding one area of the other's chain wait for
@@ -33,11 +34,17 @@ mutually exclusive resource, granted in arrival order), stated on the semantic m
   stop line) in its MPC problem, until it holds the grant. Agents of one set waiting at the
   same entry queue up: each one's line lies behind where the one in front of it stops, so
   they wait one behind the other in their lane, never abreast across the corridor that the
-  junction's holders leave by (that gridlocked a 32-robot fleet).
+  junction's holders leave by (that gridlocked a 32-robot fleet). The first one waiting for a
+  narrow passage stops one robot diameter behind its entry (as far as its area and its
+  braking allow), so the robot coming out has room to leave the passage's mouth: waiting
+  right at a door, it blocked the door for the robot it waited for (office floors);
+* grants bind the whole fleet (``shared``), not only the agent's coordinating set: granted per
+  set, two robots not yet in one set took the two halves of each other's chain (a door and
+  the corridor behind it) and, once in one set, waited for each other for good. Only a
+  strategy that shares nothing (``never``, the paper's configuration N) stays blind.
 
 Because the grant order is a queue (a total order, never revised while an agent holds it)
-there is no cycle of agents waiting for each other at a junction. Only agents in the same
-coordinating set yield to each other: ``never`` stays blind (the paper's configuration N).
+there is no cycle of agents waiting for each other at a junction.
 """
 
 from __future__ import annotations
@@ -79,6 +86,7 @@ class JunctionArbiter:
         passing_width_m: float = 0.0,
         junction_max_size_m: float = float("inf"),
         chain_max: int = 4,
+        shared: bool = True,
     ) -> None:
         self.min_interfaces = min_interfaces
         self.a_brake = abs(a_brake)
@@ -86,7 +94,8 @@ class JunctionArbiter:
         self.passing_width_m = passing_width_m
         self.junction_max_size_m = junction_max_size_m
         self.chain_max = chain_max
-        self._exclusive: dict[str, bool] = {}  # per area, for the world version below
+        self.shared = shared  # grants bind robots of other sets too (else only one's own set)
+        self._exclusive: dict[str, str | None] = {}  # area -> kind, for the world version below
         self._version = -1
         self.queues: dict[str, list[str]] = {}
         self.entry: dict[tuple[str, str], str] = {}  # (agent, junction) -> entry interface
@@ -162,7 +171,9 @@ class JunctionArbiter:
                 continue
             mine = set_of.get(a, ())
             conflict = any(
-                b != a and b in mine and self.entry.get((b, x)) != self.entry[(a, x)]
+                b != a
+                and (self.shared or b in mine)
+                and self.entry.get((b, x)) != self.entry[(a, x)]
                 for x in areas
                 for b in self.queues.get(x, ())
             )
@@ -174,14 +185,17 @@ class JunctionArbiter:
                 continue
             side = self.entry[(a, areas[0])]
             line = np.asarray(world.interfaces[side].line, dtype=float)
-            key = (side, set_of[a])  # a conflict needs a set: a holder of it
+            key = (side, set_of[a])
             shift = 0.0
+            room = d - self._braking_m(states[a]) - r_soft[a]  # where it can stop
             if key in last:  # stop behind the one in front (where it stops), not beside it
                 s_ahead, b = last[key]
-                room = d - self._braking_m(states[a]) - r_soft[a]  # where it can stop
                 shift = max(min(s_ahead + 2.0 * r_soft[b], room), 0.0)
-                line = line + shift * self._away(line, states[a])
-            lines[a] = line
+            elif self._kind(world, areas[0]) == "passage":
+                cur = view.route(a)[int(view.mode(a))]
+                back = self._set_back_m(world, cur, line, states[a], r_soft[a])
+                shift = max(min(back, room), 0.0)
+            lines[a] = line + shift * self._away(line, states[a])
             last[key] = (shift, a)
         return lines
 
@@ -198,24 +212,37 @@ class JunctionArbiter:
         return n if float(np.dot(np.asarray(state[:2], dtype=float) - line[0], n)) >= 0.0 else -n
 
     def _is_junction(self, world: WorldModel, area: str) -> bool:
-        """Junction or narrow passage (see the module docstring); cached per graph version."""
+        """Junction or narrow passage (see the module docstring)."""
+        return self._kind(world, area) is not None
+
+    def _kind(self, world: WorldModel, area: str) -> str | None:
+        """``"junction"``, ``"passage"`` or None; cached per graph version."""
         if world.version != self._version:
             self._exclusive.clear()
             self._version = world.version
-        hit = self._exclusive.get(area)
-        if hit is None:
+        if area not in self._exclusive:
             a = world.areas[area]
+            kind = None
             if len(a.interfaces) >= self.min_interfaces:
                 # A confluence too small for robots to go round each other: an open hall's
                 # cells, where they can, are no junctions.
-                hit = (
+                if (
                     self.junction_max_size_m == float("inf")
                     or inscribed_diameter(a.polygon) < self.junction_max_size_m
-                )
-            else:
-                hit = len(a.interfaces) == 2 and free_width(world, area) < self.passing_width_m
-            self._exclusive[area] = hit
-        return hit
+                ):
+                    kind = "junction"
+            elif len(a.interfaces) == 2 and free_width(world, area) < self.passing_width_m:
+                kind = "passage"
+            self._exclusive[area] = kind
+        return self._exclusive[area]
+
+    def _set_back_m(self, world: WorldModel, area: str, line: np.ndarray, state, r: float) -> float:
+        """How far behind a passage's entry line a robot waits: one robot diameter, so that the
+        robot coming out of the passage has room to leave its mouth (waiting right at a door,
+        it blocked the door for the one it waited for), but no farther than its area allows."""
+        n = self._away(line, state)
+        depth = float(np.max((np.asarray(world.areas[area].polygon, dtype=float) - line[0]) @ n))
+        return float(np.clip(min(2.0 * r, depth - 2.0 * r - self.margin), 0.0, None))
 
 
 def inscribed_diameter(polygon) -> float:
@@ -230,9 +257,10 @@ def inscribed_diameter(polygon) -> float:
 
 
 def free_width(world: WorldModel, area: str) -> float:
-    """Free width of an area: the narrowest of its interfaces and of its span across the way
-    (the line between its first two interfaces' midpoints), less the widest share of that span
-    an obstacle in the area takes (metres).
+    """Free width of an area: its span across the way (the line between its first two
+    interfaces' midpoints), less the widest share of that span an obstacle in the area takes
+    (metres). Its interfaces' widths do not count: a room behind a narrow door is no narrow
+    passage (robots pass each other inside it); the door area is.
 
     Example:
         >>> from controllers.mpc.sandbox import sandbox_map
@@ -241,18 +269,17 @@ def free_width(world: WorldModel, area: str) -> float:
     """
     a = world.areas[area]
     lines = [np.asarray(world.interfaces[i].line, dtype=float) for i in a.interfaces]
-    width = min(float(np.linalg.norm(ln[1] - ln[0])) for ln in lines)
     if len(lines) >= 2:
         u = lines[1].mean(axis=0) - lines[0].mean(axis=0)
     else:  # a dead end: the way in and out is across its interface
         t = lines[0][1] - lines[0][0]
         u = np.array([-t[1], t[0]])
-    if float(np.linalg.norm(u)) < 1e-9:
-        return width
+    if float(np.linalg.norm(u)) < 1e-9:  # facing interfaces: the narrower one is the way
+        return min(float(np.linalg.norm(ln[1] - ln[0])) for ln in lines)
     v = np.array([-u[1], u[0]]) / float(np.linalg.norm(u))
     across = np.asarray(a.polygon, dtype=float) @ v
     lo, hi = float(across.min()), float(across.max())
-    width = min(width, hi - lo)
+    width = hi - lo
     taken = 0.0
     for name in a.boundaries:
         b = world.boundaries[name]

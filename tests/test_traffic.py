@@ -1,0 +1,89 @@
+"""The right-of-way rules of :mod:`controllers.mpc.traffic` on a door between two rooms:
+what is a narrow passage, where a robot waits for one, and whose grants bind whom."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controllers.mpc.traffic import JunctionArbiter, free_width
+from semnav_env.semantics import load_map_from_string
+from semnav_env.semantics.builder import AreaSpec, FloorPlan, build_turtle
+
+R_SOFT = 0.45
+
+# Two 6 x 6 m rooms, a 1.2 m door area between them (x 6.0 .. 6.4).
+DOOR = FloorPlan(
+    name="door",
+    areas=[
+        AreaSpec(name="R0", polygon=[(0, 0), (6, 0), (6, 6), (0, 6)]),
+        AreaSpec(name="D", polygon=[(6.0, 4.0), (6.4, 4.0), (6.4, 5.2), (6.0, 5.2)]),
+        AreaSpec(name="R1", polygon=[(6.4, 0), (12.4, 0), (12.4, 6), (6.4, 6)]),
+    ],
+)
+ROUTES = {"robot_0": ("R0", "D", "R1"), "robot_1": ("R1", "D", "R0")}
+
+
+class _View:
+    """The two things the arbiter reads of a view: routes and modes."""
+
+    def __init__(self, modes: dict[str, int]) -> None:
+        self.modes = modes
+
+    def route(self, agent: str) -> tuple[str, ...]:
+        return ROUTES[agent]
+
+    def mode(self, agent: str) -> int:
+        return self.modes[agent]
+
+
+@pytest.fixture(scope="module")
+def world():
+    return load_map_from_string(build_turtle(DOOR), "door.ttl").world
+
+
+def _arbiter(shared: bool = True) -> JunctionArbiter:
+    return JunctionArbiter(3, -0.5, 0.3, passing_width_m=4 * R_SOFT, shared=shared)
+
+
+def _state(x: float, y: float, v: float = 0.0) -> np.ndarray:
+    return np.array([x, y, np.pi, v, 0.0])
+
+
+def test_a_room_behind_a_narrow_door_is_no_narrow_passage(world) -> None:
+    assert free_width(world, "D") == pytest.approx(1.2)
+    assert free_width(world, "R0") == pytest.approx(6.0)  # not the 1.2 m of its door
+    arb = _arbiter()
+    assert arb._kind(world, "D") == "passage"
+    assert arb._kind(world, "R0") is None and arb._kind(world, "R1") is None
+
+
+def _lines(world, x1: float, *, sets, shared: bool = True, v: float = 0.0):
+    """robot_0 inside the door going east; robot_1 in R1 at ``x1`` coming west."""
+    states = {"robot_0": _state(6.2, 4.6), "robot_1": _state(x1, 4.6, v)}
+    view = _View({"robot_0": 1, "robot_1": 0})
+    r = dict.fromkeys(states, R_SOFT)
+    return _arbiter(shared).stop_lines(world, view, states, sets, r)
+
+
+def test_a_robot_waits_for_a_door_one_robot_diameter_behind_its_mouth(world) -> None:
+    lines = _lines(world, 9.0, sets=(frozenset(ROUTES),))
+    assert list(lines) == ["robot_1"]
+    # The door's east interface is x = 6.4; the robot waits behind x = 6.4 + 2 r_soft, so that
+    # the robot leaving the door has the room in front of the mouth to turn away.
+    assert lines["robot_1"][:, 0] == pytest.approx([6.4 + 2 * R_SOFT] * 2)
+
+
+def test_the_set_back_never_puts_the_line_behind_where_the_robot_can_stop(world) -> None:
+    near = _lines(world, 7.0, sets=(frozenset(ROUTES),))["robot_1"]
+    # 0.6 m from the interface and standing: its line is where it can still stop (0.6 - r_soft).
+    assert near[:, 0] == pytest.approx([7.0 - R_SOFT] * 2)
+    moving = _lines(world, 8.0, sets=(frozenset(ROUTES),), v=1.0)["robot_1"]
+    braking = 1.0**2 / (2 * 0.5)
+    assert near[0, 0] <= moving[0, 0] <= 8.0 - braking - R_SOFT + 1e-9
+
+
+def test_grants_bind_robots_of_other_sets_unless_the_strategy_is_blind(world) -> None:
+    apart = (frozenset({"robot_0"}), frozenset({"robot_1"}))
+    assert "robot_1" in _lines(world, 9.0, sets=apart, shared=True)
+    assert _lines(world, 9.0, sets=apart, shared=False) == {}
