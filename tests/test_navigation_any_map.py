@@ -217,3 +217,28 @@ def test_finish_must_be_leave_or_park(tmp_path: Path) -> None:
     scenario.write_text('map = "bay.ttl"\nfinish = "stay"\n' + _agent("a", ["H_0_0", "X_1_0"]))
     with pytest.raises(ScenarioError, match="finish"):
         load_scenario(scenario)
+
+
+@pytest.mark.parametrize("y", [3.55, 5.65])
+def test_a_robot_facing_the_wall_beside_a_door_goes_round_its_jamb(
+    tmp_path: Path, y: float
+) -> None:
+    # Where a robot ends up after waiting for a door: r_soft from the wall, just beside the
+    # opening (the door spans y 4.0 .. 5.2 of the wall x = 6), facing the wall.
+    scenario = _write(tmp_path, DOOR, _agent("robot_0", ["R0", "D", "R1"]))
+    env = semnav_env.parallel_env(str(scenario))
+    try:
+        observations, _ = env.reset(seed=0, options={"start_poses": {"robot_0": (5.55, y, 0.0)}})
+        policy = SemanticMPC(coordination="dynamic")
+        policy.reset(env.world_view)
+        arrived = False
+        for _ in range(120):
+            actions, _ = policy.predict(observations, env.world_view)
+            observations, _, _, _, infos = env.step(actions)
+            assert not infos["robot_0"].get("collisions"), infos["robot_0"]["collisions"]
+            if infos["robot_0"].get("reached_goal"):
+                arrived = True
+                break
+    finally:
+        env.close()
+    assert arrived

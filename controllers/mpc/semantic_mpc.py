@@ -668,7 +668,19 @@ class SemanticMPC:
         if su is None or not len(su.obj_offset):
             return None
         n = su.obj_normal[0]  # points from the current area into the next one
-        err = wrap_angle(math.atan2(n[1], n[0]) - x0[2])
+        heading = math.atan2(n[1], n[0])
+        # Beside the opening (a robot next to the wall beside a door): head first for the point
+        # in front of the part of the opening it fits through; straight across, it cuts the
+        # door's corner, every plan comes inside r_v of it and the robot stays put for good.
+        t = np.array([-n[1], n[0]])
+        along = float(np.dot(x0[:2] - su.obj_mid[0], t))
+        reach = max(float(su.obj_half[0]) - su.r_soft, 0.0)
+        if abs(along) > reach:
+            aim = su.obj_mid[0] + np.clip(along, -reach, reach) * t - su.r_soft * n
+            d = aim - x0[:2]
+            if float(np.dot(d, n)) > -su.r_soft and float(np.linalg.norm(d)) > 0.5 * su.r_soft:
+                heading = math.atan2(d[1], d[0])
+        err = wrap_angle(heading - x0[2])
         N, w_max = cfg.horizon_steps, float(robot.action_high[1])
         u = np.zeros((N, 2))
         left = float(err)
