@@ -54,8 +54,8 @@ def test_a_room_behind_a_narrow_door_is_no_narrow_passage(world) -> None:
     assert free_width(world, "D") == pytest.approx(1.2)
     assert free_width(world, "R0") == pytest.approx(6.0)  # not the 1.2 m of its door
     arb = _arbiter()
-    assert arb._kind(world, "D") == "passage"
-    assert arb._kind(world, "R0") is None and arb._kind(world, "R1") is None
+    assert arb.kind(world, "D") == "passage"
+    assert arb.kind(world, "R0") is None and arb.kind(world, "R1") is None
 
 
 def _lines(world, x1: float, *, sets, shared: bool = True, v: float = 0.0):

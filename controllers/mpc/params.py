@@ -142,6 +142,11 @@ class MPCConfig:
     stall_heading_rad: float = 0.3
     stall_creep_mps: float = 0.3
     fallback_max_age_steps: int = 8  # reuse a previous plan for at most this many control steps
+    # After this many consecutive control steps on the fallback, an agent's next solve starts
+    # afresh from where it stands (a cold start, turned towards its way when standing) instead
+    # of from its last failed iterate: the same iterate from the same braked state failed the
+    # same way for good (a robot beside a door's jamb). None: never.
+    fresh_start_after_failures: int | None = 4
     # Junction right of way (not in the paper, see controllers/mpc/traffic.py): inside a
     # coordinating set, an agent about to enter a junction (an area with >= 3 interfaces) that
     # another agent of its set holds from a different side treats its entry interface as a

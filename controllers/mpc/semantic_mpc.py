@@ -154,6 +154,7 @@ class SemanticMPC:
         # Real-time iteration: the last iterate of a solve that was not applied (still violating
         # the constraints) is where the next step's SQP continues from (not applied: fallback).
         self._iterates: dict[str, Plan] = {}
+        self._failed_steps: dict[str, int] = {}  # agent -> consecutive steps on the fallback
         self._errors: dict[str, str] = {}
         self._warm: dict[tuple[str, ProblemShape], SetSolution] = {}
         self._step = 0
@@ -317,6 +318,7 @@ class SemanticMPC:
             tel["status"][key] = status
             for k, a in enumerate(names):
                 act, pred, fell = self._action(a, k, sol, status, states[a])
+                self._failed_steps[a] = self._failed_steps.get(a, 0) + 1 if fell else 0
                 actions[a] = act
                 tel["predicted"][a] = pred
                 tel["fallback"][a] = fell
@@ -539,7 +541,7 @@ class SemanticMPC:
                 for a in rel.horizon_areas
             ],
             horizon_lanes=[
-                self._lane(world.areas[a], leaving.get(k), r_soft)
+                self._lane(world, a, leaving.get(k), r_soft)
                 for k, a in enumerate(rel.horizon_areas)
             ],
             r_soft=r_soft,
@@ -549,12 +551,17 @@ class SemanticMPC:
         return setup
 
     def _lane(
-        self, area: Any, travel: np.ndarray | None, r_soft: float
+        self, world: WorldModel, name: str, travel: np.ndarray | None, r_soft: float
     ) -> tuple[float, float, float] | None:
         """Keep-right lane of a corridor (two interfaces) travelled along ``travel`` (the unit
         normal of the objective line it leaves through): ``(r_x, r_y, c)``, ``r`` pointing to
-        the right and ``c`` the lane's lateral coordinate ``r·p``; None elsewhere."""
+        the right and ``c`` the lane's lateral coordinate ``r·p``; None elsewhere, and in a
+        narrow passage (one lane: keeping right there pulled robots into the obstacle that
+        narrows it)."""
+        area = world.areas[name]
         if travel is None or len(area.interfaces) != 2 or self.config.lane_weight == 0.0:
+            return None
+        if self._arbiter.kind(world, name) == "passage":
             return None
         right = np.array([travel[1], -travel[0]])
         across = np.asarray(area.polygon, dtype=float) @ right
@@ -599,8 +606,14 @@ class SemanticMPC:
         it = self._iterates.get(agent)
         if it is not None and (plan is None or it.step > plan.step):
             plan = it
-        if plan is None:
+        patience = cfg.fresh_start_after_failures
+        afresh = patience is not None and self._failed_steps.get(agent, 0) >= patience
+        if plan is None or afresh:
             u = np.zeros((N, 2))
+            if afresh and abs(float(x0[3])) < cfg.stall_speed_mps and agent not in self._stop_lines:
+                turned = self._turn_guess(agent, x0)
+                if turned is not None:
+                    return (*turned, True)
             return rk4_rollout(x0[None], u[None], cfg.step_s, cfg.rk4_substeps)[0], u, True
         shift = (self._step - plan.step) * self.control_period_s / cfg.step_s
         ext_x = np.vstack(

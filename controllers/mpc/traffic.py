@@ -191,7 +191,7 @@ class JunctionArbiter:
             if key in last:  # stop behind the one in front (where it stops), not beside it
                 s_ahead, b = last[key]
                 shift = max(min(s_ahead + 2.0 * r_soft[b], room), 0.0)
-            elif self._kind(world, areas[0]) == "passage":
+            elif self.kind(world, areas[0]) == "passage":
                 cur = view.route(a)[int(view.mode(a))]
                 back = self._set_back_m(world, cur, line, states[a], r_soft[a])
                 shift = max(min(back, room), 0.0)
@@ -213,9 +213,9 @@ class JunctionArbiter:
 
     def _is_junction(self, world: WorldModel, area: str) -> bool:
         """Junction or narrow passage (see the module docstring)."""
-        return self._kind(world, area) is not None
+        return self.kind(world, area) is not None
 
-    def _kind(self, world: WorldModel, area: str) -> str | None:
+    def kind(self, world: WorldModel, area: str) -> str | None:
         """``"junction"``, ``"passage"`` or None; cached per graph version."""
         if world.version != self._version:
             self._exclusive.clear()
