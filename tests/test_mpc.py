@@ -466,12 +466,14 @@ def test_junction_arbiter_grants_one_side_and_releases() -> None:
     lines = arb.stop_lines(view.world, view, view.states(), sets, r_soft)
     assert set(lines) == {"robot_1", "robot_2", "robot_3"}  # nearest first, the rest wait
     assert arb.queues["X_1_1"] == ["robot_0"]
-    # blind agents (never: singleton sets) do not yield to each other
+    # Grants bind the fleet across sets; blind agents (never shares nothing) do not yield.
     singles = tuple(frozenset({a}) for a in view.agents)
-    assert (
-        JunctionArbiter(3, 0.5, 0.3).stop_lines(view.world, view, view.states(), singles, r_soft)
-        == {}
+    shared = JunctionArbiter(3, 0.5, 0.3).stop_lines(
+        view.world, view, view.states(), singles, r_soft
     )
+    assert set(shared) == {"robot_1", "robot_2", "robot_3"}
+    blind = JunctionArbiter(3, 0.5, 0.3, shared=False)
+    assert blind.stop_lines(view.world, view, view.states(), singles, r_soft) == {}
 
 
 def _fast_arrivals_case(d_m: float = 1.6, v_mps: float = 1.0):
