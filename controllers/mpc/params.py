@@ -147,10 +147,11 @@ class MPCConfig:
     # of from its last failed iterate: the same iterate from the same braked state failed the
     # same way for good (a robot beside a door's jamb). None: never.
     fresh_start_after_failures: int | None = 4
-    # Junction right of way (not in the paper, see controllers/mpc/traffic.py): inside a
-    # coordinating set, an agent about to enter a junction (an area with >= 3 interfaces) that
-    # another agent of its set holds from a different side treats its entry interface as a
-    # virtual boundary until the junction is free. Grants are first come, first served.
+    # Junction right of way (not in the paper, see controllers/mpc/traffic.py): an agent about
+    # to enter a junction (an area with >= 3 interfaces) that another agent holds from a
+    # different side treats its entry interface as a virtual boundary until the junction is
+    # free. Grants are first come, first served, and bind the whole fleet unless the strategy
+    # shares none (never).
     junction_yield: bool = True
     junction_min_interfaces: int = 3
     # An area with two interfaces whose free width is below this is a narrow passage, granted
