@@ -4,6 +4,7 @@ Examples::
 
     semnav run scenario3 --coordination dynamic          # metrics + out/scenario3_dynamic.png
     semnav run scenario4 --coordination always --video   # also an MP4 of the episode
+    semnav run scenario3 --record episode.rrd             # a Rerun recording: rerun episode.rrd
     semnav draw scenario2 -o scenario2.png                # the map with the scenario's routes
 """
 
@@ -43,6 +44,7 @@ def _run(args: argparse.Namespace) -> int:
     from semnav_env.render import Overlay, save_video
 
     out_dir = _output_folder(args.out)  # before the episode: a bad --out must not lose it
+    recorder = _recorder(args.record) if args.record else None  # idem: rerun-sdk, the path
     render_mode = "rgb_array" if args.video else None
     env = semnav_env.parallel_env(args.scenario, render_mode=render_mode)
     policy = SemanticMPC(coordination=args.coordination, formulation=args.formulation)
@@ -54,8 +56,10 @@ def _run(args: argparse.Namespace) -> int:
         file=sys.stderr,
     ) as bar:
 
-        def on_step(_step: int, telemetry: dict) -> None:
+        def on_step(step: int, telemetry: dict) -> None:
             bar.update(1)
+            if recorder is not None:
+                recorder.step(step, telemetry)
             if args.video:
                 env.set_overlay(
                     Overlay(
@@ -72,6 +76,7 @@ def _run(args: argparse.Namespace) -> int:
             scenario=args.scenario,
             configuration=args.coordination,
             on_step=on_step,
+            on_reset=recorder.start if recorder is not None else None,
         )
         # The total was max_cycles, an upper bound: an episode that ended early would show a
         # bar stopped at 20% as if aborted. It ends at the episode's end, at 100%.
@@ -99,7 +104,29 @@ def _run(args: argparse.Namespace) -> int:
     if args.video:
         video = save_video(frames, out_dir / f"{stem}.mp4", fps=env.metadata["render_fps"])
         print(f"wrote {video}")
+    if recorder is not None:
+        recorder.close()
+        print(f"wrote {recorder.path} (view it: rerun {recorder.path})")
     return 0
+
+
+def _recorder(path: str):
+    """The episode recorder for ``--record PATH``, or a ValueError / ImportError saying why
+    not (checked before the episode runs)."""
+    from semnav_bench.replay import EpisodeRecorder, require_rerun
+
+    require_rerun()
+    target = Path(path)
+    if target.suffix != ".rrd":
+        raise ValueError(f"--record {path}: a Rerun recording is an .rrd file")
+    if target.is_dir():
+        raise ValueError(f"--record {path}: is a folder")
+    folder = target.parent
+    if not folder.is_dir():
+        raise ValueError(f"--record {path}: the folder {folder} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise ValueError(f"--record {path}: the folder {folder} is not writable")
+    return EpisodeRecorder(target)
 
 
 def _output_folder(path: str) -> Path:
@@ -256,6 +283,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("--out", default="out", help="folder for the PNG, JSON record and video")
     run.add_argument("--video", action="store_true", help="also write an MP4 of the episode")
+    run.add_argument(
+        "--record",
+        metavar="FILE.rrd",
+        default=None,
+        help="also record the episode for the Rerun viewer (the replay extra); rerun FILE.rrd",
+    )
     run.set_defaults(func=_run)
 
     bench = sub.add_parser(
@@ -340,7 +373,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.argv = argv
     try:
         return args.func(args)
-    except (ValueError, KeyError, FileNotFoundError) as exc:
+    except (ValueError, KeyError, FileNotFoundError, ImportError) as exc:
         print(f"semnav: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

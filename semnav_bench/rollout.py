@@ -102,6 +102,7 @@ def run_episode(
     scenario: str,
     configuration: str,
     on_step: Callable[[int, Mapping[str, Any]], None] | None = None,
+    on_reset: Callable[[Any], None] | None = None,
 ) -> EpisodeRecord:
     """Run one seeded episode of ``policy`` in ``env`` and record it.
 
@@ -112,6 +113,8 @@ def run_episode(
         scenario, configuration: labels stored in the record.
         on_step: called with the step index and the policy's telemetry after every step
             (progress bars, rendering).
+        on_reset: called with the world view after the reset, before the first step (a
+            recorder logs the map and the start poses: ``semnav_bench.replay``).
 
     Example:
         >>> import semnav_env
@@ -126,6 +129,8 @@ def run_episode(
     observations, infos = env.reset(seed=seed)
     view = env.world_view
     policy.reset(view)
+    if on_reset is not None:
+        on_reset(view)
     record = EpisodeRecord(
         scenario=scenario, configuration=configuration, seed=seed, agents=list(env.possible_agents)
     )
