@@ -93,7 +93,23 @@ def test_smoke_training_writes_loadable_weights(tmp_path):
         pytest.importorskip(extra, reason="the rl extra (pip install -e '.[rl]')")
     from training.coordination import train
 
-    out = train(steps=24, seed=0, output=tmp_path / "c.npz", results=tmp_path, smoke=True)
+    out = train(
+        steps=24,
+        seed=0,
+        output=tmp_path / "c.npz",
+        results=tmp_path,
+        smoke=True,
+        eval_every=16,
+        eval_episodes=1,
+    )
+    # SB3's own tools ran alongside: the logger (with the robot episodes' figures),
+    # checkpoints and EvalCallback's evaluations (issue 17, item 7).
+    progress = (tmp_path / "sb3" / "coordination" / "progress.csv").read_text()
+    header = progress.splitlines()[0].split(",")
+    for key in ("fleet/collision", "fleet/solve_mean_ms", "eval/mean_reward", "train/loss"):
+        assert key in header, key
+    assert list((tmp_path / "checkpoints").glob("coordination_*_steps.zip"))
+    assert (tmp_path / "eval" / "coordination" / "evaluations.npz").is_file()
     strat = LearnedCoordination(out)
     env = semnav_env.parallel_env("scenario3", max_cycles=2)
     env.reset(seed=0)

@@ -81,10 +81,10 @@ def test_smoke_training_of_a_few_hundred_steps(tmp_path):
         smoke=True,
     )
     # SB3's own tools ran alongside: logger CSV, checkpoints, EvalCallback's evaluations.
-    progress = (tmp_path / "sb3" / "progress.csv").read_text()
+    progress = (tmp_path / "sb3" / "rl_navigation" / "progress.csv").read_text()
     assert "eval/completion" in progress and "eval/mean_reward" in progress
     assert list((tmp_path / "checkpoints").glob("rl_navigation_*_steps.zip"))
-    assert (tmp_path / "eval" / "evaluations.npz").is_file()
+    assert (tmp_path / "eval" / "rl_navigation" / "evaluations.npz").is_file()
     policy = make_rl_policy(out)
     env = semnav_env.parallel_env("scenario1", max_cycles=3)
     obs, _ = env.reset(seed=0)

@@ -25,6 +25,16 @@ is exported to ``out/models/coordination.npz`` (NumPy inference in the strategy;
 elsewhere, ``--update-committed`` over the shipped ``controllers/models/coordination.npz``), the
 curves to ``out/training`` (``--results``; committed: ``results/training``).
 
+Training logs through SB3's own tools (:mod:`training.sb3_tools`, shared with
+``training.navigation``): its logger (``<results>/sb3/coordination/progress.csv``, TensorBoard
+when installed) gets SB3's rollout and train values and each robot episode's figures
+(``fleet/collision``, ``fleet/completed``, ``fleet/solve_mean_ms``, ``fleet/set_size_mean``,
+``fleet/failures``, averaged per update); ``CheckpointCallback`` saves
+``<results>/checkpoints/coordination_<steps>_steps.zip`` and ``EvalCallback`` evaluates the
+deterministic policy on a second pair env (same scenarios, its own robot episodes) every
+``--eval-every`` fleet steps (``<results>/eval/coordination/``). ``coordination.csv`` keeps one
+row per training episode for the committed curve picture.
+
 Usage::
 
     python -m training.coordination --steps 40000 --max-minutes 11 --warm-episodes 1
@@ -83,6 +93,8 @@ class PairCoordinationEnv(ParallelEnv):
         max_robots: pair slots = ``max_robots * (max_robots - 1) / 2``.
         max_cycles: truncation of the robot episode, control steps.
         w_progress, w_collision, w_set, w_failure: reward weights (see module docstring).
+        cache: a ``controllers.mpc.ProblemCache`` to share compiled solvers with another env
+            (the evaluation env of :func:`train`).
 
     Example:
         >>> env = PairCoordinationEnv(["scenario3"], max_cycles=2)
@@ -107,6 +119,7 @@ class PairCoordinationEnv(ParallelEnv):
         w_collision: float = 5.0,
         w_set: float = 0.03,
         w_failure: float = 0.5,
+        cache: Any = None,
     ) -> None:
         import semnav_env
         from controllers.mpc import SemanticMPC
@@ -128,7 +141,7 @@ class PairCoordinationEnv(ParallelEnv):
         self.w = (w_progress, w_collision, w_set, w_failure)
         self._given = _GivenPartition()
         # One MPC for the whole training run: its compiled problems (by shape) are reused.
-        self.mpc = SemanticMPC(coordination=self._given)
+        self.mpc = SemanticMPC(coordination=self._given, cache=cache)
         self.features = PairFeatures()
         self._rng = np.random.default_rng()
         self.env: Any = None
@@ -387,8 +400,13 @@ def train(
     smoke: bool = False,
     warm_episodes: int = 4,
     max_minutes: float | None = None,
+    eval_every: int = 5_000,
+    eval_episodes: int = 2,
 ) -> Path:
     """Train PPO on pair decisions (``steps`` = fleet control steps) and export the policy head.
+
+    SB3's logger, ``CheckpointCallback`` and ``EvalCallback`` (``eval_episodes`` robot episodes
+    every ``eval_every`` fleet steps) run alongside (:mod:`training.sb3_tools`).
 
     Example:
         >>> train(steps=64, seed=0, output=Path("/tmp/c.npz"), results=Path("/tmp/r"),
@@ -396,11 +414,18 @@ def train(
     """
     import torch
     from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+
+    from controllers.mpc import MPCConfig, ProblemCache
+    from semnav_env.robot import RobotParams
+    from training.sb3_tools import sb3_callbacks, sb3_logger
 
     torch.set_num_threads(1)
     torch.manual_seed(seed)
-    env = PairCoordinationEnv(scenarios, max_cycles=20 if smoke else 250)
+    max_cycles = 20 if smoke else 250
+    # One cache of compiled problems for the training and the evaluation env's MPC.
+    cache = ProblemCache(MPCConfig(), RobotParams())
+    env = PairCoordinationEnv(scenarios, max_cycles=max_cycles, cache=cache)
     venv = make_vec_env(env)
     n_steps = 16 if smoke else 128  # per slot: 6 slots x 128 = 768 pair samples per update
     model = PPO(
@@ -455,6 +480,9 @@ def train(
                 st = env.episode_stats[self.logged]
                 eps = list(self.model.ep_info_buffer or ())[-env.n_slots :]
                 self.logged += 1
+                for key in ("collision", "completed", "solve_mean_ms", "set_size_mean"):
+                    self.logger.record_mean(f"fleet/{key}", float(st[key]))
+                self.logger.record_mean("fleet/failures", float(st["failures"]))
                 writer.writerow(
                     {
                         "episode": self.logged,
@@ -475,13 +503,23 @@ def train(
             # The wall-clock budget ends training at an update boundary's next step.
             return max_minutes is None or time.perf_counter() - start < 60.0 * max_minutes
 
-    model.learn(total_timesteps=steps * venv.num_envs, callback=Log())
+    model.set_logger(sb3_logger(results, "coordination"))
+    eval_env = PairCoordinationEnv(scenarios, max_cycles=max_cycles, cache=cache)
+    tools = sb3_callbacks(
+        results,
+        "coordination",
+        every=eval_every,  # one callback call per fleet step (one vector step of all slots)
+        eval_env=make_vec_env(eval_env),
+        eval_episodes=eval_episodes * eval_env.n_slots,  # SB3 counts every slot's episodes
+    )
+    model.learn(total_timesteps=steps * venv.num_envs, callback=CallbackList([Log(), *tools]))
     sink.close()
     export_policy(model, output)
     if not smoke:
         model.save(results / "coordination_ppo.zip")  # full model, to continue training
     _plot(csv_path, results / ("coordination_smoke.png" if smoke else "coordination.png"))
     venv.close()
+    tools[1].eval_env.close()
     steps = model.num_timesteps // venv.num_envs
     print(f"trained {steps} fleet steps in {time.perf_counter() - start:.0f} s -> {output}")
     return output
@@ -517,6 +555,15 @@ def main(argv: Sequence[str] | None = None) -> None:
         default=None,
         help="stop training after this wall-clock time (the weights are exported)",
     )
+    p.add_argument(
+        "--eval-every",
+        type=int,
+        default=5_000,
+        help="fleet steps between SB3 evaluations and checkpoints (default 5000)",
+    )
+    p.add_argument(
+        "--eval-episodes", type=int, default=2, help="robot episodes per evaluation (default 2)"
+    )
     p.add_argument("--smoke", action="store_true", help="a few hundred pair steps")
     args = p.parse_args(argv)
     update = args.update_committed
@@ -527,7 +574,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         args.results, default=RESULTS_DIR, committed="results/training", update_committed=update
     )
     if args.smoke:
-        args.steps = 48
+        args.steps, args.eval_every, args.eval_episodes = 48, 32, 1
     train(
         steps=args.steps,
         seed=args.seed,
@@ -537,6 +584,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         smoke=args.smoke,
         warm_episodes=args.warm_episodes,
         max_minutes=args.max_minutes,
+        eval_every=args.eval_every,
+        eval_episodes=args.eval_episodes,
     )
 
 

@@ -218,45 +218,30 @@ def _plot(csv_path: Path, png_path: Path) -> None:
 def sb3_tools(
     results: Path, *, eval_every: int, n_envs: int, max_cycles: int, eval_episodes: int
 ) -> tuple[Any, list[Any]]:
-    """SB3's own logger and callbacks for a training run, so its curves show in the usual tools.
+    """SB3's own logger and callbacks for a training run (:mod:`training.sb3_tools`), so its
+    curves show in the usual tools.
 
-    * logger: ``results/sb3/progress.csv`` and, when ``tensorboard`` is installed, TensorBoard
-      event files in ``results/sb3`` (``tensorboard --logdir results/sb3``);
+    * logger: ``results/sb3/rl_navigation/progress.csv`` and, when ``tensorboard`` is
+      installed, TensorBoard event files there (``tensorboard --logdir results/sb3``);
     * ``CheckpointCallback``: ``results/checkpoints/rl_navigation_<steps>_steps.zip`` every
       ``eval_every`` agent steps;
     * ``EvalCallback``: mean episode return of the deterministic policy on scenario 1 every
-      ``eval_every`` agent steps (``results/eval/evaluations.npz``, ``best_model.zip``).
+      ``eval_every`` agent steps (``results/eval/rl_navigation/evaluations.npz``,
+      ``best_model.zip``).
 
     The completion-rate evaluation through the bench's loop (which picks the shipped model) logs
     into the same logger (``eval/completion``, ``eval/collision_runs``, ``eval/agents_goal``).
     """
-    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
-    from stable_baselines3.common.logger import configure
+    from training.sb3_tools import sb3_callbacks, sb3_logger
 
-    formats = ["csv"]  # the run prints its own one line per evaluation
-    try:
-        import tensorboard  # noqa: F401  (SB3's TensorBoard writer needs it)
-
-        formats.append("tensorboard")
-    except ImportError:
-        pass
-    logger = configure(str(results / "sb3"), formats)
-    every = max(1, eval_every // n_envs)  # SB3 counts callback calls, one per vector step
-    callbacks = [
-        CheckpointCallback(
-            save_freq=every, save_path=str(results / "checkpoints"), name_prefix="rl_navigation"
-        ),
-        EvalCallback(
-            make_vec_env(["scenario1"], max_cycles=max_cycles),
-            eval_freq=every,
-            n_eval_episodes=eval_episodes,
-            deterministic=True,
-            log_path=str(results / "eval"),
-            best_model_save_path=str(results / "eval"),
-            verbose=0,
-        ),
-    ]
-    return logger, callbacks
+    callbacks = sb3_callbacks(
+        results,
+        "rl_navigation",
+        every=eval_every // n_envs,  # SB3 counts callback calls, one per vector step
+        eval_env=make_vec_env(["scenario1"], max_cycles=max_cycles),
+        eval_episodes=eval_episodes,
+    )
+    return sb3_logger(results, "rl_navigation"), callbacks
 
 
 def train(
