@@ -203,9 +203,12 @@ def _cold_problem_figures() -> None:
 
     view = intersection_case()
 
-    def problem(form: str, **cfg):
+    def problem(form: str, ipopt_options: dict | None = None):
+        changes: dict[str, dict] = {"shapes": {"precompile": False}}
+        if ipopt_options is not None:
+            changes["paper_ipopt"] = {"options": ipopt_options}
         mpc = SemanticMPC(
-            coordination="always", formulation=form, config=MPCConfig(precompile=False, **cfg)
+            coordination="always", formulation=form, config=MPCConfig.from_dict(changes)
         )
         mpc.reset(view)
         mpc.predict({}, view)
@@ -251,7 +254,7 @@ def _cold_problem_figures() -> None:
         ("scaling none", {"nlp_scaling_method": "none"}),
         ("linear solver spral", {"linear_solver": "spral"}),
     ):
-        pr, ip = problem("paper", paper_ipopt_options=opts)
+        pr, ip = problem("paper", ipopt_options=opts)
         s2, c2 = solve(pr, ip)
         print(f"  paper, {label}: {s2.solver_status}, {s2.iterations} iterations, {c2:.0f} ms CPU")
     pt, it_ = problem("paper+tuned")

@@ -26,7 +26,7 @@ Method:
 * ``--merge A.json B.json ...`` runs nothing: it summarises the runs of earlier outputs into one
   ``scale.json`` and plot (fleet sizes run with different step caps or lanes).
 * Parallel set solving (issue 20): ``--workers N [N ...]`` and ``--backend process|ray``
-  (``MPCConfig.solve_workers`` / ``solve_backend``; ``0`` workers: serial in this process) or
+  (``MPCConfig.parallel.workers`` / ``backend``; ``0`` workers: serial in this process) or
   ``--lanes serial process:1 process:2 ray:2``. With more than one lane the lanes run in
   lockstep on one env: every step each lane's policy predicts from the same view (the order
   rotates from step to step, so no lane always goes first on a loaded machine), the env steps
@@ -46,7 +46,6 @@ Example:
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import hashlib
 import itertools
 import json
@@ -277,8 +276,8 @@ def run_one(
         [
             SemanticMPC(
                 coordination=strategy,
-                config=dataclasses.replace(
-                    config, solve_workers=n, solve_backend="process" if n == 0 else backend
+                config=config.with_changes(
+                    {"parallel": {"workers": n, "backend": "process" if n == 0 else backend}}
                 ),
             )
             for backend, n in lanes
@@ -603,10 +602,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         help="lanes run in lockstep: serial, process:N, ray:N (instead of --workers)",
     )
     p.add_argument(
-        "--max-set-size", type=int, default=None, help="MPCConfig.max_set_size (default: off)"
+        "--max-set-size", type=int, default=None, help="MPCConfig.sets.max_size (default: off)"
     )
-    # MPCConfig.fast_hessian (the SQP loop's Hessian); None keeps MPCConfig's default.
-    p.add_argument("--hessian", default=None, help="MPCConfig.fast_hessian (default: its own)")
+    # MPCConfig.solver.hessian (the SQP loop's Hessian); None keeps MPCConfig's default.
+    p.add_argument("--hessian", default=None, help="MPCConfig.solver.hessian (default: its own)")
     p.add_argument(
         "--out",
         type=Path,
@@ -638,10 +637,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     caps = {k: int(v) for k, v in (s.split("=") for s in args.steps)}
     if args.quick:
         args.sizes, caps = [8], dict.fromkeys(args.strategies, 10)
-    extra = {} if args.hessian is None else {"fast_hessian": args.hessian}
+    changes: dict[str, dict] = {"shapes": {"precompile": False}}
+    if args.hessian is not None:
+        changes["solver"] = {"hessian": args.hessian}
     if args.max_set_size is not None:
-        extra["max_set_size"] = args.max_set_size
-    config = MPCConfig(precompile=False, **extra)
+        changes["sets"] = {"max_size": args.max_set_size}
+    config = MPCConfig.from_dict(changes)
     if args.lanes is not None and args.workers is not None:
         p.error("give --lanes or --workers/--backend, not both")
     lanes = args.lanes or [

@@ -14,7 +14,7 @@ from controllers.mpc.formulations import (
     formulation_class,
     register_formulation,
 )
-from controllers.mpc.params import MPCConfig
+from controllers.mpc.params import MPCConfig, Shapes
 from controllers.mpc.sandbox import intersection_case
 from controllers.mpc.semantic_mpc import SemanticMPC
 from semnav_env.api import SolveStatus
@@ -24,7 +24,9 @@ def _set_inputs(formulation: str, n_agents: int):
     """A policy's real inputs for the first ``n_agents`` of the sandbox intersection."""
     view = intersection_case()
     mpc = SemanticMPC(
-        coordination="always", formulation=formulation, config=MPCConfig(precompile=False)
+        coordination="always",
+        formulation=formulation,
+        config=MPCConfig(shapes=Shapes(precompile=False)),
     )
     mpc.reset(view)
     mpc.predict({}, view)  # configures the setups
@@ -51,7 +53,7 @@ def test_formulation_builds_packs_solves_and_unpacks(name: str, n_agents: int) -
     assert np.all(np.isfinite(p))
     sol = prob.solve(inp)
     assert isinstance(sol, SetSolution) and isinstance(sol.status, SolveStatus)
-    N = mpc.config.horizon_steps
+    N = mpc.config.horizon.steps
     assert sol.x.shape == (n_agents, N + 1, 4) and sol.u.shape == (n_agents, N, 2)
     assert np.array_equal(sol.x[:, 0], inp.x0)
     xs, us = prob.unpack(sol.w, inp)
@@ -134,10 +136,10 @@ def test_paper_formulation_matches_do_mpc_on_the_sandbox_intersection(n_agents: 
 
 def test_paper_as_written_and_its_additions_by_name() -> None:
     paper = SemanticMPC(formulation="paper")
-    assert paper.config.progress_stage_weight == 0.0 and not paper.config.junction_yield
-    assert paper.config.paper_ipopt_options == {}
+    assert paper.config.costs.progress_stage_weight == 0.0 and not paper.config.traffic.right_of_way
+    assert paper.config.paper_ipopt.options == ()
     both = SemanticMPC(formulation="paper+traffic+stage")
-    assert both.config.junction_yield and both.config.progress_stage_weight == 1.0
+    assert both.config.traffic.right_of_way and both.config.costs.progress_stage_weight == 1.0
     assert SemanticMPC(formulation="fast").config == MPCConfig()  # fast: the config as given
     with pytest.raises(ValueError, match="no addition 'lanes'"):
         SemanticMPC(formulation="paper+lanes")
@@ -161,7 +163,7 @@ def test_sweep_configurations_name_formulations_with_additions() -> None:
     from semnav_bench.sweep import make_policy, validate_configuration
 
     validate_configuration("dynamic/paper+traffic")
-    assert make_policy("always/paper+stage").config.progress_stage_weight == 1.0
+    assert make_policy("always/paper+stage").config.costs.progress_stage_weight == 1.0
     with pytest.raises(ValueError, match=r"'dynamic/paper\+nope'.*no addition 'nope'"):
         validate_configuration("dynamic/paper+nope")
     with pytest.raises(ValueError, match="unknown formulation 'quick'"):

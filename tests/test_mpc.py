@@ -16,7 +16,7 @@ from controllers.mpc.geometry import (
     separating_hyperplanes,
 )
 from controllers.mpc.model import rk4_numpy, unicycle_exact
-from controllers.mpc.params import MPCConfig
+from controllers.mpc.params import MPCConfig, Sets, Solver, Traffic
 from controllers.mpc.sandbox import (
     SandboxView,
     corner_case,
@@ -42,10 +42,10 @@ def test_prediction_model_matches_exact_unicycle(seed: int) -> None:
     for _ in range(10):
         u = rng.uniform([-0.5, -0.5], [0.5, 0.5])
         # keep v inside [0, 1] over the step (the model has no clipping; bounds do that)
-        if not 0.0 <= x[3] + u[0] * cfg.step_s <= 1.0:
+        if not 0.0 <= x[3] + u[0] * cfg.horizon.step_s <= 1.0:
             u[0] = 0.0
-        exact = unicycle_exact(x, u, cfg.step_s)
-        pred = rk4_numpy(x[None], u[None], cfg.step_s, cfg.rk4_substeps)[0]
+        exact = unicycle_exact(x, u, cfg.horizon.step_s)
+        pred = rk4_numpy(x[None], u[None], cfg.horizon.step_s, cfg.horizon.rk4_substeps)[0]
         assert np.max(np.abs(exact - pred)) < 1e-4
         x = exact
 
@@ -296,7 +296,7 @@ def test_policy_protocol_and_telemetry() -> None:
     assert set().union(*tel["sets"]) == set(view.agents)
     assert tel["config_time_s"] is not None
     for a in view.agents:
-        assert tel["predicted"][a].shape == (MPCConfig().horizon_steps + 1, 2)
+        assert tel["predicted"][a].shape == (MPCConfig().horizon.steps + 1, 2)
     _, tel2 = mpc.predict({}, view)
     assert tel2["config_time_s"] is None
 
@@ -624,7 +624,7 @@ def _one_qp_towards_a_line(pieces: np.ndarray):
     N = 25
     prob = CompiledProblem(
         ProblemShape("fast", 1, 2, 4),
-        MPCConfig(sqp_iter_per_call=1, fast_continuations=0),
+        MPCConfig(solver=Solver(sqp_iter_per_call=1, continuations=0)),
         RobotParams(),
     )
     x0 = np.array([[0.0, 0.0, 0.0, 0.8]])
@@ -655,7 +655,7 @@ def test_an_unconverged_iterate_is_applied_as_its_rolled_out_inputs() -> None:
     # are a consistent plan, clear of everything (free space), so the solve is usable
     # ("inexact") and returns that plan.
     prob, sol = _one_qp_towards_a_line(np.full((1, 2, 2, 2), np.nan))
-    assert sol.constraint_violation > MPCConfig().inexact_tol  # the iterate itself: unusable
+    assert sol.constraint_violation > MPCConfig().solver.inexact_tol  # the iterate itself: unusable
     assert sol.status == "inexact" and "rolled out" in sol.solver_status
     assert prob.dynamics_defect(sol) < 1e-9
     assert sol.x[0, -1, 1] > 1.0  # and it turns towards the line
@@ -681,7 +681,7 @@ def test_a_plan_through_a_new_stop_line_is_replaced_by_braking_before_it() -> No
     from controllers.mpc.sandbox import _view
 
     view = _view({"robot_0": ("H_0_1", "X_1_1", "H_1_1")}, {"robot_0": (6.0, 7.9, 0.0, 1.0)})
-    mpc = SemanticMPC(coordination="never", config=MPCConfig(junction_yield=False))
+    mpc = SemanticMPC(coordination="never", config=MPCConfig(traffic=Traffic(right_of_way=False)))
     mpc.reset(view)
     mpc.predict({}, view)
     state = np.asarray(view.state("robot_0"), dtype=float)
@@ -698,11 +698,11 @@ def test_a_plan_through_a_new_stop_line_is_replaced_by_braking_before_it() -> No
 
 def test_a_set_larger_than_max_set_size_is_solved_as_groups_that_avoid_earlier_ones() -> None:
     view = intersection_case()  # four agents, one set under "dynamic"
-    mpc = SemanticMPC(coordination="always", config=MPCConfig(max_set_size=2))
+    mpc = SemanticMPC(coordination="always", config=MPCConfig(sets=Sets(max_size=2)))
     mpc.reset(view)
     _, tel = mpc.predict({}, view)
     assert tel["solve_groups"] == tel["sets"]  # "always" is one MPC by definition
-    mpc = SemanticMPC(coordination="dynamic", config=MPCConfig(max_set_size=2))
+    mpc = SemanticMPC(coordination="dynamic", config=MPCConfig(sets=Sets(max_size=2)))
     mpc.reset(view)
     _, tel = mpc.predict({}, view)
     assert len(tel["sets"]) == 1 and len(tel["sets"][0]) == 4

@@ -21,6 +21,7 @@ import semnav_env
 from controllers import MPCConfig, SemanticMPC
 from controllers.mpc.formulations import ProblemCache, ProblemShape
 from controllers.mpc.parallel import ProcessPool, SolveRequest, WorkerCrashed, solve_here
+from controllers.mpc.params import Parallel, Shapes
 from controllers.mpc.sandbox import intersection_case
 from semnav_env.api import SolveStatus
 from semnav_env.robot import RobotParams
@@ -59,20 +60,20 @@ def _alive(pid: int) -> bool:
 
 
 def test_default_is_serial_and_config_checked():
-    assert MPCConfig().solve_workers == 0
+    assert MPCConfig().parallel.workers == 0
     policy = SemanticMPC("dynamic")
     policy.reset(intersection_case())
     assert policy._pool is None
-    with pytest.raises(ValueError, match="solve_backend"):
-        MPCConfig(solve_backend="threads")
-    with pytest.raises(ValueError, match="solve_workers"):
-        MPCConfig(solve_workers=-1)
+    with pytest.raises(ValueError, match=r"MPCConfig\.parallel: violated backend"):
+        MPCConfig(parallel=Parallel(backend="threads"))
+    with pytest.raises(ValueError, match=r"MPCConfig\.parallel: violated workers >= 0"):
+        MPCConfig(parallel=Parallel(workers=-1))
 
 
 @pytest.mark.slow
 def test_process_workers_give_the_serial_actions_and_leave_no_process():
     serial, _, _ = _closed_loop(MPCConfig(), 24)
-    two, tels, pool = _closed_loop(MPCConfig(solve_workers=2), 24)
+    two, tels, pool = _closed_loop(MPCConfig(parallel=Parallel(workers=2)), 24)
     assert two == serial
     assert all(t["solve_workers"] == 2 and t["solve_backend"] == "process" for t in tels)
     assert all(t["ship_time_s"] >= 0.0 and t["solve_wall_s"] > 0.0 for t in tels)
@@ -83,7 +84,9 @@ def test_process_workers_give_the_serial_actions_and_leave_no_process():
 
 def test_shapes_stay_on_the_worker_that_compiled_them():
     view = intersection_case()
-    policy = SemanticMPC("never", config=MPCConfig(solve_workers=2, precompile=False))
+    policy = SemanticMPC(
+        "never", config=MPCConfig(parallel=Parallel(workers=2), shapes=Shapes(precompile=False))
+    )
     try:
         policy.reset(view)
         pool = policy._pool
@@ -121,7 +124,7 @@ def test_solve_here_throws_solver_exceptions_into_the_set():
 
 def test_a_killed_worker_is_a_recorded_failure_with_fallback_then_restarted():
     view = intersection_case()
-    policy = SemanticMPC("never", config=MPCConfig(solve_workers=1, solve_timeout_s=60.0))
+    policy = SemanticMPC("never", config=MPCConfig(parallel=Parallel(workers=1, timeout_s=60.0)))
     try:
         policy.reset(view)
         first, _ = policy.predict({}, view)
@@ -147,7 +150,7 @@ def test_a_killed_worker_is_a_recorded_failure_with_fallback_then_restarted():
 
 
 def test_a_worker_killed_mid_solve_fails_that_problem_only():
-    robot, config = RobotParams(), MPCConfig(solve_workers=1)
+    robot, config = RobotParams(), MPCConfig(parallel=Parallel(workers=1))
     pool = ProcessPool(config, robot)
     try:
         pid = pool.pids[0]
@@ -170,7 +173,7 @@ def test_a_worker_killed_mid_solve_fails_that_problem_only():
 
 
 def test_an_interrupt_mid_step_stops_the_workers():
-    pool = ProcessPool(MPCConfig(solve_workers=2), RobotParams())
+    pool = ProcessPool(MPCConfig(parallel=Parallel(workers=2)), RobotParams())
     pids = pool.pids
 
     def busy():  # keeps one worker compiling a 9-robot shape
@@ -192,7 +195,7 @@ def test_ray_actors_give_the_serial_actions():
     serial, _, _ = _closed_loop(MPCConfig(), 8)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        on_ray, tels, pool = _closed_loop(MPCConfig(solve_workers=2, solve_backend="ray"), 8)
+        on_ray, tels, pool = _closed_loop(MPCConfig(parallel=Parallel(workers=2, backend="ray")), 8)
         assert on_ray == serial
         assert all(t["solve_backend"] == "ray" for t in tels)
         assert pool.closed and ray.is_initialized()  # a cluster it joined is left running

@@ -10,6 +10,7 @@ import pytest
 
 import semnav_env
 from controllers import MPCConfig, SemanticMPC
+from controllers.mpc.params import Shapes
 from semnav_env.semantics import BoundaryKind, load_map, maps_dir
 from semnav_env.semantics.loader import derive_world
 
@@ -22,7 +23,7 @@ def running():
     """Scenario 1 after reset, and a dynamic-coordination MPC that has made its first step."""
     env = semnav_env.parallel_env("scenario1", max_cycles=50)
     obs, _ = env.reset(seed=0)
-    mpc = SemanticMPC(coordination="dynamic", config=MPCConfig(precompile=False))
+    mpc = SemanticMPC(coordination="dynamic", config=MPCConfig(shapes=Shapes(precompile=False)))
     mpc.reset(env.world_view)
     actions, tel = mpc.predict(obs, env.world_view)
     assert tel["config_time_s"] is not None  # the first step configures

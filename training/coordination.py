@@ -343,7 +343,7 @@ def warm_start(
 
     from controllers.coordination import Dynamic
 
-    rule = Dynamic(horizon=env.mpc.config.coordination_horizon)
+    rule = Dynamic(horizon=env.mpc.config.horizon.coordination)
     xs, ys = [], []
     for e in range(episodes):
         obs, _ = env.reset(seed=10_000 + e)

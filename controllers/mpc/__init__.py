@@ -2,7 +2,7 @@
 
 Example:
     >>> from controllers.mpc import MPCConfig
-    >>> MPCConfig().horizon_steps
+    >>> MPCConfig().horizon.steps
     25
 """
 

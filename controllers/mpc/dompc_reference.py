@@ -40,7 +40,7 @@ def solve_with_dompc(
     sh, cfg, rb = prob.shape, prob.cfg, prob.robot
     if not getattr(prob, "needs_vertices", False):
         raise ValueError("solve_with_dompc: the reference is of the paper formulation")
-    A, N = sh.n_agents, cfg.horizon_steps
+    A, N = sh.n_agents, cfg.horizon.steps
     if inp.goals is not None and np.any(inp.goals[:, 4:] != 0.0):
         raise ValueError("solve_with_dompc: goal poses are not in the reference")
     vmax = np.unique(inp.v_max)
@@ -60,7 +60,12 @@ def solve_with_dompc(
     sp = model.set_variable("_u", "sp", shape=(max(len(pairs), 1), 1))
     nxt = ca.vertcat(
         *[
-            rk4_step(xv[4 * i : 4 * i + 4], uv[2 * i : 2 * i + 2], cfg.step_s, cfg.rk4_substeps)
+            rk4_step(
+                xv[4 * i : 4 * i + 4],
+                uv[2 * i : 2 * i + 2],
+                cfg.horizon.step_s,
+                cfg.horizon.rk4_substeps,
+            )
             for i in range(A)
         ]
     )
@@ -82,13 +87,17 @@ def solve_with_dompc(
         d2 = (nxt[4 * a] - nxt[4 * b]) ** 2 + (nxt[4 * a + 1] - nxt[4 * b + 1]) ** 2
         cons.append((f"pair{j}", (2 * r_v) ** 2 - d2))
         cons.append((f"pairsoft{j}", (inp.r_soft[a] + inp.r_soft[b]) ** 2 - d2 - sp[j]))
-    r = cfg.r_input
+    r = cfg.costs.r_input
     lterm = 0
     for i in range(A):
         lterm += r[0] * uv[2 * i] ** 2 + r[1] * uv[2 * i + 1] ** 2
-    lterm += cfg.soft_weight_linear * ca.sum1(sw) + cfg.soft_weight_quadratic * ca.sumsqr(sw)
+    lterm += cfg.costs.soft_weight_linear * ca.sum1(
+        sw
+    ) + cfg.costs.soft_weight_quadratic * ca.sumsqr(sw)
     if pairs:
-        lterm += cfg.soft_weight_linear * ca.sum1(sp) + cfg.soft_weight_quadratic * ca.sumsqr(sp)
+        lterm += cfg.costs.soft_weight_linear * ca.sum1(
+            sp
+        ) + cfg.costs.soft_weight_quadratic * ca.sumsqr(sp)
     mterm = 0
     stage = 0
     for i in range(A):
@@ -97,11 +106,11 @@ def solve_with_dompc(
             if w == 0.0:
                 continue
             dn = c - (nx * xv[4 * i] + ny * xv[4 * i + 1])
-            mterm += w * (cfg.q_quadratic * dn**2 + cfg.q_linear * dn)
-            stage += w * cfg.q_linear * dn
-    if cfg.progress_stage_weight > 0.0:
+            mterm += w * (cfg.costs.q_quadratic * dn**2 + cfg.costs.q_linear * dn)
+            stage += w * cfg.costs.q_linear * dn
+    if cfg.costs.progress_stage_weight > 0.0:
         # our addition; do-mpc's lterm also sees x_0 (a constant: the optimum is the same)
-        lterm += (cfg.progress_stage_weight / N) * stage
+        lterm += (cfg.costs.progress_stage_weight / N) * stage
     # Expressions are read back through model.aux: setup() re-creates the variables.
     model.set_expression("mterm", mterm + 0 * xv[0])  # an SX even if every w is 0
     model.set_expression("lterm", lterm)
@@ -109,10 +118,10 @@ def solve_with_dompc(
     model.setup()
     mpc = do_mpc.controller.MPC(model)
     mpc.settings.n_horizon = N
-    mpc.settings.t_step = cfg.step_s
+    mpc.settings.t_step = cfg.horizon.step_s
     mpc.settings.store_full_solution = False
     mpc.settings.nlpsol_opts = {
-        "ipopt.max_iter": cfg.ipopt_max_iter,
+        "ipopt.max_iter": cfg.paper_ipopt.max_iter,
         "ipopt.print_level": 0,
         "ipopt.sb": "yes",
         "print_time": 0,

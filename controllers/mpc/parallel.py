@@ -13,7 +13,7 @@ the solves move. :func:`solve_here` drives one generator with the local
   idle worker holds it does another one compile it (a compile costs much more than waiting,
   but an idle core costs more over an episode than one compile);
 * larger sets are dispatched first (longest job first, for the step's makespan);
-* a worker that dies or stays silent longer than ``MPCConfig.solve_timeout_s`` on one problem
+* a worker that dies or stays silent longer than ``MPCConfig.parallel.timeout_s`` on one problem
   fails that problem with :class:`WorkerCrashed` (thrown into the set's generator, which records
   ``solver_failed`` and its fallback applies) and is restarted; the step goes on;
 * on any other exception (Ctrl-C) in the middle of a step, or :meth:`close`, the workers are
@@ -27,7 +27,7 @@ hashes.
 Example:
     >>> from controllers.mpc.params import MPCConfig
     >>> from semnav_env.robot import RobotParams
-    >>> make_pool(MPCConfig(), RobotParams()) is None  # solve_workers=0: serial
+    >>> make_pool(MPCConfig(), RobotParams()) is None  # parallel.workers=0: serial
     True
 """
 
@@ -87,10 +87,10 @@ def solve_here(gen: SetSolver, cache: ProblemCache) -> Any:
 
 
 def make_pool(config: MPCConfig, robot: RobotParams) -> SetSolverPool | None:
-    """The pool ``config`` asks for (``solve_workers``, ``solve_backend``), or None: serial."""
-    if config.solve_workers <= 0:
+    """The pool ``config.parallel`` asks for (``workers``, ``backend``), or None: serial."""
+    if config.parallel.workers <= 0:
         return None
-    if config.solve_backend == "ray":
+    if config.parallel.backend == "ray":
         return RayPool(config, robot)
     return ProcessPool(config, robot)
 
@@ -185,7 +185,7 @@ class _Worker:
 
 
 class SetSolverPool:
-    """Solves the sets of a step on ``config.solve_workers`` workers (see the module doc).
+    """Solves the sets of a step on ``config.parallel.workers`` workers (see the module doc).
 
     Subclasses give the transport: ``_start(w)``, ``_send(w, msg)``, ``_replies(timeout)``,
     ``_kill(w)``, ``_shutdown()``.
@@ -194,10 +194,12 @@ class SetSolverPool:
     backend = ""
 
     def __init__(self, config: MPCConfig, robot: RobotParams) -> None:
-        if config.solve_workers < 1:
-            raise ValueError(f"SetSolverPool: solve_workers must be >= 1: {config.solve_workers}")
+        if config.parallel.workers < 1:
+            raise ValueError(
+                f"SetSolverPool: MPCConfig.parallel.workers must be >= 1: {config.parallel.workers}"
+            )
         self.config, self.robot = config, robot
-        self.n_workers = config.solve_workers
+        self.n_workers = config.parallel.workers
         self._workers = [_Worker() for _ in range(self.n_workers)]
         self.crashes = 0
         self.closed = False
@@ -344,7 +346,7 @@ class SetSolverPool:
                 return got
             now = time.perf_counter()
             for w, wk in enumerate(self._workers):
-                if wk.sent and now - wk.sent[0].t_send > self.config.solve_timeout_s:
+                if wk.sent and now - wk.sent[0].t_send > self.config.parallel.timeout_s:
                     self._kill(w)
                     return [(w, None)]
 
@@ -386,8 +388,8 @@ class ProcessPool(SetSolverPool):
         import multiprocessing
 
         self._ctx = multiprocessing.get_context("spawn")
-        self._procs: list[Any] = [None] * config.solve_workers
-        self._conns: list[Any] = [None] * config.solve_workers
+        self._procs: list[Any] = [None] * config.parallel.workers
+        self._conns: list[Any] = [None] * config.parallel.workers
         super().__init__(config, robot)
 
     def _start(self, w: int) -> None:
@@ -448,7 +450,7 @@ class ProcessPool(SetSolverPool):
 
 class RayPool(SetSolverPool):
     """Ray actors (one CPU each), on the cluster ``ray.init`` joined; when Ray is not
-    initialised, a local instance with ``solve_workers`` CPUs is started (and shut down by
+    initialised, a local instance with ``parallel.workers`` CPUs is started (and shut down by
     :meth:`close`)."""
 
     backend = "ray"
@@ -458,24 +460,24 @@ class RayPool(SetSolverPool):
             import ray
         except ImportError as exc:
             raise RuntimeError(
-                "MPCConfig(solve_backend='ray') needs the 'ray' extra: pip install 'semnav[ray]'"
+                "MPCConfig.parallel.backend='ray' needs the 'ray' extra: pip install 'semnav[ray]'"
             ) from exc
         self._ray = ray
         self._started_ray = False
         if not ray.is_initialized():
-            ray.init(num_cpus=config.solve_workers, include_dashboard=False, log_to_driver=False)
+            ray.init(num_cpus=config.parallel.workers, include_dashboard=False, log_to_driver=False)
             self._started_ray = True
         self._actor_cls = ray.remote(num_cpus=1, max_restarts=0)(_RaySolver)
-        self._actors: list[Any] = [None] * config.solve_workers
-        self._refs: list[deque] = [deque() for _ in range(config.solve_workers)]
+        self._actors: list[Any] = [None] * config.parallel.workers
+        self._refs: list[deque] = [deque() for _ in range(config.parallel.workers)]
         super().__init__(config, robot)
         try:  # actors that cannot be placed (no free CPU) would wait forever: fail instead
-            ray.get([a.pid.remote() for a in self._actors], timeout=config.solve_timeout_s)
+            ray.get([a.pid.remote() for a in self._actors], timeout=config.parallel.timeout_s)
         except Exception as exc:
             self.close()
             raise RuntimeError(
-                f"RayPool: {config.solve_workers} solver actors (1 CPU each) did not start "
-                f"within {config.solve_timeout_s} s; cluster resources: "
+                f"RayPool: {config.parallel.workers} solver actors (1 CPU each) did not start "
+                f"within {config.parallel.timeout_s} s; cluster resources: "
                 f"{ray.available_resources()}"
             ) from exc
 

@@ -131,16 +131,16 @@ class SemanticMPC:
         self.formulation = formulation
         kw = {}
         if coordination == "dynamic":
-            depth = self.config.coordination_min_depth_m
+            depth = self.config.horizon.coordination_min_depth_m
             kw = {
-                "horizon": self.config.coordination_horizon,
+                "horizon": self.config.horizon.coordination,
                 # 2 r_soft of the default robot (the MPC's robot is known only at reset)
                 "min_depth_m": 2.0 * RobotParams().soft_radius_m if depth is None else depth,
             }
         self.strategy: Strategy = make_strategy(coordination, **kw)
         self._cache = cache
         self._robot: RobotParams | None = None
-        self._pool: SetSolverPool | None = None  # MPCConfig.solve_workers > 0
+        self._pool: SetSolverPool | None = None  # MPCConfig.parallel.workers > 0
         self.reset_state()
 
     # ------------------------------------------------------------------ protocol
@@ -180,23 +180,23 @@ class SemanticMPC:
         timing = getattr(view, "timing", None)
         self.control_period_s = timing.control_period_s if timing is not None else 0.25
         passing = (
-            self.config.passing_width_m
-            if self.config.passing_width_m is not None
+            self.config.traffic.passing_width_m
+            if self.config.traffic.passing_width_m is not None
             else 4.0 * robot.soft_radius_m
         )
         self._arbiter = JunctionArbiter(
-            self.config.junction_min_interfaces,
+            self.config.traffic.junction_min_interfaces,
             robot.a_min_mps2,
-            self.config.junction_commit_margin_m,
+            self.config.traffic.commit_margin_m,
             passing,
-            self.config.junction_max_size_m
-            if self.config.junction_max_size_m is not None
+            self.config.traffic.junction_max_size_m
+            if self.config.traffic.junction_max_size_m is not None
             else 1.5 * passing,
             # A strategy written before the attribute existed shares them, like all but never.
             shared=getattr(self.strategy, "shares_grants", True),
         )
         self.precompile_time_s = 0.0
-        if self.config.precompile:
+        if self.config.shapes.precompile:
             t0 = time.perf_counter()
             # precompiling is an optimisation: never fail the reset on it
             with contextlib.suppress(Exception):
@@ -226,13 +226,15 @@ class SemanticMPC:
         if not per_agent:
             return []
         cfg = self.config
-        largest = min(len(agents), cfg.precompile_max_set_size)
+        largest = min(len(agents), cfg.shapes.precompile_max_set_size)
         sizes = [1] if getattr(self.strategy, "name", "") == "never" else range(1, largest + 1)
-        reserves = [1 if cfg.junction_yield else 0]
+        reserves = [1 if cfg.traffic.right_of_way else 0]
         if self._splits(len(agents)):  # groups of split sets carry their peers' discs
-            reserves.append(reserves[0] + cfg.peer_slots)
-        slots = sorted({_pad(n + r, cfg.slot_multiple) for n, _, _ in per_agent for r in reserves})
-        n_obj = _pad(max(o for _, o, _ in per_agent), cfg.objective_multiple)
+            reserves.append(reserves[0] + cfg.sets.peer_slots)
+        slots = sorted(
+            {_pad(n + r, cfg.shapes.slot_multiple) for n, _, _ in per_agent for r in reserves}
+        )
+        n_obj = _pad(max(o for _, o, _ in per_agent), cfg.shapes.objective_multiple)
         n_vert = _pad(max(v for _, _, v in per_agent), 4) if self._form.needs_vertices else 0
         shapes = [ProblemShape(self.formulation, k, s, n_obj, n_vert) for k in sizes for s in slots]
         for sh in shapes:
@@ -262,7 +264,7 @@ class SemanticMPC:
         self, view: Any, world: WorldModel, agent: str, route: tuple[str, ...], mode: int
     ) -> RelevantElements | None:
         """Algorithm 1 anywhere on a route (the view only answers for the agent's mode)."""
-        h = self.config.semantic_horizon
+        h = self.config.horizon.semantic
         smap = getattr(view, "semantic_map", None)
         if smap is not None and hasattr(smap, "relevant_elements"):
             return smap.relevant_elements(agent, route, mode, h)
@@ -290,7 +292,7 @@ class SemanticMPC:
         config_time = self._maybe_reconfigure(view, agents)
         states = view.states()
         self._motion = self._obstacle_motion(view)
-        if self.config.junction_yield:
+        if self.config.traffic.right_of_way:
             self._stop_lines = self._arbiter.stop_lines(
                 view.world, view, states, self._sets, {a: self._setups[a].r_soft for a in agents}
             )
@@ -330,7 +332,7 @@ class SemanticMPC:
 
     def _solve_groups(self, states: Mapping[str, np.ndarray]) -> Partition:
         """The problems solved this step: each coordinating set, or, for a set larger than
-        ``MPCConfig.max_set_size`` (not under ``always``), groups of at most that size.
+        ``MPCConfig.sets.max_size`` (not under ``always``), groups of at most that size.
 
         Not in the paper: a joint problem's cost grows faster than its size (measured: 7
         robots of an office floor in one set, 300 ms median per step and infeasible joint
@@ -341,7 +343,7 @@ class SemanticMPC:
         shifted previous plans (prioritised planning), so the groups of a step are
         independent problems: solved in parallel, the step costs the largest one.
 
-        Off by default (``max_set_size=None``): measured on single layouts it is no general
+        Off by default (``sets.max_size=None``): measured on single layouts it is no general
         fix. An office floor's set of 7 went from 3 to 7 of 7 robots arriving (groups of 4,
         no contact), but a corridor with one-lane obstacles from 6 to 5 of 6, and groups of 2
         had contacts there and on a ring (a robot that could not get out of the way was driven
@@ -350,7 +352,7 @@ class SemanticMPC:
         self._peers = {}
         if not any(self._splits(len(m)) for m in self._sets):
             return self._sets
-        k = self.config.max_set_size
+        k = self.config.sets.max_size
         out: list[frozenset[str]] = []
         held = {a for q in self._arbiter.queues.values() for a in q}
         for members in self._sets:
@@ -372,7 +374,7 @@ class SemanticMPC:
 
     def _splits(self, size: int) -> bool:
         """Is a set of ``size`` robots solved as smaller groups (see :meth:`_solve_groups`)?"""
-        k = self.config.max_set_size
+        k = self.config.sets.max_size
         return k is not None and size > k and getattr(self.strategy, "name", "") != "always"
 
     def _nearest(
@@ -387,8 +389,8 @@ class SemanticMPC:
         ang = np.arange(8) * np.pi / 4
         rc = robot.mpc_radius_m / np.cos(np.pi / 8)  # octagon around the disc of radius r_v
         disc = rc * np.column_stack([np.cos(ang), np.sin(ang)])
-        for d, b in dist[: cfg.peer_slots]:
-            if d > cfg.peer_range_m:
+        for d, b in dist[: cfg.sets.peer_slots]:
+            if d > cfg.sets.peer_range_m:
                 break
             xb = np.asarray(states[b], dtype=float)
             path = self._guess(b, xb)[0][:, :2]
@@ -406,7 +408,7 @@ class SemanticMPC:
             return {}
         cfg = self.config
         now = view.step_count * self.control_period_s
-        times = now + cfg.step_s * np.arange(cfg.horizon_steps + 1)
+        times = now + cfg.horizon.step_s * np.arange(cfg.horizon.steps + 1)
         world = view.world
         self._moving_pieces = {name: element_pieces(world.boundaries[name]) for name in moving}
         return {name: ob.positions(times) - ob.positions([now]) for name, ob in moving.items()}
@@ -486,7 +488,7 @@ class SemanticMPC:
             return hit
         rel = self._relevant_at(view, world, agent, route, mode)
         if rel is None:  # no map to ask off the view's mode: the view's own answer
-            rel = view.relevant_elements(agent, horizon=self.config.semantic_horizon)
+            rel = view.relevant_elements(agent, horizon=self.config.horizon.semantic)
         pieces: list[np.ndarray] = []
         sources: list[str] = []
         physical: list[bool] = []
@@ -559,23 +561,23 @@ class SemanticMPC:
         narrow passage (one lane: keeping right there pulled robots into the obstacle that
         narrows it)."""
         area = world.areas[name]
-        if travel is None or len(area.interfaces) != 2 or self.config.lane_weight == 0.0:
+        if travel is None or len(area.interfaces) != 2 or self.config.traffic.lane_weight == 0.0:
             return None
         if self._arbiter.kind(world, name) == "passage":
             return None
         right = np.array([travel[1], -travel[0]])
         across = np.asarray(area.polygon, dtype=float) @ right
         half = 0.5 * float(across.max() - across.min())
-        offset = min(self.config.lane_offset_m, half - r_soft)
+        offset = min(self.config.traffic.lane_offset_m, half - r_soft)
         if offset <= 0.0:
             return None
         return float(right[0]), float(right[1]), 0.5 * float(across.max() + across.min()) + offset
 
     def _shape(self, names: Sequence[str]) -> ProblemShape:
         cfg = self.config
-        reserve = 1 if cfg.junction_yield else 0  # the stop line (controllers.mpc.traffic)
+        reserve = 1 if cfg.traffic.right_of_way else 0  # the stop line (controllers.mpc.traffic)
         if any(a in self._peers for a in names):  # a group of a split set: its peers' discs
-            reserve += cfg.peer_slots
+            reserve += cfg.sets.peer_slots
         n_pieces = max((len(self._setups[a].pieces) for a in names), default=0) + reserve
         n_obj = max((len(self._setups[a].obj_offset) for a in names), default=0)
         n_vert = 0
@@ -585,8 +587,8 @@ class SemanticMPC:
         return ProblemShape(
             self.formulation,
             len(names),
-            _pad(n_pieces, cfg.slot_multiple),
-            _pad(n_obj, cfg.objective_multiple),
+            _pad(n_pieces, cfg.shapes.slot_multiple),
+            _pad(n_obj, cfg.shapes.objective_multiple),
             n_vert,
         )
 
@@ -601,23 +603,34 @@ class SemanticMPC:
         out zero inputs from the current state.
         """
         cfg, robot = self.config, self._robot
-        N = cfg.horizon_steps
+        N = cfg.horizon.steps
         plan = self._plans.get(agent)
         it = self._iterates.get(agent)
         if it is not None and (plan is None or it.step > plan.step):
             plan = it
-        patience = cfg.fresh_start_after_failures
+        patience = cfg.recovery.fresh_start_after_failures
         afresh = patience is not None and self._failed_steps.get(agent, 0) >= patience
         if plan is None or afresh:
             u = np.zeros((N, 2))
-            if afresh and abs(float(x0[3])) < cfg.stall_speed_mps and agent not in self._stop_lines:
+            if (
+                afresh
+                and abs(float(x0[3])) < cfg.recovery.stall_speed_mps
+                and agent not in self._stop_lines
+            ):
                 turned = self._turn_guess(agent, x0)
                 if turned is not None:
                     return (*turned, True)
-            return rk4_rollout(x0[None], u[None], cfg.step_s, cfg.rk4_substeps)[0], u, True
-        shift = (self._step - plan.step) * self.control_period_s / cfg.step_s
+            return (
+                rk4_rollout(x0[None], u[None], cfg.horizon.step_s, cfg.horizon.rk4_substeps)[0],
+                u,
+                True,
+            )
+        shift = (self._step - plan.step) * self.control_period_s / cfg.horizon.step_s
         ext_x = np.vstack(
-            [plan.x, rk4_numpy(plan.x[-1:], plan.u[-1:], cfg.step_s, cfg.rk4_substeps)]
+            [
+                plan.x,
+                rk4_numpy(plan.x[-1:], plan.u[-1:], cfg.horizon.step_s, cfg.horizon.rk4_substeps),
+            ]
         )
         ext_u = np.vstack([plan.u, plan.u[-1:]])
         t = np.arange(N + 1) + shift
@@ -631,7 +644,10 @@ class SemanticMPC:
         delta[2] = wrap_angle(delta[2])
         fade = np.exp(-np.arange(N + 1) / 4.0)[:, None]
         xs = xs + fade * delta
-        if float(np.max(np.abs(xs[:, 3]))) < cfg.stall_speed_mps and agent not in self._stop_lines:
+        if (
+            float(np.max(np.abs(xs[:, 3]))) < cfg.recovery.stall_speed_mps
+            and agent not in self._stop_lines
+        ):
             turned = self._turn_guess(agent, x0)
             if turned is not None:
                 return (*turned, False)
@@ -663,12 +679,14 @@ class SemanticMPC:
         brake = min(-robot.a_min_mps2, v * v / (2.0 * max(room, 1e-3)))
         ub = np.zeros_like(u)
         for k in range(len(ub)):
-            ub[k, 0] = -min(brake, (v - robot.v_min_mps) / cfg.step_s)
-            v += ub[k, 0] * cfg.step_s
+            ub[k, 0] = -min(brake, (v - robot.v_min_mps) / cfg.horizon.step_s)
+            v += ub[k, 0] * cfg.horizon.step_s
             ub[k, 1] = u[k, 1] if v > robot.v_min_mps else 0.0
         start = np.array(x0, dtype=float)
         start[2] = xs[0, 2]  # the plan's heading branch (see _inputs)
-        return rk4_rollout(start[None], ub[None], cfg.step_s, cfg.rk4_substeps)[0], ub
+        return rk4_rollout(start[None], ub[None], cfg.horizon.step_s, cfg.horizon.rk4_substeps)[
+            0
+        ], ub
 
     def _turn_guess(self, agent: str, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """Guess for an agent standing still (not held by a stop line): turn towards its
@@ -694,19 +712,23 @@ class SemanticMPC:
             if float(np.dot(d, n)) > -su.r_soft and float(np.linalg.norm(d)) > 0.5 * su.r_soft:
                 heading = math.atan2(d[1], d[0])
         err = wrap_angle(heading - x0[2])
-        N, w_max = cfg.horizon_steps, float(robot.action_high[1])
+        N, w_max = cfg.horizon.steps, float(robot.action_high[1])
         u = np.zeros((N, 2))
         left = float(err)
         v = max(float(x0[3]), 0.0)
         for k in range(N):
-            u[k, 1] = np.clip(left / cfg.step_s, -w_max, w_max)
-            left -= u[k, 1] * cfg.step_s
-            if abs(left) < cfg.stall_heading_rad:  # roughly facing it: creep forward
-                u[k, 0] = np.clip((cfg.stall_creep_mps - v) / cfg.step_s, 0.0, robot.action_high[0])
-                v += u[k, 0] * cfg.step_s
+            u[k, 1] = np.clip(left / cfg.horizon.step_s, -w_max, w_max)
+            left -= u[k, 1] * cfg.horizon.step_s
+            if abs(left) < cfg.recovery.stall_heading_rad:  # roughly facing it: creep forward
+                u[k, 0] = np.clip(
+                    (cfg.recovery.stall_creep_mps - v) / cfg.horizon.step_s,
+                    0.0,
+                    robot.action_high[0],
+                )
+                v += u[k, 0] * cfg.horizon.step_s
         start = np.array(x0, dtype=float)
         start[3] = max(x0[3], robot.v_min_mps)
-        return rk4_rollout(start[None], u[None], cfg.step_s, cfg.rk4_substeps)[0], u
+        return rk4_rollout(start[None], u[None], cfg.horizon.step_s, cfg.horizon.rk4_substeps)[0], u
 
     def _inputs(
         self,
@@ -717,7 +739,7 @@ class SemanticMPC:
         weight_paths: list[np.ndarray],
     ) -> SetInputs:
         cfg, robot = self.config, self._robot
-        N, A, S, n_obj = cfg.horizon_steps, shape.n_agents, shape.n_slots, shape.n_objectives
+        N, A, S, n_obj = cfg.horizon.steps, shape.n_agents, shape.n_slots, shape.n_objectives
         V = max(
             shape.n_vertices,
             max((len(p) for a in names for p in self._pieces_of(a)), default=2),
@@ -734,19 +756,19 @@ class SemanticMPC:
         # Fast: one hyperplane per prediction segment (both ends constrained); paper: the warm
         # start of a, b at the sampled positions 1..N. One numpy pass for all agents.
         form = self._form
-        seg = cfg.segment_constraints and form.segment_hyperplanes
+        seg = cfg.constraints.segment_constraints and form.segment_hyperplanes
         offsets = self._piece_offsets(names, S) if form.moving_pieces else None
         wn, sup = consistent_hyperplanes_batch(
             gx[:, :, :2], pieces, segments=seg, r_hard=robot.mpc_radius_m, offsets=offsets
         )
-        if form.opens_hyperplanes and cfg.open_hyperplanes:
+        if form.opens_hyperplanes and cfg.constraints.open_hyperplanes:
             wn, sup = self._open(names, gx, pieces, wn, sup, r_soft, offsets)
         wo = sup + r_soft[:, None, None]
         pairs = [(i, j) for i in range(A) for j in range(i + 1, A)]
         pn = np.zeros((len(pairs), N, 2))
         for p, (i, j) in enumerate(pairs):
             rel = gx[i, :, :2] - gx[j, :, :2]
-            start = rel[:-1] if cfg.segment_constraints else rel[1:]
+            start = rel[:-1] if cfg.constraints.segment_constraints else rel[1:]
             pn[p] = pair_hyperplanes(start, rel[1:], chain_below=1e-3)
         # Terminal cost weights (paper, after eq. (9)): the objectives of areas the previous
         # prediction reached are weighted equally (1), the others 0; the current area's
@@ -762,7 +784,7 @@ class SemanticMPC:
             for t in range(len(su.obj_offset)):
                 reached = t == 0 or bool(np.any(points_in_polygon(weight_paths[i], su.obj_area[t])))
                 ob[i, t] = (*su.obj_normal[t], su.obj_offset[t], 1.0 if reached else 0.0)
-                if cfg.objective_funnel:
+                if cfg.costs.objective_funnel:
                     room = max(su.obj_half[t] - robot.mpc_radius_m, 0.0)
                     funnels[i, t] = (*su.obj_mid[t], room)
             # A goal pose takes over from the objective lines once the previous prediction
@@ -780,7 +802,7 @@ class SemanticMPC:
                     math.cos(head) if head is not None else 0.0,
                     math.sin(head) if head is not None else 0.0,
                     1.0,
-                    cfg.goal_heading_weight if head is not None else 0.0,
+                    cfg.costs.goal_heading_weight if head is not None else 0.0,
                 )
             # Speed limit of the area each guessed position lies in (semantic label).
             lim = np.full(N, su.horizon_speed[0] if su.horizon_speed else robot.v_max_mps)
@@ -793,8 +815,8 @@ class SemanticMPC:
                 inside = points_in_polygon(gx[i, 1:, :2], poly)
                 lim[inside] = spd
                 # Keep right where the guess is in a corridor (and only there).
-                lanes[i, inside] = (*lane, cfg.lane_weight) if lane is not None else 0.0
-            reach = x0[i, 3] + robot.a_min_mps2 * cfg.step_s * np.arange(1, N + 1)
+                lanes[i, inside] = (*lane, cfg.traffic.lane_weight) if lane is not None else 0.0
+            reach = x0[i, 3] + robot.a_min_mps2 * cfg.horizon.step_s * np.arange(1, N + 1)
             vmax[i] = np.minimum(np.maximum(lim, reach), robot.v_max_mps)
             vmax[i] = np.maximum(vmax[i], robot.v_min_mps)
         return SetInputs(
@@ -861,7 +883,7 @@ class SemanticMPC:
         peers = [self._peers.get(a, ()) for a in names]
         if not self._motion and not any(peers):
             return None
-        out = np.zeros((len(names), self.config.horizon_steps + 1, n_slots, 2))
+        out = np.zeros((len(names), self.config.horizon.steps + 1, n_slots, 2))
         moves = False
         for i, a in enumerate(names):
             for s, src in enumerate(self._setups[a].piece_sources):
@@ -895,7 +917,7 @@ class SemanticMPC:
         self, groups: Partition, states: Mapping[str, np.ndarray], view: Any, tel: dict
     ) -> list[tuple[list[str], tuple[SetSolution | None, SolveStatus, int, float]]]:
         """Solve the step's groups: one after another, or concurrently on the worker pool
-        (:mod:`controllers.mpc.parallel`, ``MPCConfig.solve_workers``); the same results."""
+        (:mod:`controllers.mpc.parallel`, ``MPCConfig.parallel.workers``); the same results."""
         names = [sorted(m) for m in groups]
         if self._pool is None:
             out = []
@@ -932,17 +954,17 @@ class SemanticMPC:
         warm = self._warm.get(wkey)
         cfg = self.config
         fast = self._form.real_time_iteration
-        rounds = cfg.first_solve_rounds if cold and fast else 1
-        # Fast formulation = real-time iteration: one short SQP call (MPCConfig.sqp_iter_per_call
+        rounds = cfg.solver.first_solve_rounds if cold and fast else 1
+        # Fast formulation = real-time iteration: one short SQP call (solver.sqp_iter_per_call
         # QPs) from the shifted plan per control step, and its result is applied when converged
         # or inexact. Anything else is worked on further -- a continuation inside ``solve``
         # (still violating the constraints) or a repair round (the plan comes inside r_v, or
         # none was found: re-linearise around the relaxed solution) -- within a budget of QP
-        # calls per set and step (MPCConfig.qp_budget; qp_budget_cold on a cold start, whose
+        # calls per set and step (MPCConfig.solver.qp_budget; qp_budget_cold on a cold start, whose
         # extra rounds re-linearise the agent-agent hyperplanes; the solo plans of a cold joint
         # start are outside it, each capped at sqp_iter_per_call). The best result is applied.
-        max_rounds = rounds + (cfg.repair_rounds if fast else 0)
-        budget = (cfg.qp_budget_cold if cold else cfg.qp_budget) if fast else None
+        max_rounds = rounds + (cfg.solver.repair_rounds if fast else 0)
+        budget = (cfg.solver.qp_budget_cold if cold else cfg.solver.qp_budget) if fast else None
         best, best_rank = None, (-1, 0.0)
         sol, iters, r, solo_qps = None, 0, 0, 0
         if cold and len(names) > 1 and rounds > 1:
@@ -1003,7 +1025,7 @@ class SemanticMPC:
             shape = self._shape([a])
             inp = self._inputs([a], shape, states, [guesses[i]], [paths[i]])
             try:
-                sol = yield SolveRequest(shape, inp, None, self.config.sqp_iter_per_call)
+                sol = yield SolveRequest(shape, inp, None, self.config.solver.sqp_iter_per_call)
             except Exception:  # keep the rolled-out guess; the joint solve reports trouble
                 continue
             qps += max(sol.iterations, 0)
@@ -1021,11 +1043,11 @@ class SemanticMPC:
         if sol is None:
             return False
         margin = self._robot.mpc_radius_m - self._robot.footprint_radius_m
-        allowed = max(margin, sol.start_violation_m + self.config.hard_violation_tol_m)
+        allowed = max(margin, sol.start_violation_m + self.config.constraints.hard_violation_tol_m)
         return not status.failed or (
             status is SolveStatus.INFEASIBLE
             and sol.hard_violation_m < allowed
-            and sol.constraint_violation <= self.config.inexact_tol
+            and sol.constraint_violation <= self.config.solver.inexact_tol
         )
 
     def _rank(self, sol: SetSolution) -> int:
@@ -1057,9 +1079,9 @@ class SemanticMPC:
         """Safe action when a solve fails: the shifted previous plan if recent, else brake."""
         robot, cfg = self._robot, self.config
         plan = self._plans.get(agent)
-        if plan is not None and self._step - plan.step <= cfg.fallback_max_age_steps:
-            shift = (self._step - plan.step) * self.control_period_s / cfg.step_s
-            idx = min(int(shift), cfg.horizon_steps - 1)
+        if plan is not None and self._step - plan.step <= cfg.recovery.fallback_max_age_steps:
+            shift = (self._step - plan.step) * self.control_period_s / cfg.horizon.step_s
+            idx = min(int(shift), cfg.horizon.steps - 1)
             return plan.u[idx].copy(), plan
         brake = robot.a_min_mps2 if state[3] > 1e-3 else 0.0
         return np.array([brake, 0.0]), plan

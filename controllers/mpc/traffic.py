@@ -6,7 +6,7 @@ problem then form a cycle -- everybody waits for somebody -- and with ``v >= 0``
 off once inside). The rule is the usual one of multi-robot traffic management (a junction is a
 mutually exclusive resource, granted in arrival order), stated on the semantic map only:
 
-* a *junction* is an area with at least ``MPCConfig.junction_min_interfaces`` (3) interfaces
+* a *junction* is an area with at least ``MPCConfig.traffic.junction_min_interfaces`` (3) interfaces
   whose largest inscribed circle is narrower than ``junction_max_size_m`` (by default
   ``6 r_soft``: a confluence too small for robots to go round each other, not an open hall's
   cell), or a *narrow passage*: an area with two interfaces whose free width (its span across

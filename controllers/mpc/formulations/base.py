@@ -17,7 +17,6 @@ registered by name (:func:`controllers.mpc.formulations.register_formulation`).
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import time
 from collections.abc import Sequence
@@ -150,9 +149,9 @@ class CompiledProblem:
     # QP budget per set and step; keep the last unapplied iterate to continue from.
     real_time_iteration: ClassVar[bool] = False
     # MPCConfig fields the formulation sets (the paper's own settings), and the additions
-    # available to it by name ("paper+traffic"): each a set of MPCConfig fields.
-    config_overrides: ClassVar[dict[str, Any]] = {}
-    additions: ClassVar[dict[str, dict[str, Any]]] = {}
+    # available to it by name ("paper+traffic"): each ``{group: {field: value}}``.
+    config_overrides: ClassVar[dict[str, dict[str, Any]]] = {}
+    additions: ClassVar[dict[str, dict[str, dict[str, Any]]]] = {}
 
     @classmethod
     def configure(cls, config: MPCConfig, additions: Sequence[str] = ()) -> MPCConfig:
@@ -163,15 +162,16 @@ class CompiledProblem:
             >>> formulation_class("fast").configure(MPCConfig()) == MPCConfig()
             True
         """
-        changes = dict(cls.config_overrides)
         for name in additions:
             if name not in cls.additions:
                 raise ValueError(
                     f"formulation {cls.name!r} has no addition {name!r}; "
                     f"known: {tuple(sorted(cls.additions))}"
                 )
-            changes.update(cls.additions[name])
-        return dataclasses.replace(config, **changes) if changes else config
+        config = config.with_changes(cls.config_overrides)
+        for name in additions:
+            config = config.with_changes(cls.additions[name])
+        return config
 
     def __new__(cls, shape: ProblemShape, *args, **kwargs):
         if cls is CompiledProblem:
@@ -248,7 +248,7 @@ class CompiledProblem:
 
     # ------------------------------------------------------------------ common pieces
     def _agent_blocks(self, i: int, extra: list[tuple[str, int]]) -> tuple[ca.SX, ca.SX]:
-        N = self.cfg.horizon_steps
+        N = self.cfg.horizon.steps
         u = ca.SX.sym(f"u{i}", 2, N)
         x = ca.SX.sym(f"x{i}", 4, N)  # x_1 .. x_N (x_0 is a parameter, eq. (3))
         self.layout.add("u", i, 2 * N)
@@ -266,11 +266,13 @@ class CompiledProblem:
         cfg = self.cfg
         xs = ca.horzcat(x0, x)
         s_, a_ = ca.SX.sym("s", 4), ca.SX.sym("a", 2)
-        f = ca.Function("f", [s_, a_], [rk4_step(s_, a_, cfg.step_s, cfg.rk4_substeps)])
-        fmap = f.map(cfg.horizon_steps)
+        f = ca.Function(
+            "f", [s_, a_], [rk4_step(s_, a_, cfg.horizon.step_s, cfg.horizon.rk4_substeps)]
+        )
+        fmap = f.map(cfg.horizon.steps)
         g = ca.vec(x - fmap(xs[:, :-1], u))  # eq. (2)
-        r = ca.DM(cfg.r_input)
-        cost = ca.sum2(ca.sum1((u**2) * ca.repmat(r, 1, cfg.horizon_steps)))  # eq. (8)
+        r = ca.DM(cfg.costs.r_input)
+        cost = ca.sum2(ca.sum1((u**2) * ca.repmat(r, 1, cfg.horizon.steps)))  # eq. (8)
         return g, cost
 
     def _terminal_cost(self, x_n: ca.SX, ob: ca.SX, funnel: ca.SX | None = None) -> ca.SX:
@@ -281,7 +283,7 @@ class CompiledProblem:
             d = c - (nx * x_n[0] + ny * x_n[1])
             if funnel is not None:
                 d += self._funnel(x_n, nx, ny, d, funnel[3 * o : 3 * o + 3])
-            cost += w * (self.cfg.q_quadratic * d**2 + self.cfg.q_linear * d)
+            cost += w * (self.cfg.costs.q_quadratic * d**2 + self.cfg.costs.q_linear * d)
         return cost
 
     def _funnel(self, p: ca.SX, nx: ca.SX, ny: ca.SX, d: ca.SX, row: ca.SX) -> ca.SX:
@@ -297,8 +299,10 @@ class CompiledProblem:
         cfg = self.cfg
         lat = ny * (p[0] - row[0]) - nx * (p[1] - row[1])
         beside = ca.sqrt(lat**2 + 1e-4) - row[2]
-        soft = cfg.funnel_smoothing_m * ca.log1p(ca.exp(beside / cfg.funnel_smoothing_m))
-        gate = 1.0 / (1.0 + ca.exp(-d / cfg.funnel_smoothing_m))
+        soft = cfg.costs.funnel_smoothing_m * ca.log1p(
+            ca.exp(beside / cfg.costs.funnel_smoothing_m)
+        )
+        gate = 1.0 / (1.0 + ca.exp(-d / cfg.costs.funnel_smoothing_m))
         return gate * soft
 
     def _stage_progress(self, x_k: ca.SX, ob: ca.SX) -> ca.SX:
@@ -306,19 +310,19 @@ class CompiledProblem:
         cost = 0
         for o in range(self.shape.n_objectives):
             nx, ny, c, w = ob[4 * o], ob[4 * o + 1], ob[4 * o + 2], ob[4 * o + 3]
-            cost += w * self.cfg.q_linear * (c - (nx * x_k[0] + ny * x_k[1]))
+            cost += w * self.cfg.costs.q_linear * (c - (nx * x_k[0] + ny * x_k[1]))
         return cost
 
     def _progress_cost(self, x: ca.SX, ob: ca.SX, funnel: ca.SX | None = None) -> ca.SX:
         """``n_i`` of eq. (7)/(9): at the last prediction step only (``"terminal"``, the text's
         reading) or at every step (``"all"``, eq. (7) read literally)."""
         n = x.shape[1]
-        if self.cfg.progress_cost_stages == "all":
+        if self.cfg.costs.progress_cost_stages == "all":
             return sum(self._terminal_cost(x[:, k], ob) for k in range(n))
         cost = self._terminal_cost(x[:, n - 1], ob, funnel)
-        w = self.cfg.progress_stage_weight
+        w = self.cfg.costs.progress_stage_weight
         if w > 0.0:
-            # Our addition (MPCConfig.progress_stage_weight): earlier progress is cheaper.
+            # Our addition (MPCConfig.costs.progress_stage_weight): earlier progress is cheaper.
             cost += (w / n) * sum(self._stage_progress(x[:, k], ob) for k in range(n - 1))
         return cost
 
@@ -333,27 +337,31 @@ class CompiledProblem:
         """
         cfg = self.cfg
         n = x.shape[1]
-        delta = cfg.goal_smoothing_m
+        delta = cfg.costs.goal_smoothing_m
 
         def rho(k: int) -> tuple[ca.SX, ca.SX]:
             r2 = (x[0, k] - goal[0]) ** 2 + (x[1, k] - goal[1]) ** 2
             return ca.sqrt(r2 + delta**2) - delta, r2
 
         rho_n, r2_n = rho(n - 1)
-        cost = goal[4] * (cfg.q_quadratic * r2_n + cfg.q_linear * rho_n)
+        cost = goal[4] * (cfg.costs.q_quadratic * r2_n + cfg.costs.q_linear * rho_n)
         heading = goal[2] * ca.cos(x[2, n - 1]) + goal[3] * ca.sin(x[2, n - 1])
-        cost += goal[5] * cfg.q_linear * (1.0 - heading)
-        w = cfg.progress_stage_weight
+        cost += goal[5] * cfg.costs.q_linear * (1.0 - heading)
+        w = cfg.costs.progress_stage_weight
         if w > 0.0:
-            cost += (w / n) * goal[4] * cfg.q_linear * sum(rho(k)[0] for k in range(n - 1))
+            cost += (w / n) * goal[4] * cfg.costs.q_linear * sum(rho(k)[0] for k in range(n - 1))
         return cost
 
     def _slack_cost(self, s: ca.SX, hard: bool) -> ca.SX:
         """Linear plus quadratic penalty of a soft (or, fast formulation, hard) slack."""
         cfg = self.cfg
         if hard:
-            return cfg.hard_weight_linear * ca.sum1(s) + cfg.hard_weight_quadratic * ca.sumsqr(s)
-        return cfg.soft_weight_linear * ca.sum1(s) + cfg.soft_weight_quadratic * ca.sumsqr(s)
+            return cfg.costs.hard_weight_linear * ca.sum1(
+                s
+            ) + cfg.costs.hard_weight_quadratic * ca.sumsqr(s)
+        return cfg.costs.soft_weight_linear * ca.sum1(
+            s
+        ) + cfg.costs.soft_weight_quadratic * ca.sumsqr(s)
 
     @staticmethod
     def _ipopt_options(max_iter: int) -> dict:
@@ -376,7 +384,7 @@ class CompiledProblem:
     def bounds_and_guess(self, inp: SetInputs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``lbx, ubx, w0``: input bounds, speed limits (bounds on ``v``), slack bounds and the
         guess of the shifted plan; the formulation's own blocks by :meth:`bounds_extra`."""
-        sh, N, rb = self.shape, self.cfg.horizon_steps, self.robot
+        sh, N, rb = self.shape, self.cfg.horizon.steps, self.robot
         lay = self.layout
         lbx = np.full(lay.n_w, -_INF)
         ubx = np.full(lay.n_w, _INF)
@@ -403,7 +411,7 @@ class CompiledProblem:
 
     def unpack(self, w: np.ndarray, inp: SetInputs) -> tuple[np.ndarray, np.ndarray]:
         """States ``(A,N+1,4)`` (with ``inp.x0``) and inputs ``(A,N,2)`` of a decision vector."""
-        A, N = self.shape.n_agents, self.cfg.horizon_steps
+        A, N = self.shape.n_agents, self.cfg.horizon.steps
         xs = np.empty((A, N + 1, 4))
         us = np.empty((A, N, 2))
         lay = self.layout
@@ -418,8 +426,8 @@ class CompiledProblem:
     ) -> SetSolution:
         """Solve once; never raises on solver trouble (the status says what happened).
 
-        SQP: one call of ``MPCConfig.sqp_iter_per_call`` iterations (QPs), continued from its
-        iterate while it still violates the constraints, up to ``fast_continuations`` more
+        SQP: one call of ``MPCConfig.solver.sqp_iter_per_call`` iterations (QPs), continued from its
+        iterate while it still violates the constraints, up to ``solver.continuations`` more
         calls and ``max_qp`` QPs in all (None: no cap).
         """
         t0 = time.perf_counter()
@@ -430,13 +438,13 @@ class CompiledProblem:
         if warm is not None and warm.lam_g is not None and warm.lam_g.size == self.lbg.size:
             args["lam_g0"] = warm.lam_g
             args["lam_x0"] = warm.lam_x
-        tol = self.cfg.inexact_tol
+        tol = self.cfg.solver.inexact_tol
         try:
             iters, res = 0, None
-            n_calls = 1 + (self.cfg.fast_continuations if self.kind == "sqp" else 0)
+            n_calls = 1 + (self.cfg.solver.continuations if self.kind == "sqp" else 0)
             for _call in range(n_calls):
                 if res is not None:
-                    if max_qp is not None and iters + self.cfg.sqp_iter_per_call > max_qp:
+                    if max_qp is not None and iters + self.cfg.solver.sqp_iter_per_call > max_qp:
                         break
                     # Real-time iteration with a budget: the capped SQP ended short of
                     # feasibility; continue from its iterate (primal and dual) once more.
@@ -469,11 +477,11 @@ class CompiledProblem:
         finite = bool(np.all(np.isfinite(w))) and np.isfinite(viol)
         hard = self.hard_violation(xs, inp) if finite else _INF
         # A converged solve is "ok"; a non-converged iterate that satisfies the constraints
-        # (dynamics defect, walls, agents) to MPCConfig.inexact_tol is "inexact" and still
+        # (dynamics defect, walls, agents) to MPCConfig.solver.inexact_tol is "inexact" and still
         # applied; the rest goes to the caller's fallback.
         if not finite:
             status = SolveStatus.SOLVER_FAILED
-        elif hard > self.cfg.hard_violation_tol_m or "nfeasible" in solver_status:
+        elif hard > self.cfg.constraints.hard_violation_tol_m or "nfeasible" in solver_status:
             status = SolveStatus.INFEASIBLE
         elif ok and viol <= tol:
             status = SolveStatus.OK
@@ -514,7 +522,9 @@ class CompiledProblem:
     def dynamics_defect(self, sol: SetSolution) -> float:
         """Max |x_{k+1} - f(x_k, u_k)| of a solution (0 for a converged solve)."""
         err = 0.0
-        for k in range(self.cfg.horizon_steps):
-            nxt = rk4_numpy(sol.x[:, k], sol.u[:, k], self.cfg.step_s, self.cfg.rk4_substeps)
+        for k in range(self.cfg.horizon.steps):
+            nxt = rk4_numpy(
+                sol.x[:, k], sol.u[:, k], self.cfg.horizon.step_s, self.cfg.horizon.rk4_substeps
+            )
             err = max(err, float(np.max(np.abs(nxt - sol.x[:, k + 1]))))
         return err

@@ -16,7 +16,7 @@ Solved by CasADi's SQP over a sparse QP solver (or IPOPT) warm-started from the 
 iterate that runs out of iterations still violating the constraints is replaced by its inputs
 rolled out through the model, and applied if that plan keeps the hard radius. Moving obstacles
 enter at their predicted pose per step (``SetInputs.piece_offsets``), and positions in
-corridors pay a keep-right lane cost (``MPCConfig.lane_weight``).
+corridors pay a keep-right lane cost (``MPCConfig.traffic.lane_weight``).
 
 Terminal cost (eq. (9)): ``Σ_o w_o [Q d_o² + q d_o]`` at the last predicted position, with
 ``d_o = c_o - n_o·p_N`` *positive while the objective line is still ahead* (see
@@ -57,7 +57,7 @@ class FastFormulation(CompiledProblem):
 
     def build(self) -> dict:
         sh, cfg = self.shape, self.cfg
-        A, S, n_obj, N = sh.n_agents, sh.n_slots, sh.n_objectives, cfg.horizon_steps
+        A, S, n_obj, N = sh.n_agents, sh.n_slots, sh.n_objectives, cfg.horizon.steps
         P = len(self.pairs)
         p_x0 = ca.SX.sym("x0", 4, A)
         # Hyperplanes per agent and prediction segment k = 0..N-1: (n_x, n_y, c) for S slots.
@@ -93,7 +93,7 @@ class FastFormulation(CompiledProblem):
             cost += cu + self._progress_cost(x, p_ob[:, i], p_fun[:, i])
             cost += self._goal_cost(x, p_goal[:, i])
             lat = p_lane[i][0, :] * x[0, :] + p_lane[i][1, :] * x[1, :] - p_lane[i][2, :]
-            cost += ca.sum2(p_lane[i][3, :] * lat**2)  # keep right (MPCConfig.lane_weight)
+            cost += ca.sum2(p_lane[i][3, :] * lat**2)  # keep right (MPCConfig.traffic)
             cost += self._slack_cost(sw, hard=False) + self._slack_cost(hw, hard=True)
             xs_all.append(x)
             slack = (sw + hw).T  # (1, N): slack of positions 1..N
@@ -133,9 +133,9 @@ class FastFormulation(CompiledProblem):
     ) -> list[ca.SX]:
         """Rows ``n·p - c + slack >= 0``, one hyperplane per prediction segment (columns
         k = 0..N-1): at the segment's end, position k+1 (column k of ``px``), and, with
-        ``segment_constraints``, at its start, position k (k >= 1: x_0 is given)."""
+        ``constraints.segment_constraints``, at its start, position k (k >= 1: x_0 is given)."""
         rows = [ca.vec(nx * px + ny * py - c + slack)]
-        if self.cfg.segment_constraints:
+        if self.cfg.constraints.segment_constraints:
             rows.append(
                 ca.vec(nx[:, 1:] * px[:, :-1] + ny[:, 1:] * py[:, :-1] - c[:, 1:] + slack[:, :-1])
             )
@@ -143,8 +143,8 @@ class FastFormulation(CompiledProblem):
 
     def make_solver(self, nlp: dict) -> ca.Function:
         cfg = self.cfg
-        if cfg.fast_solver == "ipopt":
-            opts = self._ipopt_options(cfg.fast_max_iter)
+        if cfg.solver.method == "ipopt":
+            opts = self._ipopt_options(cfg.solver.ipopt_iter_per_round)
             opts["ipopt"].update(
                 {
                     "warm_start_init_point": "yes",
@@ -156,7 +156,7 @@ class FastFormulation(CompiledProblem):
             self.kind = "ipopt"
             return ca.nlpsol("mpc", "ipopt", nlp, opts)
         qp_opts: dict = {"error_on_fail": False}
-        if cfg.fast_qpsol == "osqp":
+        if cfg.solver.qpsol == "osqp":
             qp_opts["osqp"] = {
                 "verbose": False,
                 "eps_abs": 1e-5,
@@ -166,33 +166,33 @@ class FastFormulation(CompiledProblem):
             }
             qp_opts["warm_start_primal"] = True
             qp_opts["warm_start_dual"] = True
-        elif cfg.fast_qpsol == "piqp":
-            qp_opts["piqp"] = {"verbose": False, **cfg.piqp_options}
-        elif cfg.fast_qpsol == "qrqp":
+        elif cfg.solver.qpsol == "piqp":
+            qp_opts["piqp"] = {"verbose": False, **dict(cfg.solver.piqp_options)}
+        elif cfg.solver.qpsol == "qrqp":
             qp_opts["print_iter"] = False
             qp_opts["print_header"] = False
         opts = {
             "expand": True,
             "print_time": False,
             "error_on_fail": False,
-            "qpsol": cfg.fast_qpsol,
+            "qpsol": cfg.solver.qpsol,
             "qpsol_options": qp_opts,
-            "max_iter": cfg.sqp_iter_per_call,
+            "max_iter": cfg.solver.sqp_iter_per_call,
             "print_header": False,
             "print_iteration": False,
             "print_status": False,
             "hessian_approximation": "exact",
             "convexify_strategy": "regularize"
-            if cfg.fast_hessian == "gauss-newton"
-            else cfg.fast_hessian,
+            if cfg.solver.hessian == "gauss-newton"
+            else cfg.solver.hessian,
             "convexify_margin": 1e-6,
-            "tol_pr": cfg.sqp_tol_pr,
-            "tol_du": cfg.sqp_tol_du,
+            "tol_pr": cfg.solver.sqp_tol_pr,
+            "tol_du": cfg.solver.sqp_tol_du,
             "min_iter": 1,  # a warm start that is already feasible still takes one QP step
             "min_step_size": 1e-6,
-            "max_iter_ls": cfg.fast_max_iter_ls,
+            "max_iter_ls": cfg.solver.max_iter_ls,
         }
-        if cfg.fast_hessian == "gauss-newton":
+        if cfg.solver.hessian == "gauss-newton":
             # Gauss-Newton / sequential convex programming: the QP's Hessian is the objective's
             # alone (convex quadratic in the variables for fixed parameters); the dynamics'
             # curvature (sin/cos times multipliers, indefinite) is dropped. PSD by
@@ -201,10 +201,10 @@ class FastFormulation(CompiledProblem):
             lam_f = ca.SX.sym("lam_f")
             lam_g = ca.SX.sym("lam_g", nlp["g"].numel())
             hess = lam_f * ca.hessian(nlp["f"], w)[0]  # sqpmethod wants it full (symmetric)
-            if cfg.fast_hessian_reg > 0.0:
+            if cfg.solver.hessian_reg > 0.0:
                 # Levenberg-Marquardt damping: heading and speed carry no cost curvature, so
                 # without it the linearised dynamics allow long steps the line search rejects.
-                hess = hess + cfg.fast_hessian_reg * ca.SX.eye(w.numel())
+                hess = hess + cfg.solver.hessian_reg * ca.SX.eye(w.numel())
             opts["hess_lag"] = ca.Function(
                 "nlp_hess_l",
                 [w, p, lam_f, lam_g],
@@ -217,7 +217,7 @@ class FastFormulation(CompiledProblem):
         return ca.nlpsol("mpc", "sqpmethod", nlp, opts)
 
     def pack_parts(self, inp: SetInputs) -> dict[str, np.ndarray]:
-        A, N, n_obj = self.shape.n_agents, self.cfg.horizon_steps, self.shape.n_objectives
+        A, N, n_obj = self.shape.n_agents, self.cfg.horizon.steps, self.shape.n_objectives
         parts = {"x0": inp.x0.T.reshape(-1, order="F")}
         for i in range(A):
             # (N,S,·) -> (S,N) column-major flattening
@@ -260,7 +260,7 @@ class FastFormulation(CompiledProblem):
             xs[:, :, :2],
             inp.pieces,
             self.robot.mpc_radius_m,
-            midpoints=self.cfg.segment_constraints,
+            midpoints=self.cfg.constraints.segment_constraints,
             offsets=inp.piece_offsets,
         )
 
@@ -271,7 +271,7 @@ class FastFormulation(CompiledProblem):
         # geometry, else still the better point to re-linearise around (a repair round).
         rolled = self._rollout(inp, us)
         hard = self.hard_violation(rolled, inp)
-        if hard <= self.cfg.hard_violation_tol_m:
+        if hard <= self.cfg.constraints.hard_violation_tol_m:
             return rolled, hard, True, " (inputs rolled out)"
         return rolled, hard, False, " (rolled-out inputs not clear)"
 
@@ -280,5 +280,10 @@ class FastFormulation(CompiledProblem):
         its bounds as the physics does."""
         cfg = self.cfg
         return rk4_rollout(
-            inp.x0, us, cfg.step_s, cfg.rk4_substeps, self.robot.v_min_mps, inp.v_max
+            inp.x0,
+            us,
+            cfg.horizon.step_s,
+            cfg.horizon.rk4_substeps,
+            self.robot.v_min_mps,
+            inp.v_max,
         )

@@ -16,19 +16,20 @@ import casadi as ca
 import numpy as np
 
 from controllers.mpc.formulations.base import _INF, GOAL_ROW, CompiledProblem, SetInputs
+from controllers.mpc.params import Options
 
-TUNED_IPOPT = {
-    "tol": 1e-6,
-    "acceptable_tol": 1e-3,
-    "acceptable_iter": 5,
-    "acceptable_constr_viol_tol": 1e-3,
-    "mu_strategy": "adaptive",
-    "warm_start_init_point": "yes",
-    "warm_start_bound_push": 1e-5,
-    "warm_start_mult_bound_push": 1e-5,
-    "bound_push": 1e-5,
-    "nlp_scaling_method": "gradient-based",
-}
+TUNED_IPOPT: Options = (
+    ("tol", 1e-6),
+    ("acceptable_tol", 1e-3),
+    ("acceptable_iter", 5),
+    ("acceptable_constr_viol_tol", 1e-3),
+    ("mu_strategy", "adaptive"),
+    ("warm_start_init_point", "yes"),
+    ("warm_start_bound_push", 1e-5),
+    ("warm_start_mult_bound_push", 1e-5),
+    ("bound_push", 1e-5),
+    ("nlp_scaling_method", "gradient-based"),
+)
 
 
 class PaperFormulation(CompiledProblem):
@@ -47,18 +48,18 @@ class PaperFormulation(CompiledProblem):
     needs_vertices = True
     # As the paper wrote it: the terminal cost eq. (9) alone (no stage progress term), no
     # junction stop lines, IPOPT's defaults and max_iter 150 (the paper's do-mpc set-up).
-    config_overrides: ClassVar[dict[str, Any]] = {
-        "progress_stage_weight": 0.0,
-        "junction_yield": False,
-        "paper_ipopt_options": {},
+    config_overrides: ClassVar[dict[str, dict[str, Any]]] = {
+        "costs": {"progress_stage_weight": 0.0},
+        "traffic": {"right_of_way": False},
+        "paper_ipopt": {"options": ()},
     }
-    additions: ClassVar[dict[str, dict[str, Any]]] = {
+    additions: ClassVar[dict[str, dict[str, dict[str, Any]]]] = {
         # junction right of way: stop lines as virtual boundaries (controllers/mpc/traffic.py)
-        "traffic": {"junction_yield": True},
+        "traffic": {"traffic": {"right_of_way": True}},
         # earlier progress is cheaper: eq. (9)'s linear term at every step (MPCConfig)
-        "stage": {"progress_stage_weight": 1.0},
+        "stage": {"costs": {"progress_stage_weight": 1.0}},
         # the IPOPT options this formulation had before issue 15 (warm start, adaptive mu)
-        "tuned": {"paper_ipopt_options": TUNED_IPOPT},
+        "tuned": {"paper_ipopt": {"options": TUNED_IPOPT}},
     }
 
     def build(self) -> dict:
@@ -68,7 +69,7 @@ class PaperFormulation(CompiledProblem):
             sh.n_slots,
             sh.n_objectives,
             sh.n_vertices,
-            cfg.horizon_steps,
+            cfg.horizon.steps,
         )
         p_x0 = ca.SX.sym("x0", 4, A)
         p_vx = [ca.SX.sym(f"vx{i}", S, V) for i in range(A)]
@@ -144,16 +145,16 @@ class PaperFormulation(CompiledProblem):
 
     def make_solver(self, nlp: dict) -> ca.Function:
         # IPOPT's defaults (MUMPS; the paper's MA27 is not on PyPI), the paper's max_iter,
-        # silent; MPCConfig.paper_ipopt_options on top (paper+tuned: TUNED_IPOPT).
+        # silent; MPCConfig.paper_ipopt.options on top (paper+tuned: TUNED_IPOPT).
         opts = {
             "expand": True,
             "print_time": False,
             "error_on_fail": False,
             "ipopt": {
-                "max_iter": self.cfg.ipopt_max_iter,
+                "max_iter": self.cfg.paper_ipopt.max_iter,
                 "print_level": 0,
                 "sb": "yes",
-                **self.cfg.paper_ipopt_options,
+                **dict(self.cfg.paper_ipopt.options),
             },
         }
         self.kind = "ipopt"
@@ -181,7 +182,7 @@ class PaperFormulation(CompiledProblem):
     def bounds_extra(
         self, inp: SetInputs, lbx: np.ndarray, ubx: np.ndarray, w0: np.ndarray
     ) -> None:
-        lay, N = self.layout, self.cfg.horizon_steps
+        lay, N = self.layout, self.cfg.horizon.steps
         for i in range(self.shape.n_agents):
             if inp.wall_normal is not None:
                 # Warm start of a, b from the numpy hyperplanes: a = -n, b = -support.
