@@ -100,6 +100,10 @@ def _run(args: argparse.Namespace) -> int:
         title=f"{args.scenario}, {args.coordination}, seed {args.seed}",
     )
     print(f"wrote {png}")
+    from semnav_bench.provenance import provenance
+
+    # The record says where it came from, as the sweep's records do.
+    record.provenance = {**provenance(), "command": "semnav " + " ".join(args.argv)}
     (out_dir / f"{stem}.json").write_text(json.dumps(record.to_dict()), encoding="utf-8")
     if args.video:
         video = save_video(frames, out_dir / f"{stem}.mp4", fps=env.metadata["render_fps"])
@@ -239,7 +243,9 @@ def _report(args: argparse.Namespace) -> int:
     if manifest is not None:
         print(f"wrote {write_layouts_report(records, results, manifest, out=out)}")
     else:
-        print(f"wrote {write_report(records, out, command=command)}")
+        earlier = results / "report.md"  # quoted for records without provenance
+        text = earlier.read_text(encoding="utf-8") if earlier.is_file() else None
+        print(f"wrote {write_report(records, out, command=command, earlier=text)}")
     return 0
 
 

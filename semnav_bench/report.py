@@ -321,24 +321,38 @@ def write_plots(records: Sequence[EpisodeRecord], out: Path) -> list[Path]:
     return written
 
 
-def write_report(records: Sequence[EpisodeRecord], out: Path, *, command: str = "") -> Path:
-    """Write ``report.md`` (tables, machine, plots) into ``out`` and return its path."""
+def write_report(
+    records: Sequence[EpisodeRecord], out: Path, *, command: str = "", earlier: str | None = None
+) -> Path:
+    """Write ``report.md`` (tables, provenance, plots) into ``out`` and return its path.
+
+    ``earlier``: the text of the results folder's previous report, quoted where records carry
+    no provenance (see :func:`_provenance_lines`).
+    """
     out = Path(out)
     plots = write_plots(records, out / "plots")
+    machines = {r.provenance.get("machine") for r in records if r.provenance} - {None}
+    where = (
+        "the machine above"
+        if len(machines) == 1
+        else "the machines above"
+        if machines
+        else "the machine that ran them (not in the records)"
+    )
     lines = [
         "# semnav benchmark report",
         "",
-        f"Generated {_dt.datetime.now(_dt.timezone.utc):%Y-%m-%d %H:%M} UTC"
+        f"Generated {_dt.datetime.now(_dt.UTC):%Y-%m-%d %H:%M} UTC"
         + (f" by `{command}`" if command else "")
         + ".",
         "",
         "Provenance of the runs (stored in each record when it ran, not the machine that "
         "writes this report):",
         "",
-        *_provenance_lines(records),
+        *_provenance_lines(records, earlier),
         "",
         "Each cell: ours (the paper's figure in brackets, Intel i5-13500, do-mpc + IPOPT/MA27).",
-        "Solve times of ours are wall-clock on the machine above, with as many runs in parallel "
+        f"Solve times of ours are wall-clock on {where}, with as many runs in parallel "
         "as the sweep's workers.",
         "",
         markdown_tables(records),
@@ -428,10 +442,25 @@ def provenance_summary(records: Sequence[EpisodeRecord]) -> dict[str, Counter]:
     }
 
 
-def _provenance_lines(records: Sequence[EpisodeRecord]) -> list[str]:
+def _provenance_lines(records: Sequence[EpisodeRecord], earlier: str | None = None) -> list[str]:
     """Distinct machines, hosts, commits, commands and package sets of the runs, each with its
-    count when the runs differ (a resumed sweep or a Ray cluster can mix them)."""
+    count when the runs differ (a resumed sweep or a Ray cluster can mix them). Records without
+    provenance are said to predate it; ``earlier`` (the text of the report the sweep itself
+    wrote into the results folder) is quoted for them as that report's word, not the records'."""
     lines = []
+    bare = sum(1 for r in records if not r.provenance)
+    if bare:
+        which = "All" if bare == len(records) else f"{bare} of the"
+        lines.append(
+            f"- {which} {_n(len(records), 'record')} predate the provenance fields: where, from "
+            "which commit and by which command they ran is not in them, and this report does "
+            "not guess it."
+        )
+        quoted = _sweep_header(earlier) if earlier else None
+        if quoted:
+            lines.append(f"- {SWEEP_HEADER}: {quoted} (that report's word, not the records')")
+        if bare == len(records):
+            return lines
     for label, counts in provenance_summary(records).items():
         if len(counts) == 1:
             value = next(iter(counts))
@@ -443,6 +472,29 @@ def _provenance_lines(records: Sequence[EpisodeRecord]) -> list[str]:
             lines.append(f"- {label}: **differs between the runs**:")
             lines += [f"  - {value} ({_n(n, 'run')})" for value, n in counts.most_common()]
     return lines
+
+
+#: How a report quotes the header of the report the sweep wrote when it ran (records without
+#: provenance); it is read back from such a quote too, so regenerating keeps it.
+SWEEP_HEADER = "The report the sweep wrote when it ran says"
+
+
+def _sweep_header(text: str) -> str | None:
+    """From a report's text: its own quote of the sweep's header, or -- if the sweep itself wrote
+    it (``by `semnav bench ...` ``) -- its "Generated" and "Machine" lines. None otherwise (a
+    report that ``semnav report`` wrote stated the machine that wrote it, not the runs')."""
+    generated = machine = None
+    for line in text.splitlines():
+        if line.startswith(f"- {SWEEP_HEADER}: "):
+            quote = line.removeprefix(f"- {SWEEP_HEADER}: ")
+            return quote.removesuffix(" (that report's word, not the records')")
+        if line.startswith("Generated ") and " by `semnav bench" in line:
+            generated = line.rstrip(".")
+        elif line.startswith("Machine: "):
+            machine = line.rstrip(".")
+    if generated and machine:
+        return f'"{generated}"; "{machine}"'
+    return None
 
 
 def write_layout_plots(
@@ -502,7 +554,7 @@ def write_layouts_report(
     lines = [
         "# semnav robustness benchmark: layout families",
         "",
-        f"Generated {_dt.datetime.now(_dt.timezone.utc):%Y-%m-%d %H:%M} UTC from "
+        f"Generated {_dt.datetime.now(_dt.UTC):%Y-%m-%d %H:%M} UTC from "
         f"{done} of {len(planned)} planned runs: {_n(len(manifest.families), 'family')} x "
         f"{_n(manifest.seeds, 'layout seed')} x "
         f"{_n(len(manifest.configurations), 'configuration')} "

@@ -91,3 +91,57 @@ def test_records_without_provenance_are_not_given_any():
     old = EpisodeRecord(scenario="scenario1", configuration="never", seed=0, agents=["robot_0"])
     summary = provenance_summary([old])
     assert all(list(counts) == [NOT_RECORDED] for counts in summary.values())
+
+
+def test_report_of_records_without_provenance_says_they_predate_it(tmp_path):
+    old = [
+        EpisodeRecord(scenario="scenario1", configuration="never", seed=k, agents=["robot_0"])
+        for k in range(2)
+    ]
+    text = write_report(old, tmp_path).read_text()
+    assert "All 2 records predate the provenance fields" in text
+    assert provenance()["machine"] not in text  # nothing is made up for them
+    assert "on the machine that ran them (not in the records)" in text
+    assert "- Machine:" not in text
+
+
+def test_report_quotes_the_sweeps_own_report_for_old_records(tmp_path):
+    old = [EpisodeRecord(scenario="scenario1", configuration="never", seed=0, agents=["r"])]
+    sweep_report = (
+        "# semnav benchmark report\n\nGenerated 2026-12-13 00:59 UTC by `semnav bench "
+        "--workers 2`.\n\nMachine: Test CPU 9000, 64 cores.\n"
+    )
+    first = write_report(old, tmp_path / "a", earlier=sweep_report).read_text()
+    quote = (
+        '"Generated 2026-12-13 00:59 UTC by `semnav bench --workers 2`"; '
+        '"Machine: Test CPU 9000, 64 cores"'
+    )
+    assert f"- The report the sweep wrote when it ran says: {quote}" in first
+    # Regenerated from the regenerated report, the quote survives ...
+    second = write_report(old, tmp_path / "b", earlier=first).read_text()
+    assert quote in second
+    # ... but a report `semnav report` wrote (the machine that wrote it) is not quoted.
+    by_report = sweep_report.replace("semnav bench --workers 2", "semnav report results/bench")
+    third = write_report(old, tmp_path / "c", earlier=by_report).read_text()
+    assert "Test CPU 9000" not in third
+
+
+def test_semnav_run_record_carries_provenance(tmp_path, monkeypatch):
+    from semnav_bench import cli
+
+    monkeypatch.setattr(
+        "semnav_bench.rollout.run_episode",
+        lambda env, policy, **kw: EpisodeRecord(
+            scenario=kw["scenario"],
+            configuration=kw["configuration"],
+            seed=kw["seed"],
+            agents=list(env.possible_agents),
+        ),
+    )
+    argv = ["run", "scenario1", "--coordination", "never", "--out", str(tmp_path)]
+    assert cli.main(argv) == 0
+    record = json.loads((tmp_path / "scenario1_never_seed0.json").read_text())
+    p = record["provenance"]
+    assert p["command"] == "semnav " + " ".join(argv)
+    assert (p["machine"], p["commit"]) == (provenance()["machine"], provenance()["commit"])
+    assert "numpy" in p["packages"]
