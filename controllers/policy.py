@@ -1,14 +1,5 @@
 """The one policy protocol for everything that acts (``semnav_env.api.Policy``: MPC, RL,
-heuristics), and the adapter that makes a stable-baselines3 model one.
-
-Example:
-    >>> import numpy as np
-    >>> class Brake:
-    ...     def reset(self, view): pass
-    ...     def predict(self, observations, view):
-    ...         return {a: np.zeros(2, np.float32) for a in observations}, {}
-    >>> isinstance(Brake(), Policy)
-    True
+heuristics; its example is there), and the adapter that makes a stable-baselines3 model one.
 """
 
 from __future__ import annotations

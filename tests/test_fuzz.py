@@ -14,13 +14,13 @@ import math
 import os
 import re
 import signal
+import tomllib
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 import pytest
 import tomli_w
-import tomllib
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rdflib import Graph, Literal

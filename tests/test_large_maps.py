@@ -14,18 +14,7 @@ from semnav_env.physics.rays import _RAY_CELL_M, _cast, _grid_distances, _grid_r
 from semnav_env.robot import RobotParams, Timing
 from semnav_env.semantics import BoundaryKind, MapError, load_map_from_string
 from semnav_env.semantics.loader import BOUNDARY_MARGIN_M
-from semnav_env.semantics.model import Boundary, WorldModel
-
-
-def _world(*boundaries: Boundary) -> WorldModel:
-    return WorldModel(
-        source="hand-built",
-        areas={},
-        interfaces={},
-        boundaries={b.name: b for b in boundaries},
-        objectives={},
-        events={},
-    )
+from semnav_env.semantics.model import Boundary
 
 
 def _box(name: str, x: float, y: float, w: float = 1.0, h: float = 0.2) -> Boundary:
@@ -77,14 +66,14 @@ def test_compiled_cast_equals_its_plain_python_source_bit_for_bit():
     )
 
 
-def test_table_memory_follows_the_walls_not_their_bounding_box():
+def test_table_memory_follows_the_walls_not_their_bounding_box(world_of):
     # Two short walls 20 km apart: the dense table needed (40000 x 16 cells) x 8 segments; the
     # sparse one holds only the cells near each wall.
     near = PhysicsWorld(
-        _world(_box("a", 0.0, 0.0), _box("b", 3.0, 0.0)), ["r"], RobotParams(), Timing()
+        world_of(_box("a", 0.0, 0.0), _box("b", 3.0, 0.0)), ["r"], RobotParams(), Timing()
     )
     far = PhysicsWorld(
-        _world(_box("a", 0.0, 0.0), _box("b", 20_000.0, 0.0)), ["r"], RobotParams(), Timing()
+        world_of(_box("a", 0.0, 0.0), _box("b", 20_000.0, 0.0)), ["r"], RobotParams(), Timing()
     )
     origins = np.array([[0.5, 1.0], [20_000.5, 1.0], [10_000.0, 0.0]])
     angles = np.tile(np.linspace(-math.pi, math.pi, 16, endpoint=False), (3, 1))
@@ -95,8 +84,8 @@ def test_table_memory_follows_the_walls_not_their_bounding_box():
     assert big < 2 * small < 2**20
 
 
-def test_an_empty_table_and_origins_outside_the_grid_read_max_range():
-    phys = PhysicsWorld(_world(_box("a", 0.0, 0.0)), ["r"], RobotParams(), Timing())
+def test_an_empty_table_and_origins_outside_the_grid_read_max_range(world_of):
+    phys = PhysicsWorld(world_of(_box("a", 0.0, 0.0)), ["r"], RobotParams(), Timing())
     o = np.array([[-100.0, 0.0], [0.5, 0.5], [1e300, -1e300]])
     got = phys.ranges(o, np.zeros((3, 2)), 2.0)
     assert got[0].tolist() == [2.0, 2.0] and got[2].tolist() == [2.0, 2.0]

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import math
+import tomllib
 
 import pytest
-import tomllib
 from shapely.geometry import Polygon
 
 import semnav_env

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import tomllib
 import zipfile
 from importlib import metadata
 from pathlib import Path
@@ -13,11 +14,6 @@ import pytest
 
 import semnav_env
 
-try:
-    import tomllib
-except ImportError:  # Python 3.10
-    import tomli as tomllib
-
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -25,6 +21,14 @@ def test_licence_file_matches_pyproject():
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     assert project["license"] == "MIT"
     assert (ROOT / "LICENSE").read_text().startswith("MIT License")
+
+
+def test_one_minimum_python_for_the_package_the_linter_and_the_type_checker():
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    minimum = config["project"]["requires-python"].removeprefix(">=").strip()
+    assert tuple(map(int, minimum.split("."))) >= (3, 11)  # enum.StrEnum, tomllib
+    assert config["tool"]["ruff"]["target-version"] == "py" + minimum.replace(".", "")
+    assert config["tool"]["mypy"]["python_version"] == minimum
 
 
 @pytest.mark.parametrize("package", ["semnav_env", "semnav_bench", "controllers"])

@@ -12,20 +12,9 @@ from hypothesis import strategies as st
 from semnav_env.physics import PhysicsWorld, ray_cast, unicycle_rollout, unicycle_step
 from semnav_env.physics.unicycle import _ab_scalar, _substep_velocities
 from semnav_env.robot import RobotParams, Timing
-from semnav_env.semantics.model import Boundary, BoundaryKind, WorldModel
+from semnav_env.semantics.model import Boundary, BoundaryKind
 
 ROBOT = RobotParams()
-
-
-def _world(*boundaries: Boundary) -> WorldModel:
-    return WorldModel(
-        source="hand-built",
-        areas={},
-        interfaces={},
-        boundaries={b.name: b for b in boundaries},
-        objectives={},
-        events={},
-    )
 
 
 def _wall(
@@ -68,9 +57,9 @@ def test_closed_form_matches_quadrature(v0, a, om, th):
 
 
 @pytest.mark.parametrize("substeps", [1, 4, 10])
-def test_physics_control_step_equals_closed_form_in_free_space(substeps):
+def test_physics_control_step_equals_closed_form_in_free_space(substeps, world_of):
     timing = Timing(physics_substeps=substeps)
-    phys = PhysicsWorld(_world(), ["a", "b", "c"], ROBOT, timing)
+    phys = PhysicsWorld(world_of(), ["a", "b", "c"], ROBOT, timing)
     start = np.array([[0.0, 0.0, 0.3, 0.2], [10.0, 0.0, -2.0, 0.95], [-10.0, 5.0, 1.0, 1.0]])
     acts = np.array([[0.5, 0.3], [0.5, -0.5], [-0.5, 1e-7]])
     phys.reset(start)
@@ -89,9 +78,9 @@ def test_physics_control_step_equals_closed_form_in_free_space(substeps):
         assert np.allclose(phys.states[:, 3], state[:, 3], atol=1e-12)
 
 
-def test_euler_prediction_model_is_close_to_a_physics_step():
+def test_euler_prediction_model_is_close_to_a_physics_step(world_of):
     # The MPC predicts with x+ = x + v cos(theta) dt; over one control step it agrees to O(dt^2).
-    phys = PhysicsWorld(_world(), ["a"], ROBOT, Timing())
+    phys = PhysicsWorld(world_of(), ["a"], ROBOT, Timing())
     phys.reset(np.array([[0.0, 0.0, 0.4, 0.8]]))
     phys.step(np.array([[0.2, 0.3]]), np.ones(1))
     dt = 0.25
@@ -99,16 +88,16 @@ def test_euler_prediction_model_is_close_to_a_physics_step():
     assert np.allclose(phys.states[0, :2], euler, atol=0.02)
 
 
-def test_speed_cap_limits_v():
-    phys = PhysicsWorld(_world(), ["a"], ROBOT, Timing())
+def test_speed_cap_limits_v(world_of):
+    phys = PhysicsWorld(world_of(), ["a"], ROBOT, Timing())
     phys.reset(np.array([[0.0, 0.0, 0.0, 1.0]]))
     phys.step(np.array([[0.5, 0.0]]), np.array([0.3]))
     assert phys.states[0, 3] == pytest.approx(0.3)
     assert phys.states[0, 0] == pytest.approx(0.3 * 0.25)
 
 
-def test_head_on_agents_collide_and_are_recorded():
-    phys = PhysicsWorld(_world(), ["a", "b"], ROBOT, Timing())
+def test_head_on_agents_collide_and_are_recorded(world_of):
+    phys = PhysicsWorld(world_of(), ["a", "b"], ROBOT, Timing())
     phys.reset(np.array([[0.0, 0.0, 0.0, 1.0], [2.0, 0.0, math.pi, 1.0]]))
     seen = []
     for _ in range(8):
@@ -122,17 +111,17 @@ def test_head_on_agents_collide_and_are_recorded():
     assert phys.states[1, 0] - phys.states[0, 0] > 2 * ROBOT.footprint_radius_m - 0.06
 
 
-def test_collision_between_control_samples_is_counted():
+def test_collision_between_control_samples_is_counted(world_of):
     # A fast grazing pass: touching only in the middle of a control step, apart at both ends.
-    phys = PhysicsWorld(_world(), ["a", "b"], ROBOT, Timing())
+    phys = PhysicsWorld(world_of(), ["a", "b"], ROBOT, Timing())
     phys.reset(np.array([[-0.125, 0.0, 0.0, 1.0], [0.125, 0.59, math.pi, 1.0]]))
     contacts = phys.step(np.zeros((2, 2)), np.ones(2))
     assert abs(phys.states[0, 0] - phys.states[1, 0]) > 0.1  # passed each other
     assert any(c.kind == "agent" for c in contacts)
 
 
-def test_agent_driven_into_wall_collides_and_stays_out():
-    phys = PhysicsWorld(_world(_wall("W", 3.0, -5.0, 3.2, 5.0)), ["a"], ROBOT, Timing())
+def test_agent_driven_into_wall_collides_and_stays_out(world_of):
+    phys = PhysicsWorld(world_of(_wall("W", 3.0, -5.0, 3.2, 5.0)), ["a"], ROBOT, Timing())
     phys.reset(np.array([[0.0, 0.0, 0.0, 1.0]]))
     seen = []
     for _ in range(25):
@@ -143,13 +132,13 @@ def test_agent_driven_into_wall_collides_and_stays_out():
     assert max(c.depth_m for c in seen) <= 0.03
 
 
-def test_obstacle_edits_change_the_physics():
-    w0 = _world()
+def test_obstacle_edits_change_the_physics(world_of):
+    w0 = world_of()
     phys = PhysicsWorld(w0, ["a"], ROBOT, Timing())
     phys.reset(np.array([[0.0, 0.0, 0.0, 1.0]]))
     for _ in range(8):
         assert phys.step(np.array([[0.0, 0.0]]), np.ones(1)) == []
-    w1 = _world(_wall("box", 3.0, -1.0, 4.0, 1.0, BoundaryKind.OBSTACLE))
+    w1 = world_of(_wall("box", 3.0, -1.0, 4.0, 1.0, BoundaryKind.OBSTACLE))
     phys.set_world(w1)
     hits = [c for _ in range(8) for c in phys.step(np.array([[0.0, 0.0]]), np.ones(1))]
     assert hits and hits[0].kind == "obstacle" and hits[0].other == "box"
@@ -158,18 +147,18 @@ def test_obstacle_edits_change_the_physics():
     assert phys.ranges(np.array([[0.0, 0.0]]), np.zeros((1, 1)), 4.0)[0, 0] == 4.0
 
 
-def test_virtual_boundaries_are_not_physical():
+def test_virtual_boundaries_are_not_physical(world_of):
     vb = Boundary(
         name="V", kind=BoundaryKind.VIRTUAL, vertices=((1.0, -1.0), (1.0, 1.0)), closed=False
     )
-    phys = PhysicsWorld(_world(vb), ["a"], ROBOT, Timing())
+    phys = PhysicsWorld(world_of(vb), ["a"], ROBOT, Timing())
     phys.reset(np.array([[0.0, 0.0, 0.0, 1.0]]))
     assert all(phys.step(np.zeros((1, 2)), np.ones(1)) == [] for _ in range(12))
     assert phys.states[0, 0] > 2.0
 
 
-def test_numpy_rays_match_pymunk_segment_queries():
-    world = _world(
+def test_numpy_rays_match_pymunk_segment_queries(world_of):
+    world = world_of(
         _wall("A", 2.0, -3.0, 2.2, 3.0),
         _wall("B", -3.0, 1.0, 1.0, 1.2),
         _wall("C", -1.5, -2.5, -1.0, -1.0, BoundaryKind.OBSTACLE),

@@ -8,13 +8,13 @@ not promise to keep: ``pymunk._chipmunk`` (cffi's ``ffi``/``lib``), ``Space._spa
 ``Body._body``, ``pymunk.batch.Buffer``'s ``_int_arr``/``_float_arr``, the ``pm*`` batch
 functions' names and record layouts. So pyproject pins pymunk's minor version (``>=7.4,<7.5``)
 and a pymunk upgrade touches this file only: the rest of the physics package uses pymunk's
-public API and the handles made here (addresses, buffers, :func:`run_substeps`).
+public API and the handles made here (addresses, buffers, :class:`Substeps`).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pymunk
@@ -25,6 +25,9 @@ from numba.extending import intrinsic
 from pymunk._chipmunk import ffi, lib
 
 from semnav_env.physics.compiled import jit as _jit
+
+if TYPE_CHECKING:
+    from semnav_env.robot import Timing
 
 _AF = pymunk.batch.ArbiterFields
 _ARB_FIELDS = _AF.BODY_A_ID | _AF.BODY_B_ID | _AF.CONTACT_COUNT | _AF.DISTANCE_1 | _AF.DISTANCE_2
@@ -237,73 +240,74 @@ class ArbiterBuffer:
         return list(zip(*(x.tolist() for x in pairs), strict=True))
 
 
-def batched_io(substeps: int, agents: int, movers: int, arbiters: ArbiterBuffer) -> tuple[Any, ...]:
-    """Buffers of the batched per-body calls for ``movers`` moving bodies: ``(velocities,
-    velocity_count, velocity_request, states, state_count, state_request, keep)``, requests as
-    addresses, and ``keep`` the C objects they need alive.
+class Substeps:
+    """The compiled substep loop (:func:`_run_substeps`) of one space for a fixed number of
+    moving bodies, with its C buffers and batch requests made once.
 
-    ``velocities`` ``(substeps, movers, 2)`` is read one record per call; ``states``
-    ``(agents, 4)`` receives ``x, y, vx, vy`` records and is written back from. Both are
-    numpy views of chipmunk arrays; the counts are views of their ``num, max`` fields.
+    ``velocities`` ``(substeps, movers, 2)`` is where the caller writes the commanded
+    velocities, read one record per call; the agents' ``x, y, vx, vy`` records go through a
+    second buffer. Both are numpy views of chipmunk's own arrays (the getter appends, and would
+    realloc a borrowed numpy buffer), with room to spare so that they never grow; the counts
+    are views of their ``num, max`` fields.
     """
-    keep: list[Any] = []  # the C objects must live as long as the views
 
-    def c_array(fields: pymunk.batch.BodyFields, size: int) -> tuple[Any, Any, int]:
-        # chipmunk's own storage (the getter appends, and would realloc a borrowed numpy
-        # buffer), with room to spare so that it never grows.
+    def __init__(
+        self,
+        space: pymunk.Space,
+        arbiters: ArbiterBuffer,
+        touching: np.ndarray,
+        timing: Timing,
+        agents: int,
+        movers: int,
+    ) -> None:
+        self._keep: list[Any] = []  # the C objects must live as long as the views
+        substeps = timing.physics_substeps
+        vel, self._vel_count, vel_req = self._c_array(_BF.VELOCITY, substeps * movers * 2, arbiters)
+        bodies, self._body_count, body_req = self._c_array(
+            _BF.POSITION | _BF.VELOCITY, agents * 4, arbiters
+        )
+        self.velocities = vel.reshape(substeps, movers, 2)
+        self._bodies = bodies.reshape(agents, 4)
+        self._reqs = (space_address(space), vel_req, body_req, arbiters.address)
+        self._touching = touching
+        self._dt, self._period = timing.substep_s, timing.control_period_s
+
+    def _c_array(
+        self, fields: pymunk.batch.BodyFields, size: int, arbiters: ArbiterBuffer
+    ) -> tuple[np.ndarray, np.ndarray, int]:
         arr = ffi.gc(lib.pmFloatArrayNew(size + 8), lib.pmFloatArrayFree)
         req = ffi.new("pmBatchedData *")
         req.fields = fields.value
         req.floatArray = arr
         req.intArray = arbiters.ints  # unused by these fields
-        keep.extend((arr, req))
+        self._keep.extend((arr, req))
         data = np.frombuffer(ffi.buffer(arr.arr, size * ffi.sizeof("cpFloat")))
         count = np.frombuffer(ffi.buffer(arr, 2 * ffi.sizeof("int")), dtype=np.intc)
         return data, count, _address(req)
 
-    vel, vel_count, vel_req = c_array(_BF.VELOCITY, substeps * movers * 2)
-    states, state_count, state_req = c_array(_BF.POSITION | _BF.VELOCITY, agents * 4)
-    return (
-        vel.reshape(substeps, movers, 2),
-        vel_count,
-        vel_req,
-        states.reshape(agents, 4),
-        state_count,
-        state_req,
-        keep,
-    )
-
-
-def run_substeps(
-    space: int,
-    io: tuple[Any, ...],
-    arbiters: ArbiterBuffer,
-    movers: np.ndarray,
-    dt: float,
-    touching: np.ndarray,
-    states: np.ndarray,
-    actions: np.ndarray,
-    rows: np.ndarray,
-    v_end: np.ndarray,
-    period: float,
-) -> None:
-    """One control step's substeps in chipmunk (:func:`_run_substeps`): ``space`` from
-    :func:`space_address`, ``io`` from :func:`batched_io` with ``io[0]`` holding the commanded
-    velocities, ``movers`` the moving bodies' addresses (agents ``rows`` first)."""
-    vel, vel_count, vel_req, bodies, body_count, body_req, _ = io
-    _run_substeps(
-        _C_FUNCS,
-        (space, vel_req, body_req, arbiters.address),
-        movers,
-        dt,
-        vel,
-        vel_count,
-        bodies,
-        body_count,
-        touching,
-        states,
-        actions,
-        rows,
-        v_end,
-        period,
-    )
+    def run(
+        self,
+        movers: np.ndarray,
+        states: np.ndarray,
+        actions: np.ndarray,
+        rows: np.ndarray,
+        v_end: np.ndarray,
+    ) -> None:
+        """One control step's substeps with the commanded ``velocities``: ``movers`` the moving
+        bodies' addresses (agents ``rows`` first); ``states`` rows get the new states."""
+        _run_substeps(
+            _C_FUNCS,
+            self._reqs,
+            movers,
+            self._dt,
+            self.velocities,
+            self._vel_count,
+            self._bodies,
+            self._body_count,
+            self._touching,
+            states,
+            actions,
+            rows,
+            v_end,
+            self._period,
+        )

@@ -109,11 +109,10 @@ class PhysicsWorld:
         self._grid = _StaticGrid(self.static_segments)
         # Touching pairs (begin/separate handlers), read by the compiled substep loop.
         self._touching = np.zeros(1, dtype=np.int64)
-        # chipmunk handles of the hot loop, and the arbiter buffer with its request prebuilt.
-        self._space_addr = chipmunk.space_address(self.space)
+        # The arbiter buffer of the hot loop, with its request prebuilt.
         self._arbiters = chipmunk.ArbiterBuffer()
         self._active_list: list[int] = []
-        self._io: dict[int, tuple[Any, ...]] = {}  # chipmunk.batched_io, by number of moving bodies
+        self._substeps: dict[int, chipmunk.Substeps] = {}  # by number of moving bodies
         for ct in (CT_AGENT, CT_WALL, CT_OBSTACLE):
             self.space.on_collision(CT_AGENT, ct, begin=self._on_begin, separate=self._on_separate)
         self.set_world(world)
@@ -344,12 +343,12 @@ class PhysicsWorld:
             movers = np.append(
                 movers, [chipmunk.body_address(shapes[0]) for shapes in self._kinematic.values()]
             )
-        io = self._io.get(len(movers))
-        if io is None:
-            io = self._io[len(movers)] = chipmunk.batched_io(
-                timing.physics_substeps, len(self._bodies), len(movers), self._arbiters
+        loop = self._substeps.get(len(movers))
+        if loop is None:
+            loop = self._substeps[len(movers)] = chipmunk.Substeps(
+                self.space, self._arbiters, self._touching, timing, len(self._bodies), len(movers)
             )
-        vel = io[0]
+        vel = loop.velocities
         v_end = _all_substep_velocities(
             self.states,
             actions,
@@ -366,19 +365,7 @@ class PhysicsWorld:
             path = self._kinematic_paths.get(name)
             vel[:, j] = 0.0 if path is None else np.diff(path, axis=0) / dt
         self._arbiters.clear()
-        chipmunk.run_substeps(
-            self._space_addr,
-            io,
-            self._arbiters,
-            movers,
-            dt,
-            self._touching,
-            self.states,
-            actions,
-            rows,
-            v_end,
-            timing.control_period_s,
-        )
+        loop.run(movers, self.states, actions, rows, v_end)
         for name, path in self._kinematic_paths.items():
             body = self._kinematic[name][0]
             body.position = tuple(path[-1])  # exactly on the path (no drift over an episode)

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import re
-import sys
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -25,11 +25,6 @@ from semnav_env.semantics.errors import ScenarioError
 from semnav_env.semantics.maps import load_map
 from semnav_env.semantics.model import FINISH_MODES, GoalPose, Route, Scenario, WorldModel
 from semnav_env.semantics.paths import maps_dir
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - exercised on 3.10 only
-    import tomli as tomllib
 
 _TOP_KEYS = {
     "name": str,
