@@ -28,6 +28,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from semnav_env.api import WorldView
 from semnav_env.semantics import coordinating_sets
 
 Partition = tuple[frozenset[str], ...]
@@ -43,7 +44,7 @@ class Strategy(Protocol):
     per_step: bool
     shares_grants: bool
 
-    def __call__(self, view: Any) -> Partition: ...
+    def __call__(self, view: WorldView) -> Partition: ...
 
 
 def normalise(sets: Iterable[Iterable[str]], agents: Sequence[str]) -> Partition:
@@ -65,14 +66,14 @@ def normalise(sets: Iterable[Iterable[str]], agents: Sequence[str]) -> Partition
 class Never:
     name, per_step, shares_grants = "never", False, False
 
-    def __call__(self, view: Any) -> Partition:
+    def __call__(self, view: WorldView) -> Partition:
         return normalise(({a} for a in view.agents), view.agents)
 
 
 class Always:
     name, per_step, shares_grants = "always", False, True
 
-    def __call__(self, view: Any) -> Partition:
+    def __call__(self, view: WorldView) -> Partition:
         return normalise([set(view.agents)], view.agents)
 
 
@@ -124,7 +125,7 @@ class Dynamic:
         self._thin: dict[str, bool] = {}
         self._version: int | None = None
 
-    def __call__(self, view: Any) -> Partition:
+    def __call__(self, view: WorldView) -> Partition:
         routes = {a: tuple(view.route(a)) for a in view.agents}
         modes = {a: int(view.mode(a)) for a in view.agents}
         if self.min_depth_m <= 0.0:
@@ -171,7 +172,7 @@ class Distance:
             raise ValueError(f"Distance.radius_m must be > 0, got {radius_m}")
         self.radius_m = radius_m
 
-    def __call__(self, view: Any) -> Partition:
+    def __call__(self, view: WorldView) -> Partition:
         agents = sorted(view.agents)
         states = view.states()
         pos = np.array([states[a][:2] for a in agents]).reshape(-1, 2)

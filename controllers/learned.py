@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from controllers.coordination import Partition, closure, register_strategy
+from semnav_env.api import WorldView
 
 MODEL_DIR = Path(__file__).with_name("models")
 DEFAULT_WEIGHTS = MODEL_DIR / "coordination.npz"
@@ -118,7 +119,7 @@ class PairFeatures:
         self._areas: _AreaDistance | None = None
 
     def __call__(
-        self, view: Any, *, coordinated: set[tuple[str, str]]
+        self, view: WorldView, *, coordinated: set[tuple[str, str]]
     ) -> tuple[list[tuple[str, str]], np.ndarray]:
         world = view.world
         if self._areas is None or self._areas.version != int(getattr(world, "version", 0)):
@@ -288,7 +289,7 @@ class LearnedCoordination:
         self._coordinated: set[tuple[str, str]] = set()
         self._last_step = -1
 
-    def decide(self, view: Any) -> tuple[list[tuple[str, str]], np.ndarray, np.ndarray]:
+    def decide(self, view: WorldView) -> tuple[list[tuple[str, str]], np.ndarray, np.ndarray]:
         """Pairs, their features and the network's ``yes - no`` logit margins (for analysis)."""
         step = int(getattr(view, "step_count", self._last_step + 1))
         if step <= self._last_step:  # a new episode
@@ -300,7 +301,7 @@ class LearnedCoordination:
         z = self.network.logits(x)
         return pairs, x, z[:, 1] - z[:, 0]
 
-    def __call__(self, view: Any) -> Partition:
+    def __call__(self, view: WorldView) -> Partition:
         pairs, _x, margin = self.decide(view)
         chosen = [p for p, m in zip(pairs, margin, strict=True) if m > 0.0]
         partition = closure(tuple(view.agents), chosen)

@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from semnav_env.api import WorldView
+
 __all__ = ["BEHAVIORS", "REACTIVE_CONFIGURATIONS", "ReactivePolicy", "make_reactive_policy"]
 
 BEHAVIORS = ("ORCA", "HRVO")
@@ -234,7 +236,7 @@ class ReactivePolicy:
 
     # -- Policy protocol ---------------------------------------------------------------------
 
-    def reset(self, view: Any) -> None:
+    def reset(self, view: WorldView) -> None:
         """Make one fresh navground behaviour per agent of the episode."""
         ng = self._ng = _import_navground()
         self._robot = view.robot
@@ -245,7 +247,7 @@ class ReactivePolicy:
         self._refresh_walls(view)
 
     def predict(
-        self, observations: Mapping[str, np.ndarray], view: Any
+        self, observations: Mapping[str, np.ndarray], view: WorldView
     ) -> tuple[dict[str, np.ndarray], dict]:
         """Actions ``{agent: [a, ω] float32}`` for the live agents in ``observations``."""
         if self._ng is None:
@@ -292,7 +294,7 @@ class ReactivePolicy:
             b.static_time_horizon = self.static_time_horizon_s
         return b
 
-    def _refresh_walls(self, view: Any) -> None:
+    def _refresh_walls(self, view: WorldView) -> None:
         """Re-read the boundary edges whenever the graph changed (run-time edits, moving
         obstacles, whose current outline is in the graph)."""
         world = view.world
@@ -300,7 +302,7 @@ class ReactivePolicy:
             self._segments = _boundary_segments(world)
             self._world_version = world.version
 
-    def _route_target(self, agent: str, p: np.ndarray, view: Any) -> tuple[np.ndarray, float]:
+    def _route_target(self, agent: str, p: np.ndarray, view: WorldView) -> tuple[np.ndarray, float]:
         """Point past the active interface the agent heads for (see the class docstring), and
         the preferred speed there: slow enough to make the turn into the next leg."""
         legs, mode = view.legs(agent), view.mode(agent)
@@ -355,7 +357,7 @@ class ReactivePolicy:
         return discs
 
     def _act(
-        self, agent: str, states: Mapping[str, np.ndarray], view: Any
+        self, agent: str, states: Mapping[str, np.ndarray], view: WorldView
     ) -> tuple[np.ndarray, list[float], list[float]]:
         ng, robot = self._ng, self._robot
         b = self._behaviors[agent]
@@ -395,7 +397,7 @@ class ReactivePolicy:
             state.static_obstacles = walls
 
         target, speed = self._route_target(agent, p, view)
-        limit = view.world.areas[view.area(agent)].speed_limit_mps
+        limit = view.world.areas[view.route(agent)[view.mode(agent)]].speed_limit_mps
         b.optimal_speed = min(speed, limit) if limit is not None else speed
         b.target = ng.Target.Direction(target - p)
 

@@ -81,7 +81,7 @@ def _closest_on_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarr
     ab = b - a
     den = np.sum(ab * ab, axis=-1, keepdims=True)
     t = np.clip(np.sum((p - a) * ab, axis=-1, keepdims=True) / np.maximum(den, _EPS), 0.0, 1.0)
-    return a + t * ab
+    return np.asarray(a + t * ab)
 
 
 def separating_hyperplanes(
@@ -152,7 +152,9 @@ def _support(normal: np.ndarray, pieces: np.ndarray) -> np.ndarray:
     """``max_v n·v`` ``(B, K, S)`` of normals ``(B, K, S, 2)`` over pieces ``(B, K|1, S, V, 2)``
     (NaN slots count as the origin; callers mask them)."""
     verts = np.nan_to_num(pieces)
-    return (normal[..., 0, None] * verts[..., 0] + normal[..., 1, None] * verts[..., 1]).max(-1)
+    return np.asarray(
+        (normal[..., 0, None] * verts[..., 0] + normal[..., 1, None] * verts[..., 1]).max(-1)
+    )
 
 
 def _closest_directions(
@@ -275,7 +277,7 @@ def pair_hyperplanes(
     for k in range(1, len(n)):
         if bad[k]:
             n[k] = n[k - 1]
-    return n
+    return np.asarray(n)
 
 
 def points_in_polygon(points: np.ndarray, ring: np.ndarray) -> np.ndarray:
@@ -286,7 +288,7 @@ def points_in_polygon(points: np.ndarray, ring: np.ndarray) -> np.ndarray:
     crosses = (y0 > y) != (y1 > y)
     with np.errstate(divide="ignore", invalid="ignore"):
         xint = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
-    return np.sum(crosses & (x < xint), axis=1) % 2 == 1
+    return np.asarray(np.sum(crosses & (x < xint), axis=1) % 2 == 1)
 
 
 def objective_line(
@@ -363,7 +365,7 @@ def consistent_hyperplanes_batch(
     def widen(normal: np.ndarray, ks: slice) -> np.ndarray | float:
         if half is None:
             return 0.0  # static pieces: nothing to widen
-        return np.abs(np.sum(normal * half[:, ks], axis=-1))
+        return np.asarray(np.abs(np.sum(normal * half[:, ks], axis=-1)))
 
     def planes(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         start = pos[:, :-1] if segments else pos[:, 1:]

@@ -7,11 +7,13 @@ sandbox simulator use, with the speed clipped to ``[v_min, v_max]`` as the env d
 
 from __future__ import annotations
 
+from typing import Any
+
 import casadi as ca
 import numpy as np
 
 
-def wrap_angle(angle):
+def wrap_angle(angle: Any) -> Any:
     """``angle`` (a float or an array) wrapped into ``[-pi, pi)``, as the env reports headings.
 
     Example:

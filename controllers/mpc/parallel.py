@@ -45,6 +45,7 @@ from typing import Any, NamedTuple
 
 from controllers.mpc.formulations import ProblemCache, ProblemShape, SetInputs, SetSolution
 from controllers.mpc.params import MPCConfig
+from semnav_env.api import SolveStatus
 from semnav_env.robot import RobotParams
 
 _PICKLE = pickle.HIGHEST_PROTOCOL
@@ -60,7 +61,11 @@ class SolveRequest(NamedTuple):
     max_qp: int | None
 
 
-SetSolver = Generator[SolveRequest, SetSolution, Any]
+# What a set's solve returns: (solution, status, QPs).
+SetResult = tuple[SetSolution | None, SolveStatus, int]
+SetSolver = Generator[SolveRequest, SetSolution, SetResult]
+# A message between a pool and its workers: (kind, *payload).
+Message = tuple[Any, ...]
 
 
 class WorkerCrashed(RuntimeError):
@@ -71,7 +76,7 @@ class RemoteSolveError(RuntimeError):
     """A solve raised on a worker an exception that could not be sent back as itself."""
 
 
-def solve_here(gen: SetSolver, cache: ProblemCache) -> Any:
+def solve_here(gen: SetSolver, cache: ProblemCache) -> SetResult:
     """Drive one set's generator in this process; returns what the generator returns."""
     try:
         req = next(gen)
@@ -83,7 +88,8 @@ def solve_here(gen: SetSolver, cache: ProblemCache) -> Any:
             else:
                 req = gen.send(sol)
     except StopIteration as stop:
-        return stop.value
+        result: SetResult = stop.value
+        return result
 
 
 def make_pool(config: MPCConfig, robot: RobotParams) -> SetSolverPool | None:
@@ -96,7 +102,7 @@ def make_pool(config: MPCConfig, robot: RobotParams) -> SetSolverPool | None:
 
 
 # ---------------------------------------------------------------------------------- workers
-def _handle(cache: ProblemCache, msg: tuple) -> tuple | None:
+def _handle(cache: ProblemCache, msg: Message) -> Message | None:
     """A worker's answer to one message: (kind, payload, work_s, compile_s, builds); None:
     stop."""
     kind = msg[0]
@@ -105,7 +111,7 @@ def _handle(cache: ProblemCache, msg: tuple) -> tuple | None:
     t0, b0, n0 = time.perf_counter(), cache.build_time_s, cache.builds
     if kind == "compile":
         cache.get(msg[1])
-        out: tuple = ("compiled", msg[1])
+        out: Message = ("compiled", msg[1])
     elif kind == "solve":
         req: SolveRequest = msg[1]
         try:
@@ -159,7 +165,7 @@ class _RaySolver:
             os.setpriority(os.PRIO_PROCESS, 0, os.getpriority(os.PRIO_PROCESS, os.getppid()))
         self.cache = ProblemCache(config, robot)
 
-    def handle(self, msg: tuple) -> tuple | None:
+    def handle(self, msg: Message) -> Message | None:
         return _handle(self.cache, msg)
 
     def pid(self) -> int:
@@ -214,10 +220,10 @@ class SetSolverPool:
     def _start(self, w: int) -> None:
         raise NotImplementedError
 
-    def _send(self, w: int, msg: tuple) -> None:
+    def _send(self, w: int, msg: Message) -> None:
         raise NotImplementedError
 
-    def _replies(self, timeout: float) -> list[tuple[int, tuple | None]]:
+    def _replies(self, timeout: float) -> list[tuple[int, Message | None]]:
         """Answers that arrived (at most ``timeout`` s of waiting), in each worker's order;
         ``(w, None)``: worker ``w`` died."""
         raise NotImplementedError
@@ -237,7 +243,7 @@ class SetSolverPool:
         w = min(range(self.n_workers), key=lambda i: (len(self._workers[i].held), i))
         self._post(w, ("compile", shape), _Sent("compile", time.perf_counter()))
 
-    def _post(self, w: int, msg: tuple, sent: _Sent) -> bool:
+    def _post(self, w: int, msg: Message, sent: _Sent) -> bool:
         wk = self._workers[w]
         if msg[0] in ("compile", "solve"):
             wk.held.add(msg[1] if msg[0] == "compile" else msg[1].shape)
@@ -248,9 +254,9 @@ class SetSolverPool:
             return False  # dead: found by _replies
         return True
 
-    def _pick(self, w: int, ready: list[tuple[int, SolveRequest]]) -> int | None:
-        """Index into ``ready`` of the problem idle worker ``w`` takes (ready is sorted by
-        priority): one whose shape it holds, else one no worker holds, else the first."""
+    def _pick(self, w: int, ready: list[tuple[int, SolveRequest]]) -> int:
+        """Index into ``ready`` (not empty, sorted by priority) of the problem idle worker
+        ``w`` takes: one whose shape it holds, else one no worker holds, else the first."""
         held = self._workers[w].held
         for k, (_, req) in enumerate(ready):
             if req.shape in held:
@@ -258,9 +264,11 @@ class SetSolverPool:
         for k, (_, req) in enumerate(ready):
             if not any(req.shape in wk.held for wk in self._workers):
                 return k
-        return 0 if ready else None
+        return 0
 
-    def run(self, gens: Sequence[SetSolver], tel: dict | None = None) -> list[tuple]:
+    def run(
+        self, gens: Sequence[SetSolver], tel: dict[str, Any] | None = None
+    ) -> list[tuple[SetSolution | None, SolveStatus, int, float]]:
         """Drive every generator to its end on the workers; returns, in order, each one's
         result extended by its solve time (its geometry here + its problems' solve time on a
         worker, compiles excluded). ``tel`` gets ``solve_wall_s`` (the whole phase),
@@ -278,7 +286,7 @@ class SetSolverPool:
         work_s = [0.0] * n
         size = [0] * n
         ready: list[tuple[int, SolveRequest]] = []
-        stats = {"ship": 0.0, "compile": 0.0, "builds": 0, "crashes": 0}
+        stats: dict[str, float] = {"ship": 0.0, "compile": 0.0, "builds": 0, "crashes": 0}
 
         def advance(i: int, value: Any = None, exc: BaseException | None = None) -> None:
             t0 = time.perf_counter()
@@ -335,10 +343,10 @@ class SetSolverPool:
             tel["worker_crashes"] = stats["crashes"]
             tel["solve_backend"] = self.backend
             tel["solve_workers"] = self.n_workers
-        self.crashes += stats["crashes"]
+        self.crashes += int(stats["crashes"])
         return [(*results[i], own_s[i] + work_s[i]) for i in range(n)]
 
-    def _collect(self) -> list[tuple[int, tuple | None]]:
+    def _collect(self) -> list[tuple[int, Message | None]]:
         """Wait for answers; a worker silent past the timeout is killed (a crash)."""
         while True:
             got = self._replies(_POLL_S)
@@ -408,16 +416,16 @@ class ProcessPool(SetSolverPool):
     def pids(self) -> list[int]:
         return [p.pid for p in self._procs if p is not None]
 
-    def _send(self, w: int, msg: tuple) -> None:
+    def _send(self, w: int, msg: Message) -> None:
         self._conns[w].send_bytes(pickle.dumps(msg, _PICKLE))
 
-    def _replies(self, timeout: float) -> list[tuple[int, tuple | None]]:
+    def _replies(self, timeout: float) -> list[tuple[int, Message | None]]:
         from multiprocessing.connection import wait
 
         busy = [w for w, wk in enumerate(self._workers) if not wk.idle]
         handles = [self._conns[w] for w in busy] + [self._procs[w].sentinel for w in busy]
         wait(handles, timeout)
-        out: list[tuple[int, tuple | None]] = []
+        out: list[tuple[int, Message | None]] = []
         for w in busy:
             conn, got = self._conns[w], 0
             try:
@@ -469,7 +477,7 @@ class RayPool(SetSolverPool):
             self._started_ray = True
         self._actor_cls = ray.remote(num_cpus=1, max_restarts=0)(_RaySolver)
         self._actors: list[Any] = [None] * config.parallel.workers
-        self._refs: list[deque] = [deque() for _ in range(config.parallel.workers)]
+        self._refs: list[deque[Any]] = [deque() for _ in range(config.parallel.workers)]
         super().__init__(config, robot)
         try:  # actors that cannot be placed (no free CPU) would wait forever: fail instead
             ray.get([a.pid.remote() for a in self._actors], timeout=config.parallel.timeout_s)
@@ -485,10 +493,10 @@ class RayPool(SetSolverPool):
         self._actors[w] = self._actor_cls.remote(self.config, self.robot)
         self._refs[w] = deque()
 
-    def _send(self, w: int, msg: tuple) -> None:
+    def _send(self, w: int, msg: Message) -> None:
         self._refs[w].append(self._actors[w].handle.remote(msg))
 
-    def _replies(self, timeout: float) -> list[tuple[int, tuple | None]]:
+    def _replies(self, timeout: float) -> list[tuple[int, Message | None]]:
         ray = self._ray
         heads = {self._refs[w][0]: w for w in range(self.n_workers) if self._refs[w]}
         if not heads:
@@ -496,7 +504,7 @@ class RayPool(SetSolverPool):
         done, _ = ray.wait(list(heads), num_returns=1, timeout=timeout)
         if done:  # whatever else is finished too
             done, _ = ray.wait(list(heads), num_returns=len(heads), timeout=0)
-        out: list[tuple[int, tuple | None]] = []
+        out: list[tuple[int, Message | None]] = []
         for ref in done:
             w = heads[ref]
             self._refs[w].popleft()

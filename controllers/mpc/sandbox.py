@@ -21,7 +21,7 @@ import numpy as np
 import shapely
 
 from controllers.mpc.model import unicycle_exact, wrap_angle
-from semnav_env.api import RouteLeg, WorldView
+from semnav_env.api import Policy, RouteLeg, WorldView
 from semnav_env.moving import MovingObstacle
 from semnav_env.robot import RobotParams, Timing
 from semnav_env.routes import advance, route_legs
@@ -47,7 +47,7 @@ class SandboxView:
     step_count: int = 0
     modes: dict[str, int] = field(default_factory=dict)
     done: dict[str, int] = field(default_factory=dict)  # agent -> completion step
-    collisions: list[dict] = field(default_factory=list)
+    collisions: list[dict[str, Any]] = field(default_factory=list)
     min_wall_clearance_m: float = np.inf
     min_agent_separation_m: float = np.inf
 
@@ -164,7 +164,7 @@ class SandboxView:
         self._update_done()
 
 
-def run_closed_loop(policy: Any, view: SandboxView, max_steps: int = 400) -> dict:
+def run_closed_loop(policy: Policy, view: SandboxView, max_steps: int = 400) -> dict[str, Any]:
     """Run ``policy`` on ``view`` until every agent is done or ``max_steps``; return metrics."""
     policy.reset(view)
     telemetry = []
@@ -182,10 +182,12 @@ def run_closed_loop(policy: Any, view: SandboxView, max_steps: int = 400) -> dic
     }
 
 
-def _view(routes: dict[str, tuple[str, ...]], states: dict[str, Sequence[float]]) -> SandboxView:
+def _view(
+    routes: Mapping[str, tuple[str, ...]], states: Mapping[str, Sequence[float]]
+) -> SandboxView:
     return SandboxView(
         semantic_map=sandbox_map(),
-        routes=routes,
+        routes=dict(routes),
         _states={a: np.asarray(s, dtype=float) for a, s in states.items()},
     )
 

@@ -50,7 +50,7 @@ from controllers.mpc.model import rk4_numpy, rk4_rollout, wrap_angle
 from controllers.mpc.parallel import SetSolverPool, SolveRequest, make_pool, solve_here
 from controllers.mpc.params import MPCConfig
 from controllers.mpc.traffic import JunctionArbiter
-from semnav_env.api import SolveStatus
+from semnav_env.api import SolveStatus, WorldView
 from semnav_env.robot import RobotParams
 from semnav_env.semantics.model import Boundary, GoalPose, RelevantElements, WorldModel
 
@@ -146,7 +146,7 @@ class SemanticMPC:
     # ------------------------------------------------------------------ protocol
     def reset_state(self) -> None:
         self._setups: dict[str, AgentSetup] = {}
-        self._setup_cache: dict[tuple[str, int, int], AgentSetup] = {}
+        self._setup_cache: dict[tuple[str, tuple[str, ...], int, int], AgentSetup] = {}
         self._setup_version = -1
         self._sets: Partition = ()
         self._key: Any = None
@@ -166,7 +166,7 @@ class SemanticMPC:
         if hasattr(self, "_arbiter"):
             self._arbiter.reset()
 
-    def reset(self, view: Any) -> None:
+    def reset(self, view: WorldView) -> None:
         """Forget plans and configuration; read the robot parameters of the env."""
         self.reset_state()
         robot = getattr(view, "robot", None) or RobotParams()
@@ -203,7 +203,7 @@ class SemanticMPC:
                 self.precompile(view)
             self.precompile_time_s = time.perf_counter() - t0
 
-    def precompile(self, view: Any) -> list[ProblemShape]:
+    def precompile(self, view: WorldView) -> list[ProblemShape]:
         """Compile, at reset, every problem shape the episode can need (no compile mid-run).
 
         A set's shape is (size, max padded slot count of its members, ...). Algorithm 1 is run
@@ -211,15 +211,12 @@ class SemanticMPC:
         the shapes are all set sizes the strategy can produce (1 for ``never``, 1..A otherwise)
         times the padded slot counts that occur. Returns the shapes compiled.
         """
-        world: WorldModel = view.world
         agents = tuple(sorted(view.agents))
         per_agent: list[tuple[int, int, int]] = []
         for a in agents:
             route = tuple(view.route(a))
             for m in range(int(view.mode(a)), len(route)):
-                rel = self._relevant_at(view, world, a, route, m)
-                if rel is None:
-                    continue
+                rel = self._relevant_at(view, a, route, m)
                 pieces = [p for el in rel.constraints for p in element_pieces(el)]
                 nv = max((len(p) for p in pieces), default=2)
                 per_agent.append((len(pieces), len(rel.objectives), nv))
@@ -261,30 +258,25 @@ class SemanticMPC:
         self.close()
 
     def _relevant_at(
-        self, view: Any, world: WorldModel, agent: str, route: tuple[str, ...], mode: int
-    ) -> RelevantElements | None:
+        self, view: WorldView, agent: str, route: tuple[str, ...], mode: int
+    ) -> RelevantElements:
         """Algorithm 1 anywhere on a route (the view only answers for the agent's mode)."""
-        h = self.config.horizon.semantic
-        smap = getattr(view, "semantic_map", None)
-        if smap is not None and hasattr(smap, "relevant_elements"):
-            return smap.relevant_elements(agent, route, mode, h)
-        if route == tuple(view.route(agent)) and mode == int(view.mode(agent)):
-            return view.relevant_elements(agent, horizon=h)
-        from controllers.mpc.sandbox import relevant_elements
-
-        try:
-            return relevant_elements(world, agent, route, mode, h)
-        except Exception:
-            return None
+        return view.semantic_map.relevant_elements(agent, route, mode, self.config.horizon.semantic)
 
     @property
     def cache(self) -> ProblemCache:
         assert self._cache is not None, "call reset(view) first"
         return self._cache
 
+    @property
+    def robot(self) -> RobotParams:
+        """The env's robot parameters, read at reset."""
+        assert self._robot is not None, "call reset(view) first"
+        return self._robot
+
     def predict(
-        self, observations: Mapping[str, np.ndarray], view: Any
-    ) -> tuple[dict[str, np.ndarray], dict]:
+        self, observations: Mapping[str, np.ndarray], view: WorldView
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """One control step: (re)configure if needed, solve each set, return first inputs."""
         if self._robot is None:
             self.reset(view)
@@ -353,6 +345,7 @@ class SemanticMPC:
         if not any(self._splits(len(m)) for m in self._sets):
             return self._sets
         k = self.config.sets.max_size
+        assert k is not None  # _splits: a size is set
         out: list[frozenset[str]] = []
         held = {a for q in self._arbiter.queues.values() for a in q}
         for members in self._sets:
@@ -382,7 +375,7 @@ class SemanticMPC:
     ) -> list[tuple[np.ndarray, np.ndarray]]:
         """Up to ``peer_slots`` robots of ``others`` within ``peer_range_m`` of ``agent``, as
         (disc polygon now, displacement ``(N+1, 2)`` along their shifted plans)."""
-        cfg, robot = self.config, self._robot
+        cfg, robot = self.config, self.robot
         p = np.asarray(states[agent][:2], dtype=float)
         dist = sorted((float(np.linalg.norm(states[b][:2] - p)), b) for b in others)
         out = []
@@ -397,7 +390,7 @@ class SemanticMPC:
             out.append((disc + xb[:2], path - path[0]))
         return out
 
-    def _obstacle_motion(self, view: Any) -> dict[str, np.ndarray]:
+    def _obstacle_motion(self, view: WorldView) -> dict[str, np.ndarray]:
         """Displacement ``(N+1, 2)`` of each moving obstacle at the prediction times, from
         where it is now; and (``_moving_pieces``) its pieces there. The world view carries the
         obstacles' poses as state (``view.world`` has them where they are now, the graph, and so
@@ -414,7 +407,7 @@ class SemanticMPC:
         return {name: ob.positions(times) - ob.positions([now]) for name, ob in moving.items()}
 
     # ------------------------------------------------------------------ configuration
-    def _maybe_reconfigure(self, view: Any, agents: tuple[str, ...]) -> float | None:
+    def _maybe_reconfigure(self, view: WorldView, agents: tuple[str, ...]) -> float | None:
         where = {a: self._planning_route(view, a) for a in agents}
         key = (int(view.graph_version), tuple(where.items()))
         per_step = getattr(self.strategy, "per_step", False)
@@ -446,7 +439,7 @@ class SemanticMPC:
         return time.perf_counter() - t0
 
     @staticmethod
-    def _planning_route(view: Any, agent: str) -> tuple[tuple[str, ...], int]:
+    def _planning_route(view: WorldView, agent: str) -> tuple[tuple[str, ...], int]:
         """Route and mode the agent's problem is configured at: its own, unless it is outside
         its current area (the env's mode only advances). Back in the previous area: the mode
         before. Pushed through an interface into an area off its route (by a collision, or by
@@ -474,7 +467,7 @@ class SemanticMPC:
         return route, m
 
     def _agent_setup(
-        self, agent: str, route: tuple[str, ...], mode: int, view: Any, world: WorldModel
+        self, agent: str, route: tuple[str, ...], mode: int, view: WorldView, world: WorldModel
     ) -> AgentSetup:
         version = int(view.graph_version)
         if version != self._setup_version:
@@ -486,9 +479,7 @@ class SemanticMPC:
         hit = self._setup_cache.get(ck)
         if hit is not None:
             return hit
-        rel = self._relevant_at(view, world, agent, route, mode)
-        if rel is None:  # no map to ask off the view's mode: the view's own answer
-            rel = view.relevant_elements(agent, horizon=self.config.horizon.semantic)
+        rel = self._relevant_at(view, agent, route, mode)
         pieces: list[np.ndarray] = []
         sources: list[str] = []
         physical: list[bool] = []
@@ -537,9 +528,7 @@ class SemanticMPC:
             obj_half=np.array(halves, dtype=float),
             horizon_polys=[np.asarray(world.areas[a].polygon, float) for a in rel.horizon_areas],
             horizon_speed=[
-                world.areas[a].speed_limit_mps
-                if world.areas[a].speed_limit_mps is not None
-                else robot.v_max_mps
+                lim if (lim := world.areas[a].speed_limit_mps) is not None else robot.v_max_mps
                 for a in rel.horizon_areas
             ],
             horizon_lanes=[
@@ -602,7 +591,7 @@ class SemanticMPC:
         satisfied the previous constraints, so it lies in the free space. A cold start rolls
         out zero inputs from the current state.
         """
-        cfg, robot = self.config, self._robot
+        cfg, robot = self.config, self.robot
         N = cfg.horizon.steps
         plan = self._plans.get(agent)
         it = self._iterates.get(agent)
@@ -669,7 +658,7 @@ class SemanticMPC:
         line = self._stop_lines.get(agent)
         if line is None:
             return None
-        cfg, robot = self.config, self._robot
+        cfg, robot = self.config, self.robot
         r_soft = self._setups[agent].r_soft
         near = piece_distances(xs[None, :, :2], line[None, None])[0, :, 0]
         if float(near.min()) >= robot.mpc_radius_m:  # a plan made with the line keeps r_v
@@ -694,7 +683,7 @@ class SemanticMPC:
         first order, and hyperplanes taken at a standing position can leave only a wedge the
         current heading does not point into, so an SQP linearised at a stationary plan stays
         put (the stall after braking hard at a stop line next to a corner)."""
-        cfg, robot = self.config, self._robot
+        cfg, robot = self.config, self.robot
         su = self._setups.get(agent)
         if su is None or not len(su.obj_offset):
             return None
@@ -738,7 +727,7 @@ class SemanticMPC:
         guesses: list[tuple[np.ndarray, np.ndarray]],
         weight_paths: list[np.ndarray],
     ) -> SetInputs:
-        cfg, robot = self.config, self._robot
+        cfg, robot = self.config, self.robot
         N, A, S, n_obj = cfg.horizon.steps, shape.n_agents, shape.n_slots, shape.n_objectives
         V = max(
             shape.n_vertices,
@@ -914,7 +903,11 @@ class SemanticMPC:
         return pieces
 
     def _solve_all(
-        self, groups: Partition, states: Mapping[str, np.ndarray], view: Any, tel: dict
+        self,
+        groups: Partition,
+        states: Mapping[str, np.ndarray],
+        view: WorldView,
+        tel: dict[str, Any],
     ) -> list[tuple[list[str], tuple[SetSolution | None, SolveStatus, int, float]]]:
         """Solve the step's groups: one after another, or concurrently on the worker pool
         (:mod:`controllers.mpc.parallel`, ``MPCConfig.parallel.workers``); the same results."""
@@ -929,13 +922,13 @@ class SemanticMPC:
         return list(zip(names, self._pool.run(gens, tel), strict=True))
 
     def _solve_set(
-        self, names: list[str], states: Mapping[str, np.ndarray], view: Any
+        self, names: list[str], states: Mapping[str, np.ndarray], view: WorldView
     ) -> tuple[SetSolution | None, SolveStatus, int]:
         """Solve one set here, in this process."""
         return solve_here(self._set_solver(names, states, view), self.cache)
 
     def _set_solver(
-        self, names: list[str], states: Mapping[str, np.ndarray], view: Any
+        self, names: list[str], states: Mapping[str, np.ndarray], view: WorldView
     ) -> Generator[SolveRequest, SetSolution, tuple[SetSolution | None, SolveStatus, int]]:
         """One set's solve as a generator: it yields each problem to solve (a
         :class:`SolveRequest`) and is sent the solution, or has the solve's exception thrown
@@ -984,7 +977,7 @@ class SemanticMPC:
                 return None, SolveStatus.SOLVER_FAILED, iters + solo_qps
             iters += max(sol.iterations, 0)
             r += 1
-            finite = np.all(np.isfinite(sol.x)) and np.all(np.isfinite(sol.u))
+            finite = bool(np.all(np.isfinite(sol.x)) and np.all(np.isfinite(sol.u)))
             if sol.iterations < 0 or not finite:
                 break  # the solver raised, or nothing to re-linearise around
             rank = self._rank(sol)
@@ -1003,8 +996,8 @@ class SemanticMPC:
             self._warm[wkey] = sol
         else:
             self._warm.pop(wkey, None)
-        finite = sol is not None and np.all(np.isfinite(sol.x)) and np.all(np.isfinite(sol.u))
-        if finite and fast and not self._usable(sol, sol.status):
+        finite = sol is not None and bool(np.all(np.isfinite(sol.x)) and np.all(np.isfinite(sol.u)))
+        if sol is not None and finite and fast and not self._usable(sol, sol.status):
             for i, a in enumerate(names):
                 self._iterates[a] = Plan(sol.x[i].copy(), sol.u[i].copy(), self._step, "iterate")
         return sol, (sol.status if sol is not None else SolveStatus.SOLVER_FAILED), iters + solo_qps
@@ -1042,7 +1035,7 @@ class SemanticMPC:
         onto a virtual line, braking would keep them there for good)."""
         if sol is None:
             return False
-        margin = self._robot.mpc_radius_m - self._robot.footprint_radius_m
+        margin = self.robot.mpc_radius_m - self.robot.footprint_radius_m
         allowed = max(margin, sol.start_violation_m + self.config.constraints.hard_violation_tol_m)
         return not status.failed or (
             status is SolveStatus.INFEASIBLE
@@ -1061,7 +1054,8 @@ class SemanticMPC:
     def _action(
         self, agent: str, k: int, sol: SetSolution | None, status: SolveStatus, state: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, bool]:
-        robot = self._robot
+        robot = self.robot
+        plan: Plan | None
         if sol is not None and self._usable(sol, status):  # anything worse falls back
             plan = Plan(x=sol.x[k].copy(), u=sol.u[k].copy(), step=self._step, status=status)
             self._plans[agent] = plan
@@ -1077,7 +1071,7 @@ class SemanticMPC:
 
     def _fallback(self, agent: str, state: np.ndarray) -> tuple[np.ndarray, Plan | None]:
         """Safe action when a solve fails: the shifted previous plan if recent, else brake."""
-        robot, cfg = self._robot, self.config
+        robot, cfg = self.robot, self.config
         plan = self._plans.get(agent)
         if plan is not None and self._step - plan.step <= cfg.recovery.fallback_max_age_steps:
             shift = (self._step - plan.step) * self.control_period_s / cfg.horizon.step_s

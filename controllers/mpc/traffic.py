@@ -49,12 +49,13 @@ there is no cycle of agents waiting for each other at a junction.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
+from semnav_env.api import WorldView
 from semnav_env.semantics.model import BoundaryKind, WorldModel
 
 
@@ -107,9 +108,9 @@ class JunctionArbiter:
     def stop_lines(
         self,
         world: WorldModel,
-        view,
+        view: WorldView,
         states: Mapping[str, np.ndarray],
-        sets,
+        sets: Iterable[frozenset[str]],
         r_soft: Mapping[str, float],
     ) -> dict[str, np.ndarray]:
         """``agent -> (2, 2)`` stop line for every approaching agent without the grant."""
@@ -141,8 +142,8 @@ class JunctionArbiter:
                 k += 1
             if ahead:
                 chain[a] = ahead
-                line = world.interfaces[self.entry[(a, ahead[0])]].line
-                p0, p1 = (np.asarray(p, dtype=float) for p in line)
+                entry_line = world.interfaces[self.entry[(a, ahead[0])]].line
+                p0, p1 = (np.asarray(p, dtype=float) for p in entry_line)
                 dist[a] = _seg_distance(np.asarray(states[a], dtype=float)[:2], p0, p1)
         for x in list(self.queues):
             here = set(inside.get(x, ())) | {a for a, c in chain.items() if x in c}
@@ -164,7 +165,7 @@ class JunctionArbiter:
         # the joint problem pushes the front one aside to bring the next one nearer the line,
         # and two abreast block the corridor that the holders leave by.
         # (side, set) -> (line shift, agent) of the last one queued there
-        last: dict[tuple[str, frozenset], tuple[float, str]] = {}
+        last: dict[tuple[str, frozenset[str]], tuple[float, str]] = {}
         for d, a in sorted((dist[a], a) for a in chain):
             areas = chain[a]
             if all(a in self.queues.get(x, ()) for x in areas):
@@ -236,7 +237,9 @@ class JunctionArbiter:
             self._exclusive[area] = kind
         return self._exclusive[area]
 
-    def _set_back_m(self, world: WorldModel, area: str, line: np.ndarray, state, r: float) -> float:
+    def _set_back_m(
+        self, world: WorldModel, area: str, line: np.ndarray, state: np.ndarray, r: float
+    ) -> float:
         """How far behind a passage's entry line a robot waits: one robot diameter, so that the
         robot coming out of the passage has room to leave its mouth (waiting right at a door,
         it blocked the door for the one it waited for), but no farther than its area allows."""
@@ -245,7 +248,7 @@ class JunctionArbiter:
         return float(np.clip(min(2.0 * r, depth - 2.0 * r - self.margin), 0.0, None))
 
 
-def inscribed_diameter(polygon) -> float:
+def inscribed_diameter(polygon: Sequence[Sequence[float]]) -> float:
     """Diameter of the largest circle inside ``polygon`` (a ring of points), metres.
 
     Example:

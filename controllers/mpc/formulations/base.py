@@ -33,6 +33,8 @@ from semnav_env.api import SolveStatus
 from semnav_env.robot import RobotParams
 
 _INF = np.inf
+# A cost being summed: a CasADi expression, or the number 0 before its first term.
+Expr = ca.SX | float
 GOAL_ROW = 6  # goal parameters per agent: g_x, g_y, cos θ_g, sin θ_g, w_position, w_heading
 
 
@@ -148,6 +150,10 @@ class CompiledProblem:
     # Real-time iteration (SemanticMPC._solve_set): cold-start rounds, repair rounds and the
     # QP budget per set and step; keep the last unapplied iterate to continue from.
     real_time_iteration: ClassVar[bool] = False
+    # Set by build / make_solver: the constraint bounds and the solver kind ("ipopt", "sqp").
+    lbg: np.ndarray
+    ubg: np.ndarray
+    kind: str
     # MPCConfig fields the formulation sets (the paper's own settings), and the additions
     # available to it by name ("paper+traffic"): each ``{group: {field: value}}``.
     config_overrides: ClassVar[dict[str, dict[str, Any]]] = {}
@@ -173,7 +179,7 @@ class CompiledProblem:
             config = config.with_changes(cls.additions[name])
         return config
 
-    def __new__(cls, shape: ProblemShape, *args, **kwargs):
+    def __new__(cls, shape: ProblemShape, *args: Any, **kwargs: Any) -> CompiledProblem:
         if cls is CompiledProblem:
             from controllers.mpc.formulations import formulation_class
 
@@ -193,12 +199,12 @@ class CompiledProblem:
         self.build_time_s = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ the interface
-    def build(self) -> dict:
+    def build(self) -> dict[str, Any]:
         """The NLP ``{x, p, f, g}`` for ``self.shape``; sets ``param_layout``, ``lbg``,
         ``ubg`` and the decision-vector layout."""
         raise NotImplementedError
 
-    def make_solver(self, nlp: dict) -> ca.Function:
+    def make_solver(self, nlp: dict[str, Any]) -> ca.Function:
         """The CasADi solver of ``nlp``; sets ``self.kind`` (``"ipopt"`` or ``"sqp"``)."""
         raise NotImplementedError
 
@@ -275,9 +281,9 @@ class CompiledProblem:
         cost = ca.sum2(ca.sum1((u**2) * ca.repmat(r, 1, cfg.horizon.steps)))  # eq. (8)
         return g, cost
 
-    def _terminal_cost(self, x_n: ca.SX, ob: ca.SX, funnel: ca.SX | None = None) -> ca.SX:
+    def _terminal_cost(self, x_n: ca.SX, ob: ca.SX, funnel: ca.SX | None = None) -> Expr:
         # eq. (9): Σ_o w_o [Q d² + q d], d = c - n·p_N (> 0 while the line is ahead).
-        cost = 0
+        cost: Expr = 0
         for o in range(self.shape.n_objectives):
             nx, ny, c, w = ob[4 * o], ob[4 * o + 1], ob[4 * o + 2], ob[4 * o + 3]
             d = c - (nx * x_n[0] + ny * x_n[1])
@@ -305,15 +311,15 @@ class CompiledProblem:
         gate = 1.0 / (1.0 + ca.exp(-d / cfg.costs.funnel_smoothing_m))
         return gate * soft
 
-    def _stage_progress(self, x_k: ca.SX, ob: ca.SX) -> ca.SX:
+    def _stage_progress(self, x_k: ca.SX, ob: ca.SX) -> Expr:
         """The linear part of eq. (9) at an intermediate position: ``Σ_o w_o q d_o``."""
-        cost = 0
+        cost: Expr = 0
         for o in range(self.shape.n_objectives):
             nx, ny, c, w = ob[4 * o], ob[4 * o + 1], ob[4 * o + 2], ob[4 * o + 3]
             cost += w * self.cfg.costs.q_linear * (c - (nx * x_k[0] + ny * x_k[1]))
         return cost
 
-    def _progress_cost(self, x: ca.SX, ob: ca.SX, funnel: ca.SX | None = None) -> ca.SX:
+    def _progress_cost(self, x: ca.SX, ob: ca.SX, funnel: ca.SX | None = None) -> Expr:
         """``n_i`` of eq. (7)/(9): at the last prediction step only (``"terminal"``, the text's
         reading) or at every step (``"all"``, eq. (7) read literally)."""
         n = x.shape[1]
@@ -364,7 +370,7 @@ class CompiledProblem:
         ) + cfg.costs.soft_weight_quadratic * ca.sumsqr(s)
 
     @staticmethod
-    def _ipopt_options(max_iter: int) -> dict:
+    def _ipopt_options(max_iter: int) -> dict[str, Any]:
         """IPOPT through CasADi, silent, never raising on failure (the status says it)."""
         return {
             "expand": True,
@@ -434,7 +440,14 @@ class CompiledProblem:
         p = self.pack(inp)
         lbx, ubx, w0 = self.bounds_and_guess(inp)
         lbg = self.lbg
-        args = {"x0": w0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": self.ubg}
+        args: dict[str, Any] = {
+            "x0": w0,
+            "p": p,
+            "lbx": lbx,
+            "ubx": ubx,
+            "lbg": lbg,
+            "ubg": self.ubg,
+        }
         if warm is not None and warm.lam_g is not None and warm.lam_g.size == self.lbg.size:
             args["lam_g0"] = warm.lam_g
             args["lam_x0"] = warm.lam_x
@@ -459,6 +472,7 @@ class CompiledProblem:
                 )
                 if ok or viol <= tol or not np.isfinite(viol):
                     break
+            assert res is not None  # n_calls >= 1
             w = np.asarray(res["x"]).reshape(-1)
             solver_status = str(stats.get("return_status", "unknown"))
             lam_x = np.asarray(res["lam_x"]).reshape(-1)

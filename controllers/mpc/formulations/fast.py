@@ -27,10 +27,12 @@ Unused slots are inert (zero normal and offset -1, or a zero weight).
 
 from __future__ import annotations
 
+from typing import Any
+
 import casadi as ca
 import numpy as np
 
-from controllers.mpc.formulations.base import _INF, GOAL_ROW, CompiledProblem, SetInputs
+from controllers.mpc.formulations.base import _INF, GOAL_ROW, CompiledProblem, Expr, SetInputs
 from controllers.mpc.geometry import hard_radius_violation
 from controllers.mpc.model import rk4_rollout
 
@@ -55,7 +57,7 @@ class FastFormulation(CompiledProblem):
     uses_funnels = True
     real_time_iteration = True
 
-    def build(self) -> dict:
+    def build(self) -> dict[str, Any]:
         sh, cfg = self.shape, self.cfg
         A, S, n_obj, N = sh.n_agents, sh.n_slots, sh.n_objectives, cfg.horizon.steps
         P = len(self.pairs)
@@ -83,7 +85,7 @@ class FastFormulation(CompiledProblem):
         params += [d("goals", p_goal), d("funnels", p_fun)]
 
         g_dyn, g_wall, g_pair = [], [], []
-        cost = 0
+        cost: Expr = 0
         xs_all = []
         for i in range(A):
             u, x = self._agent_blocks(i, [("sw", N), ("hw", N)])
@@ -141,7 +143,7 @@ class FastFormulation(CompiledProblem):
             )
         return rows
 
-    def make_solver(self, nlp: dict) -> ca.Function:
+    def make_solver(self, nlp: dict[str, Any]) -> ca.Function:
         cfg = self.cfg
         if cfg.solver.method == "ipopt":
             opts = self._ipopt_options(cfg.solver.ipopt_iter_per_round)
@@ -155,7 +157,7 @@ class FastFormulation(CompiledProblem):
             )
             self.kind = "ipopt"
             return ca.nlpsol("mpc", "ipopt", nlp, opts)
-        qp_opts: dict = {"error_on_fail": False}
+        qp_opts: dict[str, Any] = {"error_on_fail": False}
         if cfg.solver.qpsol == "osqp":
             qp_opts["osqp"] = {
                 "verbose": False,
@@ -219,6 +221,9 @@ class FastFormulation(CompiledProblem):
     def pack_parts(self, inp: SetInputs) -> dict[str, np.ndarray]:
         A, N, n_obj = self.shape.n_agents, self.cfg.horizon.steps, self.shape.n_objectives
         parts = {"x0": inp.x0.T.reshape(-1, order="F")}
+        # This formulation's inputs always have hyperplanes.
+        assert inp.wall_normal is not None and inp.wall_offset is not None
+        assert inp.pair_normal is not None
         for i in range(A):
             # (N,S,·) -> (S,N) column-major flattening
             parts[f"wall_nx{i}"] = inp.wall_normal[i, :, :, 0].T.reshape(-1, order="F")

@@ -15,7 +15,7 @@ from typing import Any, ClassVar
 import casadi as ca
 import numpy as np
 
-from controllers.mpc.formulations.base import _INF, GOAL_ROW, CompiledProblem, SetInputs
+from controllers.mpc.formulations.base import _INF, GOAL_ROW, CompiledProblem, Expr, SetInputs
 from controllers.mpc.params import Options
 
 TUNED_IPOPT: Options = (
@@ -62,7 +62,7 @@ class PaperFormulation(CompiledProblem):
         "tuned": {"paper_ipopt": {"options": TUNED_IPOPT}},
     }
 
-    def build(self) -> dict:
+    def build(self) -> dict[str, Any]:
         sh, cfg, rb = self.shape, self.cfg, self.robot
         A, S, n_obj, V, N = (
             sh.n_agents,
@@ -91,7 +91,7 @@ class PaperFormulation(CompiledProblem):
         g_dyn: list[ca.SX] = []
         g_ineq: list[ca.SX] = []  # all written as g <= 0
         g_norm: list[ca.SX] = []
-        cost = 0
+        cost: Expr = 0
         xs_all = []
         for i in range(A):
             u, x = self._agent_blocks(i, [("ax", S * N), ("ay", S * N), ("b", S * N), ("sw", N)])
@@ -143,10 +143,10 @@ class PaperFormulation(CompiledProblem):
         w = ca.vertcat(*self._w_parts)
         return {"x": w, "p": ca.vertcat(*params), "f": cost, "g": g}
 
-    def make_solver(self, nlp: dict) -> ca.Function:
+    def make_solver(self, nlp: dict[str, Any]) -> ca.Function:
         # IPOPT's defaults (MUMPS; the paper's MA27 is not on PyPI), the paper's max_iter,
         # silent; MPCConfig.paper_ipopt.options on top (paper+tuned: TUNED_IPOPT).
-        opts = {
+        opts: dict[str, Any] = {
             "expand": True,
             "print_time": False,
             "error_on_fail": False,
@@ -185,6 +185,7 @@ class PaperFormulation(CompiledProblem):
         lay, N = self.layout, self.cfg.horizon.steps
         for i in range(self.shape.n_agents):
             if inp.wall_normal is not None:
+                assert inp.wall_offset is not None  # given with the normals
                 # Warm start of a, b from the numpy hyperplanes: a = -n, b = -support.
                 nrm = inp.wall_normal[i]  # (N,S,2)
                 w0[lay.sl("ax", i)] = -nrm[:, :, 0].T.reshape(-1, order="F")
