@@ -7,6 +7,8 @@ MPC end to end. Both skip without rerun-sdk (the replay extra: CI's base-depende
 
 from __future__ import annotations
 
+import shutil
+import subprocess
 from collections import defaultdict
 from pathlib import Path
 
@@ -163,3 +165,10 @@ def test_semnav_run_record_scenario3(tmp_path):
     # Scenario 3's junction: somebody yields on the way (the arbiter's stop lines).
     assert any(e.startswith("/mpc/stop_lines/") for e in rows)
     assert all(r["Scalars:scalars"][0] > 0.0 for r in rows["/solve_time/max_ms"])
+    # The viewer's own loader accepts the file (the `rerun` command of rerun-sdk).
+    viewer = shutil.which("rerun")
+    if viewer is not None:
+        done = subprocess.run(
+            [viewer, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=300
+        )
+        assert done.returncode == 0, done.stderr
