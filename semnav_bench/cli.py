@@ -16,6 +16,7 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 
 def _draw(args: argparse.Namespace) -> int:
@@ -34,6 +35,19 @@ def _draw(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    out_dir = _output_folder(args.out)  # before the episode: a bad --out must not lose it
+    recorder = _recorder(args.record) if args.record else None  # idem: rerun-sdk, the path
+    try:
+        _run_episode(args, out_dir, recorder)
+    finally:
+        if recorder is not None:  # an interrupted or failed episode keeps what was recorded
+            recorder.close()
+    if recorder is not None:
+        print(f"wrote {recorder.path} (view it: rerun {recorder.path})")
+    return 0
+
+
+def _run_episode(args: argparse.Namespace, out_dir: Path, recorder: Any) -> None:
     from tqdm import tqdm
 
     import semnav_env
@@ -43,8 +57,6 @@ def _run(args: argparse.Namespace) -> int:
     from semnav_env.plot import save_map_png
     from semnav_env.render import Overlay, save_video
 
-    out_dir = _output_folder(args.out)  # before the episode: a bad --out must not lose it
-    recorder = _recorder(args.record) if args.record else None  # idem: rerun-sdk, the path
     render_mode = "rgb_array" if args.video else None
     env = semnav_env.parallel_env(args.scenario, render_mode=render_mode)
     policy = SemanticMPC(coordination=args.coordination, formulation=args.formulation)
@@ -108,10 +120,6 @@ def _run(args: argparse.Namespace) -> int:
     if args.video:
         video = save_video(frames, out_dir / f"{stem}.mp4", fps=env.metadata["render_fps"])
         print(f"wrote {video}")
-    if recorder is not None:
-        recorder.close()
-        print(f"wrote {recorder.path} (view it: rerun {recorder.path})")
-    return 0
 
 
 def _recorder(path: str):

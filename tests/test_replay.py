@@ -172,3 +172,20 @@ def test_semnav_run_record_scenario3(tmp_path):
             [viewer, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=300
         )
         assert done.returncode == 0, done.stderr
+
+
+def test_an_interrupted_run_keeps_what_it_recorded(tmp_path, monkeypatch):
+    from semnav_bench import cli
+
+    def interrupted(env, policy, *, on_reset, on_step, **_kw):
+        env.reset(seed=0)
+        on_reset(env.world_view)
+        on_step(1, {"solve_time_s": {"robot_0": 0.01}})
+        raise KeyboardInterrupt  # Ctrl-C during step 2
+
+    monkeypatch.setattr("semnav_bench.rollout.run_episode", interrupted)
+    path = tmp_path / "cut.rrd"
+    assert cli.main(["run", "scenario1", "--record", str(path), "--out", str(tmp_path)]) == 130
+    rows = _rows(path)
+    assert [r["step"] for r in rows["/robots/robot_0"]] == [0, 1]
+    assert [r["Scalars:scalars"] for r in rows["/solve_time/max_ms"]] == [[10.0]]
