@@ -1,7 +1,9 @@
 """Per-step cost with moving obstacles, old tree against new, interleaved (issue 18, item 4).
 
-``python benchmarks/bench_moving.py --trees OLD NEW [--rounds 3]`` runs, in alternating
-subprocesses with ``PYTHONPATH=<tree>``, two loops and prints each tree's median per-step time:
+``python benchmarks/bench_moving.py --trees OLD NEW [--rounds 3] [--loops env plain mpc]``
+runs, in alternating subprocesses with ``PYTHONPATH=<tree>``, these loops and prints each
+tree's median per-step time, and the median and range of the per-round ratios new/old (the two
+runs of a round are back to back, so they share the machine's load):
 
 * ``env``: scenario 1 with a cart looping through its first hall, zero actions (the env alone);
 * ``plain``: scenario 3 (four robots, no moving obstacle), seeded random actions: the env's
@@ -10,12 +12,15 @@ subprocesses with ``PYTHONPATH=<tree>``, two loops and prints each tree's median
   closed loop (``predict`` plus ``step``) -- what a controller pays per step.
 
 Timings are wall clock on whatever machine runs it; compare the ratio, not the figures.
+``plain`` times ``--repeat`` blocks of ``--steps`` steps in each run and keeps the fastest
+(the block least disturbed by other processes).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import subprocess
@@ -27,12 +32,24 @@ from pathlib import Path
 BOX = ((-0.25, -0.25), (0.25, -0.25), (0.25, 0.25), (-0.25, 0.25))
 
 
-def _child(steps: int) -> dict[str, float]:
+LOOPS = ("env", "plain", "mpc")
+
+
+def _child(steps: int, loops: tuple[str, ...] = LOOPS, repeat: int = 1) -> dict[str, float]:
+    out: dict[str, float] = {}
+    if "env" in loops:
+        out["env_step_s"] = _env_loop(steps)
+    if "plain" in loops:
+        out["plain_step_s"] = _plain_loop(steps, repeat)
+    if "mpc" in loops:
+        out.update(_mpc_loop())
+    return out
+
+
+def _env_loop(steps: int) -> float:
     import numpy as np
 
     import semnav_env
-    from controllers import SemanticMPC
-    from semnav_env.semantics import maps_dir
 
     env = semnav_env.parallel_env("scenario1", max_cycles=10_000)
     env.add_moving_obstacle("cart", BOX, [(4.0, 1.0), (8.0, 1.0)], 0.8, areas=["H_0_0"])
@@ -43,14 +60,20 @@ def _child(steps: int) -> dict[str, float]:
     t0 = time.perf_counter()
     for _ in range(steps):
         env.step(zero)
-    env_s = (time.perf_counter() - t0) / steps
+    return (time.perf_counter() - t0) / steps
+
+
+def _plain_loop(steps: int, repeat: int) -> float:
+    import numpy as np
+
+    import semnav_env
 
     env = semnav_env.parallel_env("scenario3", max_cycles=10_000)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     acts = [
         {a: rng.uniform(-0.5, 0.5, 2).astype(np.float32) for a in env.agents}
-        for _ in range(steps + 20)
+        for _ in range(20 + repeat * steps)
     ]
 
     def plain(k: int) -> None:
@@ -61,10 +84,19 @@ def _child(steps: int) -> dict[str, float]:
 
     for k in range(20):
         plain(k)
-    t0 = time.perf_counter()
-    for k in range(steps):
-        plain(20 + k)
-    plain_s = (time.perf_counter() - t0) / steps
+    best = math.inf
+    for r in range(repeat):
+        t0 = time.perf_counter()
+        for k in range(steps):
+            plain(20 + r * steps + k)
+        best = min(best, (time.perf_counter() - t0) / steps)
+    return best
+
+
+def _mpc_loop() -> dict[str, float]:
+    import semnav_env
+    from controllers import SemanticMPC
+    from semnav_env.semantics import maps_dir
 
     with tempfile.TemporaryDirectory() as tmp:
         toml = Path(tmp) / "one.toml"
@@ -88,12 +120,7 @@ def _child(steps: int) -> dict[str, float]:
             obs, *_ = env.step(actions)
             times.append(time.perf_counter() - t0)
     # The first steps compile the solvers: left out.
-    return {
-        "env_step_s": env_s,
-        "plain_step_s": plain_s,
-        "mpc_step_s": statistics.median(times[5:]),
-        "mpc_steps": len(times),
-    }
+    return {"mpc_step_s": statistics.median(times[5:]), "mpc_steps": len(times)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -101,19 +128,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--trees", nargs=2, metavar=("OLD", "NEW"), type=Path)
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--steps", type=int, default=400)
+    parser.add_argument("--loops", nargs="+", choices=LOOPS, default=list(LOOPS))
+    parser.add_argument("--repeat", type=int, default=1, help="plain: blocks per run (fastest)")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
-        print(json.dumps(_child(args.steps)))
+        print(json.dumps(_child(args.steps, tuple(args.loops), args.repeat)))
         return 0
     if args.trees is None:
         parser.error("--trees OLD NEW is required")
     results: dict[str, list[dict[str, float]]] = {str(t): [] for t in args.trees}
-    for _ in range(args.rounds):
-        for tree in args.trees:
+    for r in range(args.rounds):
+        # Alternate which tree goes first, so neither always runs after the other.
+        for tree in args.trees if r % 2 == 0 else args.trees[::-1]:
             env = {**os.environ, "PYTHONPATH": str(tree.resolve())}
+            cmd = [sys.executable, __file__, "--child", "--steps", str(args.steps)]
+            cmd += ["--repeat", str(args.repeat), "--loops", *args.loops]
             run = subprocess.run(
-                [sys.executable, __file__, "--child", "--steps", str(args.steps)],
+                cmd,
                 env=env,
                 check=False,
                 capture_output=True,
@@ -124,10 +156,15 @@ def main(argv: list[str] | None = None) -> int:
             out = run.stdout
             results[str(tree)].append(json.loads(out.strip().splitlines()[-1]))
     old, new = (results[str(t)] for t in args.trees)
-    for key in ("env_step_s", "plain_step_s", "mpc_step_s"):
+    for key in (f"{loop}_step_s" for loop in args.loops):
         o = statistics.median(r[key] for r in old)
         n = statistics.median(r[key] for r in new)
-        print(f"{key}: old {o * 1e3:.3f} ms, new {n * 1e3:.3f} ms, new/old {n / o:.3f}")
+        ratios = [b[key] / a[key] for a, b in zip(old, new, strict=True)]
+        print(
+            f"{key}: old {o * 1e3:.3f} ms, new {n * 1e3:.3f} ms, new/old {n / o:.3f}; "
+            f"per round new/old median {statistics.median(ratios):.3f}, "
+            f"range {min(ratios):.3f}..{max(ratios):.3f} ({len(ratios)} rounds)"
+        )
     print(json.dumps(results))
     return 0
 
