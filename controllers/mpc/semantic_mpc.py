@@ -972,7 +972,7 @@ class SemanticMPC:
             left = None if budget is None else budget - iters
             try:
                 sol = yield SolveRequest(shape, inp, warm, left)
-            except Exception as exc:  # never crash the episode (DESIGN 5)
+            except Exception as exc:  # never crash the episode: the fallback acts
                 self._errors[_set_key(names)] = f"{type(exc).__name__}: {exc}"
                 return None, SolveStatus.SOLVER_FAILED, iters + solo_qps
             iters += max(sol.iterations, 0)

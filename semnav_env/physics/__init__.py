@@ -6,7 +6,7 @@ obstacles, stepping, contacts), :mod:`.unicycle` (the closed-form robot motion),
 private C layer: a pymunk upgrade touches that file only) and :mod:`.compiled` (the numba
 settings the kernels share).
 
-Method (DESIGN.md section 4):
+Method:
 
 * Walls and obstacles are static pymunk segments along each boundary's outline (a polygon ring
   or a polyline), so non-convex shapes need no decomposition. Virtual boundaries and interfaces

@@ -107,7 +107,7 @@ register_formulation(PaperFormulation)
 
 
 class ProblemCache:
-    """Compiled problems by shape, built once each (DESIGN 8: build once, parameters after).
+    """Compiled problems by shape, built once each (a solve then only sets parameters).
 
     The cache is an object owned by a policy (no global state); share one between policies
     to share compiled solvers.

@@ -477,7 +477,7 @@ class CompiledProblem:
             solver_status = str(stats.get("return_status", "unknown"))
             lam_x = np.asarray(res["lam_x"]).reshape(-1)
             lam_g = np.asarray(res["lam_g"]).reshape(-1)
-        except Exception as exc:  # a solver failure is a value, not a crash (DESIGN 5)
+        except Exception as exc:  # a solver failure is a value (the status), not a crash
             w, ok, solver_status, iters, lam_x, lam_g = (
                 w0,
                 False,
