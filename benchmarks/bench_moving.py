@@ -13,7 +13,8 @@ runs of a round are back to back, so they share the machine's load):
 
 Timings are wall clock on whatever machine runs it; compare the ratio, not the figures.
 ``plain`` times ``--repeat`` blocks of ``--steps`` steps in each run and keeps the fastest
-(the block least disturbed by other processes).
+(the block least disturbed by other processes), by wall clock and by the process's CPU time
+(``plain_cpu_step_s``: on a shared machine it leaves out the time the process was not running).
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ def _child(steps: int, loops: tuple[str, ...] = LOOPS, repeat: int = 1) -> dict[
     if "env" in loops:
         out["env_step_s"] = _env_loop(steps)
     if "plain" in loops:
-        out["plain_step_s"] = _plain_loop(steps, repeat)
+        out["plain_step_s"], out["plain_cpu_step_s"] = _plain_loop(steps, repeat)
     if "mpc" in loops:
         out.update(_mpc_loop())
     return out
@@ -63,7 +64,7 @@ def _env_loop(steps: int) -> float:
     return (time.perf_counter() - t0) / steps
 
 
-def _plain_loop(steps: int, repeat: int) -> float:
+def _plain_loop(steps: int, repeat: int) -> tuple[float, float]:
     import numpy as np
 
     import semnav_env
@@ -84,13 +85,14 @@ def _plain_loop(steps: int, repeat: int) -> float:
 
     for k in range(20):
         plain(k)
-    best = math.inf
+    best, best_cpu = math.inf, math.inf
     for r in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for k in range(steps):
             plain(20 + r * steps + k)
         best = min(best, (time.perf_counter() - t0) / steps)
-    return best
+        best_cpu = min(best_cpu, (time.process_time() - c0) / steps)
+    return best, best_cpu
 
 
 def _mpc_loop() -> dict[str, float]:
@@ -156,7 +158,10 @@ def main(argv: list[str] | None = None) -> int:
             out = run.stdout
             results[str(tree)].append(json.loads(out.strip().splitlines()[-1]))
     old, new = (results[str(t)] for t in args.trees)
-    for key in (f"{loop}_step_s" for loop in args.loops):
+    keys = [f"{loop}_step_s" for loop in args.loops]
+    if "plain" in args.loops:
+        keys.append("plain_cpu_step_s")  # this process's CPU time: less of the others' load
+    for key in keys:
         o = statistics.median(r[key] for r in old)
         n = statistics.median(r[key] for r in new)
         ratios = [b[key] / a[key] for a, b in zip(old, new, strict=True)]
