@@ -23,10 +23,9 @@ entity                      what
 ``mpc/predicted/<agent>``   the predicted horizon of the agent's last solve (``predicted``)
 ``mpc/sets``                the coordinating sets: a strip through the members of each set of
                             two or more robots, labelled by its set key
-``mpc/stop_lines/<agent>``  for an agent told to yield at a junction or passage
-                            (``yielding``): its entry line. The arbiter's stop line lies on it,
-                            or up to a robot diameter behind it for a queue or a passage; the
-                            telemetry names the yielding agents, not the shifted line
+``mpc/stop_lines/<agent>``  for an agent told to yield at a junction or passage: the stop
+                            line the arbiter gave it (``stop_lines``), on its entry interface or
+                            behind it for a queue or a passage
 ``mpc/log``                 a text line per step: the sets, who yields, failed solves
 ``solve_time/max_ms``       scalars per step: max and sum (``sum_ms``) over the sets' solves,
                             ``solve_time/config_ms`` at steps that reconfigured
@@ -113,7 +112,6 @@ class EpisodeRecorder:
         self._shown: dict[str, set[str]] = {"predicted": set(), "stop_lines": set()}
         self._present: set[str] = set()  # robots drawn at the last logged step
         self._prev_states: dict[str, np.ndarray] = {}
-        self._prev_modes: dict[str, int] = {}
         self._park = False
         self.steps_logged = 0
 
@@ -242,7 +240,6 @@ class EpisodeRecorder:
         if states:
             self._present = set(states)
         self._prev_states = {a: np.asarray(s, dtype=float) for a, s in states.items()}
-        self._prev_modes = {a: int(view.mode(a)) for a in states}
 
     def _log_decision(self, tel: Mapping[str, Any]) -> None:
         rr = self._rr
@@ -271,8 +268,10 @@ class EpisodeRecorder:
             self._rec.log("mpc/sets", rr.Clear(recursive=False))
         self._rec.log("sets/count", rr.Scalars(float(len(sets))))
 
-        yielding = [a for a in tel.get("yielding") or () if a in self._prev_modes]
-        lines = {a: line for a in yielding if (line := self._entry_line(a)) is not None}
+        lines = {
+            a: np.asarray(line, dtype=float) for a, line in (tel.get("stop_lines") or {}).items()
+        }
+        yielding = sorted(lines)
         for agent, line in lines.items():
             self._rec.log(
                 f"mpc/stop_lines/{agent}",
@@ -298,16 +297,6 @@ class EpisodeRecorder:
         if failed:
             text += "; failed: " + ", ".join(f"{k} ({v})" for k, v in failed.items())
         self._rec.log("mpc/log", rr.TextLog(text, level="WARN" if failed else "INFO"))
-
-    def _entry_line(self, agent: str) -> np.ndarray | None:
-        """The interface from the agent's area into the next area of its route, at the
-        decision's mode: where the arbiter puts its stop line (see the module docstring)."""
-        route = self._view.route(agent)
-        m = self._prev_modes[agent]
-        if m + 1 >= len(route):
-            return None
-        itf = self._view.world.interface_between(route[m], route[m + 1])
-        return None if itf is None else np.asarray(itf.line, dtype=float)
 
     def _clear_missing(self, kind: str, now: set[str]) -> None:
         for agent in self._shown[kind] - now:

@@ -48,10 +48,14 @@ class _Scripted:
         ahead = np.array([[0.1 * j, 0.0] for j in range(4)])
         predicted = {a: states[a][:2] + ahead for a in agents}
         sets = [agents[:2], *[[a] for a in agents[2:]]]
+        route = view.route("robot_1")
+        entry = np.asarray(view.world.interface_between(route[0], route[1]).line, dtype=float)
+        behind = entry + np.array([0.0, 0.5])
         telemetry = {
             "predicted": predicted,
             "sets": sets,
-            "yielding": ["robot_1"] if self.k == 2 else [],
+            # a stop line half a metre behind the entry, as the arbiter sets a queue's back
+            "stop_lines": {"robot_1": behind} if self.k == 2 else {},
             "solve_time_s": {"+".join(s): 0.001 * self.k * len(s) for s in sets},
             "config_time_s": 0.005 if self.k == 1 else None,
             "status": {"+".join(sets[0]): "infeasible" if self.k == 3 else "ok"},
@@ -107,12 +111,12 @@ def test_recording_reads_back_with_the_logged_entities(tmp_path):
     assert rows["/mpc/sets"][0]["LineStrips3D:labels"] == ["robot_0+robot_1"]
     assert [r["Scalars:scalars"] for r in rows["/sets/count"]] == [[3.0]] * steps
 
-    # robot_1 yields at the second decision only: its entry line, then cleared.
+    # robot_1 yields at the second decision only: the line it was given, then cleared.
     stop = rows["/mpc/stop_lines/robot_1"]
     assert [r["step"] for r in stop] == [1, 2]
     view = env.world_view
     route = view.route("robot_1")
-    line = world.interface_between(route[0], route[1]).line
+    line = np.asarray(world.interface_between(route[0], route[1]).line) + np.array([0.0, 0.5])
     np.testing.assert_allclose(np.array(stop[0]["LineStrips3D:strips"][0])[:, :2], line)
     assert "Clear:is_recursive" in stop[1]
 

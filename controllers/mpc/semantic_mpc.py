@@ -304,6 +304,8 @@ class SemanticMPC:
             "formulation": self.formulation,
             "compile_time_s": self._last_compile if config_time is not None else None,
             "yielding": sorted(self._stop_lines),
+            # agent -> (2, 2) stop line the arbiter gave it (on or behind its entry interface)
+            "stop_lines": {a: line.copy() for a, line in self._stop_lines.items()},
         }
         for names, (sol, status, iters, dt) in self._solve_all(groups, states, view, tel):
             key = _set_key(names)
