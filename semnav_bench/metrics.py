@@ -1,4 +1,4 @@
-"""Metrics of the paper's Validation section, computed from episode records (DESIGN section 6)."""
+"""Metrics of the paper's Validation section, computed from episode records."""
 
 from __future__ import annotations
 

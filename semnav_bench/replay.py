@@ -51,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from semnav_env.api import SolveStatus
+from semnav_env.api import SolveStatus, WorldView
 from semnav_env.plot import AGENT_RGB
 from semnav_env.semantics.model import BoundaryKind, WorldModel
 
@@ -106,7 +106,7 @@ class EpisodeRecorder:
         self.path = Path(path)
         self._rec = self._rr.RecordingStream(name)
         self._rec.save(str(self.path))
-        self._view: Any = None
+        self._view: WorldView | None = None
         self._agents: tuple[str, ...] = ()
         self._logged_map: dict[str, Any] = {}  # entity -> the geometry logged last
         self._shown: dict[str, set[str]] = {"predicted": set(), "stop_lines": set()}
@@ -116,7 +116,7 @@ class EpisodeRecorder:
         self.steps_logged = 0
 
     # ------------------------------------------------------------------ rollout callbacks
-    def start(self, view: Any) -> None:
+    def start(self, view: WorldView) -> None:
         """After reset: the map, the goals and the robots at step 0."""
         rr = self._rr
         self._view = view
@@ -212,7 +212,7 @@ class EpisodeRecorder:
                 ),
             )
 
-    def _log_robots(self, view: Any) -> None:
+    def _log_robots(self, view: WorldView) -> None:
         rr = self._rr
         states = view.states()
         radius = float(view.robot.footprint_radius_m)

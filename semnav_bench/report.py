@@ -28,7 +28,7 @@ if TYPE_CHECKING:
     from semnav_bench.layouts import Manifest
 
 
-# The paper's Tables II–VI (Intel i5-13500, do-mpc + IPOPT/MA27), DESIGN section 6.
+# The paper's Tables II–VI (Intel i5-13500, do-mpc + IPOPT/MA27).
 # (scenario, configuration) -> infeasible runs, collision runs, T_task [steps] (min, avg, max),
 # T_mpc [ms] (min, avg, max), T_conf [s] (min, avg, max), sets (count, size).
 PAPER: dict[tuple[str, str], dict[str, tuple]] = {

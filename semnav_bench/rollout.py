@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import shapely
 
-from semnav_env.api import SolveStatus, Telemetry
+from semnav_env.api import SolveStatus, Telemetry, WorldView
 from semnav_env.semantics.model import WorldModel
 
 # Statuses a policy's telemetry reports per set that count as a solver failure (paper, Table II:
@@ -191,7 +191,7 @@ def _record_telemetry(
             record.solver_failures.append(entry)
 
 
-def _record_positions(record: EpisodeRecord, view: Any, walls: _WallDistance) -> None:
+def _record_positions(record: EpisodeRecord, view: WorldView, walls: _WallDistance) -> None:
     states = view.states()
     if not states:
         return

@@ -65,7 +65,7 @@ from controllers.learned import (
     closure,
 )
 from semnav_bench.outputs import OUT, add_update_flag, choose_output
-from semnav_env.api import SolveStatus
+from semnav_env.api import SolveStatus, WorldView
 
 RESULTS_DIR = OUT / "training"  # default; the committed curves are in results/training
 WEIGHTS_OUT = OUT / "models" / "coordination.npz"  # default; the shipped one is DEFAULT_WEIGHTS
@@ -80,7 +80,7 @@ class _GivenPartition:
     def __init__(self) -> None:
         self.partition: tuple[frozenset[str], ...] = ()
 
-    def __call__(self, view: Any) -> tuple[frozenset[str], ...]:
+    def __call__(self, view: WorldView) -> tuple[frozenset[str], ...]:
         return self.partition
 
 

@@ -41,7 +41,7 @@ from semnav_env.rewards import RewardWeights
 RESULTS_DIR = OUT / "training"  # default; the committed curves are in results/training
 MODEL_OUT = OUT / "models" / "rl_navigation.zip"  # default; the shipped model is DEFAULT_MODEL
 TRAIN_SCENARIOS = ("scenario1", "scenario1", "scenario1", "scenario2")
-# Shaping (DESIGN 4 reward terms): progress in metres is the dense signal; a collision step
+# Shaping (the env's reward terms): progress in metres is the dense signal; a collision step
 # costs as much as 2 m of progress, so sliding along walls never pays; the goal bonus makes
 # finishing worth more than loitering near the last interface; a small time cost breaks ties
 # towards fast routes.
