@@ -25,7 +25,7 @@ from controllers.mpc.sandbox import (
     run_closed_loop,
     sandbox_map,
 )
-from controllers.mpc.semantic_mpc import SemanticMPC
+from controllers.mpc.semantic_mpc import Plan, SemanticMPC
 from controllers.policy import Policy
 from semnav_env.api import SolveStatus
 from semnav_env.robot import RobotParams
@@ -715,3 +715,32 @@ def test_a_set_larger_than_max_set_size_is_solved_as_groups_that_avoid_earlier_o
     assert set(tel["solve_time_s"]) == {"+".join(sorted(g)) for g in groups}
     res = run_closed_loop(mpc, view, max_steps=30)
     assert all(t["status"] for t in res["telemetry"])
+
+
+def test_a_lone_robot_that_stood_for_long_is_warm_started_turning_to_its_way() -> None:
+    """A plan that puts off its start every step (it stands now, creeps away later) keeps a
+    robot standing for good; after recovery.turn_after_still_steps standing steps alone, the
+    guess turns it towards its way instead."""
+    view = corridor_case()  # the way is +x
+    policy = SemanticMPC(coordination="never")
+    state = np.array([1.0, 1.0, np.pi, 0.0])  # standing, facing away from its way
+    view._states["robot_0"] = state
+    policy.predict({"robot_0": state}, view)
+    assert policy._still_steps["robot_0"] == 1  # it stood, alone, at no stop line
+    cfg = policy.config
+    N = cfg.horizon.steps
+    u = np.zeros((N, 2))
+    u[N // 2 :, 0] = 0.2  # stand first, then creep on westwards
+    plan_x = np.repeat(state[None], N + 1, axis=0)
+    for k in range(N):
+        plan_x[k + 1] = rk4_numpy(plan_x[k : k + 1], u[k : k + 1], cfg.horizon.step_s, 1)[0]
+    policy._plans["robot_0"] = Plan(plan_x, u, policy._step, "ok")
+
+    policy._still_steps["robot_0"] = cfg.recovery.turn_after_still_steps - 1
+    gx, _, _ = policy._guess("robot_0", state)
+    assert abs(abs(gx[-1, 2]) - np.pi) < 0.3  # the shifted plan: still facing away
+
+    policy._still_steps["robot_0"] = cfg.recovery.turn_after_still_steps
+    gx, _, _ = policy._guess("robot_0", state)
+    assert abs(np.cos(gx[-1, 2]) - 1.0) < 0.1  # turned towards +x
+    assert gx[-1, 0] > state[0]  # and creeping that way

@@ -245,6 +245,9 @@ class Recovery(_Group):
     fallback_max_age_steps: int = 8  # reuse a previous plan for at most this many control steps
     # After this many steps on the fallback start cold: the last iterate failed the same way.
     fresh_start_after_failures: int | None = 4
+    # After this many steps standing alone in its set at no stop line, warm-start turned towards
+    # the way (a plan that puts off its start every step never moves). None: never.
+    turn_after_still_steps: int | None = 16
 
 
 @dataclass(frozen=True, kw_only=True)

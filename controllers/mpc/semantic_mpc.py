@@ -155,6 +155,7 @@ class SemanticMPC:
         # the constraints) is where the next step's SQP continues from (not applied: fallback).
         self._iterates: dict[str, Plan] = {}
         self._failed_steps: dict[str, int] = {}  # agent -> consecutive steps on the fallback
+        self._still_steps: dict[str, int] = {}  # agent -> consecutive steps standing, not held
         self._errors: dict[str, str] = {}
         self._warm: dict[tuple[str, ProblemShape], SetSolution] = {}
         self._step = 0
@@ -315,6 +316,10 @@ class SemanticMPC:
             for k, a in enumerate(names):
                 act, pred, fell = self._action(a, k, sol, status, states[a])
                 self._failed_steps[a] = self._failed_steps.get(a, 0) + 1 if fell else 0
+                # Nothing but its own plan holds a robot alone in its set and at no stop line.
+                alone = len(names) == 1
+                still = alone and self._free_to_turn(a, np.asarray(states[a], dtype=float)[None])
+                self._still_steps[a] = self._still_steps.get(a, 0) + 1 if still else 0
                 actions[a] = act
                 tel["predicted"][a] = pred
                 tel["fallback"][a] = fell
@@ -603,11 +608,7 @@ class SemanticMPC:
         afresh = patience is not None and self._failed_steps.get(agent, 0) >= patience
         if plan is None or afresh:
             u = np.zeros((N, 2))
-            if (
-                afresh
-                and abs(float(x0[3])) < cfg.recovery.stall_speed_mps
-                and agent not in self._stop_lines
-            ):
+            if afresh and self._free_to_turn(agent, x0[None]):
                 turned = self._turn_guess(agent, x0)
                 if turned is not None:
                     return (*turned, True)
@@ -635,10 +636,12 @@ class SemanticMPC:
         delta[2] = wrap_angle(delta[2])
         fade = np.exp(-np.arange(N + 1) / 4.0)[:, None]
         xs = xs + fade * delta
-        if (
-            float(np.max(np.abs(xs[:, 3]))) < cfg.recovery.stall_speed_mps
-            and agent not in self._stop_lines
-        ):
+        # A plan that stands, or one that keeps putting off its start while the robot, alone in
+        # its set, has stood for turn_after_still_steps (beside a door, turned away from it, the
+        # plan crept away and stopped, every step anew): start from turning towards the way.
+        lingers = cfg.recovery.turn_after_still_steps
+        stuck = lingers is not None and self._still_steps.get(agent, 0) >= lingers
+        if self._free_to_turn(agent, x0[None] if stuck else xs):
             turned = self._turn_guess(agent, x0)
             if turned is not None:
                 return (*turned, False)
@@ -646,6 +649,11 @@ class SemanticMPC:
         if braked is not None:
             return (*braked, False)
         return xs, u, False
+
+    def _free_to_turn(self, agent: str, xs: np.ndarray) -> bool:
+        """States ``xs`` all stand still and no stop line holds the agent."""
+        slow = float(np.max(np.abs(xs[:, 3]))) < self.config.recovery.stall_speed_mps
+        return slow and agent not in self._stop_lines
 
     def _stop_guess(
         self, agent: str, x0: np.ndarray, xs: np.ndarray, u: np.ndarray

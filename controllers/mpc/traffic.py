@@ -188,15 +188,16 @@ class JunctionArbiter:
             line = np.asarray(world.interfaces[side].line, dtype=float)
             key = (side, set_of[a])
             shift = 0.0
+            away = self._away(line, states[a])  # unit normal towards the agent's side
             room = d - self._braking_m(states[a]) - r_soft[a]  # where it can stop
             if key in last:  # stop behind the one in front (where it stops), not beside it
                 s_ahead, b = last[key]
                 shift = max(min(s_ahead + 2.0 * r_soft[b], room), 0.0)
             elif self.kind(world, areas[0]) == "passage":
                 cur = view.route(a)[int(view.mode(a))]
-                back = self._set_back_m(world, cur, line, states[a], r_soft[a])
+                back = self._set_back_m(world, cur, line, away, r_soft[a])
                 shift = max(min(back, room), 0.0)
-            lines[a] = line + shift * self._away(line, states[a])
+            lines[a] = line + shift * away
             last[key] = (shift, a)
         return lines
 
@@ -238,13 +239,14 @@ class JunctionArbiter:
         return self._exclusive[area]
 
     def _set_back_m(
-        self, world: WorldModel, area: str, line: np.ndarray, state: np.ndarray, r: float
+        self, world: WorldModel, area: str, line: np.ndarray, away: np.ndarray, r: float
     ) -> float:
         """How far behind a passage's entry line a robot waits: one robot diameter, so that the
         robot coming out of the passage has room to leave its mouth (waiting right at a door,
-        it blocked the door for the one it waited for), but no farther than its area allows."""
-        n = self._away(line, state)
-        depth = float(np.max((np.asarray(world.areas[area].polygon, dtype=float) - line[0]) @ n))
+        it blocked the door for the one it waited for), but no farther than its area allows
+        (``away``: the line's unit normal on the robot's side)."""
+        polygon = np.asarray(world.areas[area].polygon, dtype=float)
+        depth = float(np.max((polygon - line[0]) @ away))
         return float(np.clip(min(2.0 * r, depth - 2.0 * r - self.margin), 0.0, None))
 
 
