@@ -15,7 +15,7 @@ from controllers.mpc.geometry import (
     piece_distances,
     separating_hyperplanes,
 )
-from controllers.mpc.model import rk4_numpy, unicycle_exact
+from controllers.mpc.model import rk4_numpy, rk4_rollout, unicycle_exact
 from controllers.mpc.params import MPCConfig, Sets, Solver, Traffic
 from controllers.mpc.sandbox import (
     SandboxView,
@@ -731,9 +731,7 @@ def test_a_lone_robot_that_stood_for_long_is_warm_started_turning_to_its_way() -
     N = cfg.horizon.steps
     u = np.zeros((N, 2))
     u[N // 2 :, 0] = 0.2  # stand first, then creep on westwards
-    plan_x = np.repeat(state[None], N + 1, axis=0)
-    for k in range(N):
-        plan_x[k + 1] = rk4_numpy(plan_x[k : k + 1], u[k : k + 1], cfg.horizon.step_s, 1)[0]
+    plan_x = rk4_rollout(state[None], u[None], cfg.horizon.step_s, 1)[0]
     policy._plans["robot_0"] = Plan(plan_x, u, policy._step, "ok")
 
     policy._still_steps["robot_0"] = cfg.recovery.turn_after_still_steps - 1
