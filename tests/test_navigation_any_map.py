@@ -21,6 +21,7 @@ import semnav_env
 from controllers import SemanticMPC
 from controllers.mpc.traffic import free_width
 from semnav_bench.rollout import run_episode
+from semnav_env.api import SolveStatus
 from semnav_env.semantics import ScenarioError, load_map, load_scenario
 from semnav_env.semantics.builder import AreaSpec, FloorPlan, ObstacleSpec, build_turtle
 from semnav_env.semantics.generate import GridWarehouse
@@ -127,6 +128,31 @@ def test_a_robot_passes_an_obstacle_in_its_keep_right_lane(tmp_path: Path, seed:
     xy = np.asarray(record.trajectories["robot_0"])
     beside = xy[(xy[:, 0] > 8.5) & (xy[:, 0] < 9.5)]
     assert len(beside) and np.all(beside[:, 1] > 0.9 + 0.3)  # it went round the box's left
+
+
+def test_a_robot_standing_turned_into_an_obstacle_goes_round_it(tmp_path: Path) -> None:
+    """Standing in front of the box, turned into the wall beside it, with a robot coming the
+    other way: every plan towards the objective line came inside r_v of the box and the two
+    stood for good (199 failed set-solves in 200 steps). The recovery guess follows the
+    shortest free path round the box instead."""
+    agents = _agent("robot_0", ["C1", "C2"]) + _agent("robot_1", ["C2", "C1", "C0"])
+    env = semnav_env.parallel_env(str(_write(tmp_path, OBSTACLE, agents)))
+    poses = {"robot_0": (8.0, 0.45, -0.8), "robot_1": (16.0, 1.5, math.pi)}
+    obs, _ = env.reset(seed=0, options={"start_poses": poses})
+    policy = SemanticMPC(coordination="dynamic")
+    policy.reset(env.world_view)
+    failed, arrived = 0, set()
+    for _ in range(150):
+        if not env.agents:
+            break
+        actions, tel = policy.predict(obs, env.world_view)
+        ok = (SolveStatus.OK, SolveStatus.INEXACT)
+        failed += sum(s not in ok for s in tel["status"].values())
+        obs, _, _, _, infos = env.step(actions)
+        arrived |= {a for a, i in infos.items() if i.get("reached_goal")}
+    env.close()
+    assert arrived == {"robot_0", "robot_1"}
+    assert failed <= 2
 
 
 @pytest.mark.parametrize("seed", range(3))

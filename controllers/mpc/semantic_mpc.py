@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from controllers.coordination import Partition, Strategy, make_strategy
+from controllers.mpc.detour import detour, free_region
 from controllers.mpc.formulations import (
     GOAL_ROW,
     ProblemCache,
@@ -705,11 +706,17 @@ class SemanticMPC:
         t = np.array([-n[1], n[0]])
         along = float(np.dot(x0[:2] - su.obj_mid[0], t))
         reach = max(float(su.obj_half[0]) - su.r_soft, 0.0)
+        ahead = float(su.obj_offset[0] - np.dot(n, x0[:2]))  # to the line, along n
+        target = x0[:2] + ahead * n + (np.clip(along, -reach, reach) - along) * t
         if abs(along) > reach:
             aim = su.obj_mid[0] + np.clip(along, -reach, reach) * t - su.r_soft * n
             d = aim - x0[:2]
             if float(np.dot(d, n)) > -su.r_soft and float(np.linalg.norm(d)) > 0.5 * su.r_soft:
                 heading = math.atan2(d[1], d[0])
+                target = aim
+        way = self._detour(agent, x0[:2], target)
+        if way is not None and len(way) > 2:  # an obstacle in the way: go round it
+            return self._follow(x0, np.vstack([way, way[-1] + su.r_soft * n]))
         err = wrap_angle(heading - x0[2])
         N, w_max = cfg.horizon.steps, float(robot.action_high[1])
         u = np.zeros((N, 2))
@@ -728,6 +735,35 @@ class SemanticMPC:
         start = np.array(x0, dtype=float)
         start[3] = max(x0[3], robot.v_min_mps)
         return rk4_rollout(start[None], u[None], cfg.horizon.step_s, cfg.horizon.rk4_substeps)[0], u
+
+    def _detour(self, agent: str, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+        """Shortest path from ``start`` to ``goal`` through the agent's horizon areas, clear of
+        its pieces by halfway between r_v and r_soft (see :mod:`controllers.mpc.detour`)."""
+        su = self._setups[agent]
+        clearance = 0.5 * (self.robot.mpc_radius_m + su.r_soft)
+        return detour(free_region(su.horizon_polys, su.pieces, clearance), start, goal)
+
+    def _follow(self, x0: np.ndarray, way: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Guess that steers along the polyline ``way`` (its first point the robot's position)
+        at the creep speed, slowing to turn where it bends."""
+        cfg, robot = self.config, self.robot
+        N, dt = cfg.horizon.steps, cfg.horizon.step_s
+        x = np.array(x0, dtype=float)
+        x[3] = max(x[3], robot.v_min_mps)
+        xs, u = [x.copy()], np.zeros((N, 2))
+        w, near = 1, 0.5 * robot.mpc_radius_m  # a corner within this is passed: steer for the next
+        for k in range(N):
+            while w < len(way) - 1 and float(np.linalg.norm(way[w] - x[:2])) < near:
+                w += 1
+            d = way[w] - x[:2]
+            err = wrap_angle(math.atan2(d[1], d[0]) - x[2])
+            u[k, 1] = np.clip(err / dt, robot.action_low[1], robot.action_high[1])
+            facing = abs(err - u[k, 1] * dt) < cfg.recovery.stall_heading_rad
+            v_want = cfg.recovery.stall_creep_mps if facing else robot.v_min_mps
+            u[k, 0] = np.clip((v_want - x[3]) / dt, robot.action_low[0], robot.action_high[0])
+            x = rk4_numpy(x[None], u[k : k + 1], dt, cfg.horizon.rk4_substeps)[0]
+            xs.append(x.copy())
+        return np.array(xs), u
 
     def _inputs(
         self,
