@@ -22,7 +22,7 @@ from semnav_bench.metrics import (
     robustness_cell,
 )
 from semnav_bench.rollout import EpisodeRecord
-from semnav_bench.sweep import POLICY_CONFIGURATIONS
+from semnav_bench.sweep import POLICY_CONFIGURATIONS, parse_configuration
 
 if TYPE_CHECKING:
     from semnav_bench.layouts import Manifest
@@ -133,28 +133,37 @@ def _cells(records: Sequence[EpisodeRecord]) -> dict[tuple[str, str], CellMetric
 
 
 def markdown_tables(records: Sequence[EpisodeRecord]) -> str:
-    """Tables II–VI in the paper's layout: one row per scenario, one column per configuration,
-    each cell "ours (paper)"; configurations the paper does not have show ours alone."""
+    """Tables II–VI in the paper's layout: one row per scenario, one column per coordination,
+    each cell ours per formulation (``fast · paper``, as the column head names them) and the
+    paper's figure in brackets; coordinations the paper does not have show ours alone."""
     cells = _cells(records)
     scenarios = sorted({s for s, _ in cells})
-    configurations = list(dict.fromkeys(c for _, c in sorted(cells, key=_config_order)))
+    # coordination -> its configurations, the default formulation first
+    columns: dict[str, list[str]] = defaultdict(list)
+    for c in dict.fromkeys(c for _, c in sorted(cells, key=_config_order)):
+        columns[parse_configuration(c)[0]].append(c)
+
+    def head(coordination: str) -> str:
+        configs = columns[coordination]
+        if len(configs) == 1:
+            return configs[0]
+        return f"{coordination}: " + " · ".join(parse_configuration(c)[1] for c in configs)
 
     def paper(s: str, c: str, field: str):
         return PAPER.get((s, c), {}).get(field)
 
     def table(title: str, fmt_ours, fmt_paper) -> str:
-        head = "| scenario | " + " | ".join(configurations) + " |"
-        rule = "|---|" + "---|" * len(configurations)
+        line = "| scenario | " + " | ".join(head(c) for c in columns) + " |"
+        rule = "|---|" + "---|" * len(columns)
         rows = []
         for s in scenarios:
             row = []
-            for c in configurations:
-                m = cells.get((s, c))
-                ours = fmt_ours(m) if m else "–"
-                p = fmt_paper(s, c)
+            for coordination, configs in columns.items():
+                ours = " · ".join(fmt_ours(m) if (m := cells.get((s, c))) else "–" for c in configs)
+                p = fmt_paper(s, coordination)
                 row.append(f"{ours} ({p})" if p else ours)
             rows.append(f"| {s} | " + " | ".join(row) + " |")
-        return "\n".join([f"**{title}**", "", head, rule, *rows, ""])
+        return "\n".join([f"**{title}**", "", line, rule, *rows, ""])
 
     def stat(x: Stat, scale: float = 1.0, digits: int = 1) -> str:
         return x.fmt(scale, digits)

@@ -100,6 +100,15 @@ def test_markdown_tables_put_the_papers_figures_beside_ours():
     assert "(100, 200, 370)" in text
 
 
+def test_each_coordination_shows_ours_per_formulation_and_the_papers_figure():
+    records = [_record(k, configuration=c) for k in range(2) for c in ("dynamic", "dynamic/paper")]
+    records += [_record(2, configuration="dynamic/paper", failures=1)]
+    text = markdown_tables(records)
+    assert "| scenario | dynamic: fast · paper |" in text
+    # Table II, scenario 2: fast 0/0 of 2 runs, paper formulation 1/0 of 3, the paper's D 1/0.
+    assert "| scenario2 | 0/0 · 1/0 (1/0) |" in text
+
+
 def test_record_round_trips_through_json():
     record = _record(0, min_agent=math.inf)
     back = EpisodeRecord.from_dict(json.loads(json.dumps(record.to_dict())))
