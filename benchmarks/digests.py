@@ -196,13 +196,19 @@ def main(argv: list[str] | None = None) -> int:
     if args.against is None:
         return 0
     before = json.loads(args.against.read_text())
-    differ = sorted(k for k in before.keys() | result.keys() if before.get(k) != result.get(k))
+    cases = before.keys() | result.keys()
+    missing = sorted(k for k in cases if k not in result or k not in before)
+    differ = sorted(k for k in cases if k not in missing and before[k] != result[k])
     for key in differ:
-        print(f"DIFFERS {key}: {before.get(key)} -> {result.get(key)}", file=sys.stderr)
+        print(f"DIFFERS {key}: {before[key]} -> {result[key]}", file=sys.stderr)
+    for key in missing:
+        print(f"NOT IN BOTH {key}", file=sys.stderr)
     print(
-        f"{len(result) - len(differ)} of {len(before.keys() | result.keys())} cases identical",
+        f"{len(cases) - len(differ) - len(missing)} of {len(cases)} cases identical, "
+        f"{len(differ)} differ, {len(missing)} run on one side only",
         file=sys.stderr,
     )
+    differ += missing
     return 1 if differ else 0
 
 
