@@ -22,6 +22,7 @@ from controllers import SemanticMPC
 from controllers.mpc.traffic import free_width
 from semnav_bench.rollout import run_episode
 from semnav_env.api import SolveStatus
+from semnav_env.robot import RobotParams
 from semnav_env.semantics import ScenarioError, load_map, load_scenario
 from semnav_env.semantics.builder import AreaSpec, FloorPlan, ObstacleSpec, build_turtle
 from semnav_env.semantics.generate import GridWarehouse
@@ -118,6 +119,24 @@ def test_a_door_and_a_narrowed_corridor_are_narrow_passages(tmp_path: Path) -> N
     obstacle = load_map(_write(tmp_path, OBSTACLE, "").with_suffix(".ttl")).world
     assert free_width(obstacle, "C1") == pytest.approx(1.1)
     assert free_width(obstacle, "C0") == pytest.approx(2.0)
+
+
+def test_a_dead_end_corridor_has_a_keep_right_lane_and_a_room_behind_a_door_none(
+    tmp_path: Path,
+) -> None:
+    """Robots queued in a corridor's last segment for the area ahead stood across the way of
+    the robot coming out of it (obstacles family): a dead end whose one interface spans its
+    width is a corridor and gets a lane; a room behind a narrower door does not."""
+    world = load_map(_write(tmp_path, OBSTACLE, "").with_suffix(".ttl")).world
+    policy = SemanticMPC(coordination="never")
+    east = np.array([1.0, 0.0])
+    r_soft = RobotParams().soft_radius_m
+    lane = policy._lane(world, "C0", east, r_soft)  # C0 has one interface, 2 m wide as C0
+    assert lane is not None
+    assert lane[:2] == pytest.approx((0.0, -1.0))  # right of east is south
+    assert -lane[2] == pytest.approx(1.0 - policy.config.traffic.lane_offset_m)
+    room = load_map(_write(tmp_path, DOOR, "").with_suffix(".ttl")).world
+    assert policy._lane(room, "R0", east, r_soft) is None  # a 1.2 m door into a 6 m room
 
 
 @pytest.mark.parametrize("seed", range(4))

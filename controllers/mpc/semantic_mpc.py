@@ -552,19 +552,27 @@ class SemanticMPC:
     def _lane(
         self, world: WorldModel, name: str, travel: np.ndarray | None, r_soft: float
     ) -> tuple[float, float, float] | None:
-        """Keep-right lane of a corridor (two interfaces) travelled along ``travel`` (the unit
-        normal of the objective line it leaves through): ``(r_x, r_y, c)``, ``r`` pointing to
-        the right and ``c`` the lane's lateral coordinate ``r·p``; None elsewhere, and in a
-        narrow passage (one lane: keeping right there pulled robots into the obstacle that
-        narrows it)."""
+        """Keep-right lane of a corridor travelled along ``travel`` (the unit normal of the
+        objective line it leaves through): ``(r_x, r_y, c)``, ``r`` pointing to the right and
+        ``c`` the lane's lateral coordinate ``r·p``; None elsewhere, and in a narrow passage
+        (one lane: keeping right there pulled robots into the obstacle that narrows it).
+
+        A corridor is an area with two interfaces, or a dead end whose one interface spans
+        its whole width (a corridor's last segment, a bay): robots queued there for the area
+        ahead stood across the way of the robot coming out of it. A room behind a door
+        narrower than the room gets no lane."""
         area = world.areas[name]
-        if travel is None or len(area.interfaces) != 2 or self.config.traffic.lane_weight == 0.0:
-            return None
-        if self._arbiter.kind(world, name) == "passage":
+        if travel is None or self.config.traffic.lane_weight == 0.0:
             return None
         right = np.array([travel[1], -travel[0]])
         across = np.asarray(area.polygon, dtype=float) @ right
         half = 0.5 * float(across.max() - across.min())
+        if len(area.interfaces) == 1:
+            opening = np.asarray(world.interfaces[area.interfaces[0]].line, dtype=float) @ right
+            if float(abs(opening[1] - opening[0])) < 2.0 * half - 1e-6:
+                return None
+        elif len(area.interfaces) != 2 or self._arbiter.kind(world, name) == "passage":
+            return None
         offset = min(self.config.traffic.lane_offset_m, half - r_soft)
         if offset <= 0.0:
             return None
