@@ -742,3 +742,64 @@ def test_a_lone_robot_that_stood_for_long_is_warm_started_turning_to_its_way() -
     gx, _, _ = policy._guess("robot_0", state)
     assert abs(np.cos(gx[-1, 2]) - 1.0) < 0.1  # turned towards +x
     assert gx[-1, 0] > state[0]  # and creeping that way
+
+
+def _straight_plan(policy: SemanticMPC, start: tuple[float, float, float, float]) -> Plan:
+    cfg = policy.config
+    u = np.zeros((cfg.horizon.steps, 2))
+    x = rk4_rollout(np.array(start)[None], u[None], cfg.horizon.step_s, 1)[0]
+    return Plan(x, u, policy._step - 2, "ok")  # two control steps old
+
+
+@pytest.mark.parametrize("gap_m, brakes", [(2.0, True), (9.0, False)])
+def test_fallback_plans_that_meet_another_robots_plan_are_replaced_by_braking(
+    gap_m: float, brakes: bool
+) -> None:
+    """Two robots on a head-on line, both falling back on plans made apart: followed, they
+    would close 2 m/s. Within recovery.fallback_clear_s of contact they brake instead; far
+    apart they follow their plans."""
+    view = intersection_case()
+    policy = SemanticMPC(coordination="dynamic")
+    policy.reset(view)
+    policy._step = 10
+    a = (5.0, 8.0, 0.0, 1.0)
+    b = (5.0 + gap_m + 1.0, 8.0, np.pi, 1.0)  # 1 m closer by the plans' age
+    policy._plans = {"robot_0": _straight_plan(policy, a), "robot_1": _straight_plan(policy, b)}
+    states = {
+        "robot_0": policy._plans["robot_0"].x[1],  # where the plans have them now
+        "robot_1": policy._plans["robot_1"].x[1],
+    }
+    actions = {n: np.zeros(2, dtype=np.float32) for n in states}
+    tel = {"fallback": {n: True for n in states}, "predicted": {}}
+    braked = policy._guard_fallbacks(states, actions, tel)
+    assert braked == (["robot_0", "robot_1"] if brakes else [])
+    for n in states:
+        assert bool(actions[n][0] == policy.robot.a_min_mps2) is brakes
+
+
+def test_a_set_starting_afresh_lets_the_robot_behind_stand_where_guesses_meet() -> None:
+    """Each recovery guess ignores the other robots: two robots creeping towards each other's
+    way. After failed solves, the one farther from its objective line starts from standing;
+    before, the guesses are left alone."""
+    view = intersection_case()  # robot_0 2.0 m west of the junction, robot_1 2.5 m east
+    policy = SemanticMPC(coordination="always")
+    policy.reset(view)
+    policy._maybe_reconfigure(view, tuple(view.agents))  # the agents' objective lines
+    names = ["robot_0", "robot_1"]
+    states = {a: np.asarray(view.state(a), dtype=float) for a in names}
+    cfg = policy.config
+    u = np.zeros((cfg.horizon.steps, 2))
+    u[:4, 0] = 0.5  # both speed up towards the junction, head-on along y = 8
+    guesses = [
+        (rk4_rollout(states[a][None], u[None], cfg.horizon.step_s, 1)[0], u.copy()) for a in names
+    ]
+    paths = [g[0][:, :2] for g in guesses]
+
+    same, _ = policy._stagger(names, states, guesses, paths)
+    assert all(s[0] is g[0] for s, g in zip(same, guesses, strict=True))  # no failed solves yet
+
+    policy._failed_steps = dict.fromkeys(names, cfg.recovery.fresh_start_after_failures)
+    staggered, staggered_paths = policy._stagger(names, states, guesses, paths)
+    assert staggered[0][0] is guesses[0][0]  # nearer its line: keeps its guess
+    assert np.allclose(staggered[1][0][:, :2], states["robot_1"][:2])  # stands where it is
+    assert not staggered[1][1].any() and np.allclose(staggered_paths[1], states["robot_1"][:2])

@@ -243,6 +243,8 @@ class Recovery(_Group):
     stall_heading_rad: float = 0.3
     stall_creep_mps: float = 0.3
     fallback_max_age_steps: int = 8  # reuse a previous plan for at most this many control steps
+    # ... and only while it keeps 2 r_v from every other robot's plan for this long; else brake.
+    fallback_clear_s: float = 3.0
     # After this many steps on the fallback start cold: the last iterate failed the same way.
     fresh_start_after_failures: int | None = 4
     # After this many steps standing alone in its set at no stop line, warm-start turned towards

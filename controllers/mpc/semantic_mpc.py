@@ -19,6 +19,7 @@ shape) and precompilation of every shape the episode can need at :meth:`Semantic
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 import time
 from collections.abc import Generator, Mapping, Sequence
@@ -324,6 +325,7 @@ class SemanticMPC:
                 actions[a] = act
                 tel["predicted"][a] = pred
                 tel["fallback"][a] = fell
+        tel["braked"] = self._guard_fallbacks(states, actions, tel)
         times = list(tel["solve_time_s"].values())
         tel["solve_time_max_s"] = max(times, default=0.0)
         tel["solve_time_sum_s"] = float(sum(times))
@@ -722,9 +724,13 @@ class SemanticMPC:
             if float(np.dot(d, n)) > -su.r_soft and float(np.linalg.norm(d)) > 0.5 * su.r_soft:
                 heading = math.atan2(d[1], d[0])
                 target = aim
-        way = self._detour(agent, x0[:2], target)
-        if way is not None and len(way) > 2:  # an obstacle in the way: go round it
-            return self._follow(x0, np.vstack([way, way[-1] + su.r_soft * n]))
+        # The guess creeps on past the line for the rest of its reach: its way there counts too
+        # (an obstacle just past the line, in the lane the robot waited in).
+        reach_m = cfg.recovery.stall_creep_mps * cfg.horizon.steps * cfg.horizon.step_s
+        far = target + max(reach_m - float(np.linalg.norm(target - x0[:2])), su.r_soft) * n
+        way = self._detour(agent, [x0[:2], target, far])
+        if way is not None:  # an obstacle in the way: go round it
+            return self._follow(x0, way)
         err = wrap_angle(heading - x0[2])
         N, w_max = cfg.horizon.steps, float(robot.action_high[1])
         u = np.zeros((N, 2))
@@ -744,12 +750,22 @@ class SemanticMPC:
         start[3] = max(x0[3], robot.v_min_mps)
         return rk4_rollout(start[None], u[None], cfg.horizon.step_s, cfg.horizon.rk4_substeps)[0], u
 
-    def _detour(self, agent: str, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
-        """Shortest path from ``start`` to ``goal`` through the agent's horizon areas, clear of
-        its pieces by halfway between r_v and r_soft (see :mod:`controllers.mpc.detour`)."""
+    def _detour(self, agent: str, stops: Sequence[np.ndarray]) -> np.ndarray | None:
+        """The shortest way through ``stops`` in the agent's horizon areas, clear of its pieces
+        by halfway between r_v and r_soft (see :mod:`controllers.mpc.detour`); None where the
+        straight legs are clear (or no way is found)."""
         su = self._setups[agent]
         clearance = 0.5 * (self.robot.mpc_radius_m + su.r_soft)
-        return detour(free_region(su.horizon_polys, su.pieces, clearance), start, goal)
+        region = free_region(su.horizon_polys, su.pieces, clearance)
+        way: list[np.ndarray] = []
+        bent = False
+        for a, b in itertools.pairwise(stops):
+            leg = detour(region, a, b)
+            if leg is None:
+                return None
+            bent |= len(leg) > 2
+            way.extend(leg[1:] if way else leg)
+        return np.array(way) if bent else None
 
     def _follow(self, x0: np.ndarray, way: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Guess that steers along the polyline ``way`` (its first point the robot's position)
@@ -1021,6 +1037,8 @@ class SemanticMPC:
             # single-agent problems are a fraction of the joint one's cost.
             guesses, paths, solo_qps = yield from self._solo_guesses(names, states, guesses, paths)
             r = 1
+        if len(names) > 1:
+            guesses, paths = self._stagger(names, states, guesses, paths)
         while r < max_rounds and (budget is None or iters < budget):
             inp = self._inputs(names, shape, states, guesses, paths)
             left = None if budget is None else budget - iters
@@ -1055,6 +1073,47 @@ class SemanticMPC:
             for i, a in enumerate(names):
                 self._iterates[a] = Plan(sol.x[i].copy(), sol.u[i].copy(), self._step, "iterate")
         return sol, (sol.status if sol is not None else SolveStatus.SOLVER_FAILED), iters + solo_qps
+
+    def _stagger(
+        self,
+        names: list[str],
+        states: Mapping[str, np.ndarray],
+        guesses: list[tuple[np.ndarray, np.ndarray]],
+        paths: list[np.ndarray],
+    ) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[np.ndarray]]:
+        """A set starting afresh after failed solves: of two agents whose guesses come within
+        2 r_v, the one behind (no junction or passage grant, farther from its objective line)
+        starts from standing where it is.
+
+        Each agent's recovery guess (turned, round an obstacle, or alone) ignores the others;
+        a robot queued 0.9 m behind another crept into it while the one ahead turned, and the
+        joint SQP never left that conflict (obstacles seed 2: two robots stood 240 steps)."""
+        patience = self.config.recovery.fresh_start_after_failures
+        if patience is None or all(self._failed_steps.get(a, 0) < patience for a in names):
+            return guesses, paths
+        held = {q[0] for q in self._arbiter.queues.values() if q}
+
+        def behind(a: str) -> tuple[bool, float]:
+            su = self._setups[a]
+            if not len(su.obj_offset):
+                return a not in held, 0.0
+            p = np.asarray(states[a][:2], dtype=float)
+            return a not in held, float(su.obj_offset[0] - su.obj_normal[0] @ p)
+
+        order = sorted(range(len(names)), key=lambda i: behind(names[i]))
+        reach = 2.0 * self.robot.mpc_radius_m
+        guesses, paths = list(guesses), list(paths)
+        for rank, i in enumerate(order):
+            for j in order[:rank]:
+                gap = np.linalg.norm(guesses[i][0][1:, :2] - guesses[j][0][1:, :2], axis=1)
+                if float(gap.min()) < reach:
+                    x0 = np.asarray(states[names[i]], dtype=float)
+                    stand = np.repeat(x0[None], len(guesses[i][0]), axis=0)
+                    stand[:, 3] = 0.0
+                    guesses[i] = (stand, np.zeros_like(guesses[i][1]))
+                    paths[i] = stand[:, :2]
+                    break
+        return guesses, paths
 
     def _solo_guesses(
         self,
@@ -1133,6 +1192,61 @@ class SemanticMPC:
             return plan.u[idx].copy(), plan
         brake = robot.a_min_mps2 if state[3] > 1e-3 else 0.0
         return np.array([brake, 0.0]), plan
+
+    def _guard_fallbacks(
+        self,
+        states: Mapping[str, np.ndarray],
+        actions: dict[str, np.ndarray],
+        tel: dict[str, Any],
+    ) -> list[str]:
+        """Brake the agents whose fallback plan comes within 2 r_v of another agent's plan in
+        the next ``recovery.fallback_clear_s``; return them.
+
+        A previous plan was made for the set of its time: two robots whose joint solves failed
+        for some steps both followed plans made apart and drove into each other (measured on
+        ring corridors: 1-2 cm contacts, once for the rest of the episode)."""
+        cfg = self.config
+        followed = [
+            a
+            for a in actions
+            if tel["fallback"].get(a)
+            and (plan := self._plans.get(a)) is not None
+            and self._step - plan.step <= cfg.recovery.fallback_max_age_steps
+        ]
+        if not followed:
+            return []
+        times = np.arange(0.0, cfg.recovery.fallback_clear_s + 1e-9, self.control_period_s)
+        ways = {a: self._way_ahead(a, np.asarray(states[a], dtype=float), times) for a in actions}
+        reach = 2.0 * self.robot.mpc_radius_m
+        braked = []
+        for a in followed:
+            gaps = [np.linalg.norm(ways[a] - w, axis=1).min() for b, w in ways.items() if b != a]
+            if min(gaps, default=np.inf) < reach:
+                plan = self._plans[a]
+                idx = min(
+                    int((self._step - plan.step) * self.control_period_s / cfg.horizon.step_s),
+                    cfg.horizon.steps - 1,
+                )
+                brake = self.robot.a_min_mps2 if states[a][3] > 1e-3 else 0.0
+                u = np.array([brake, plan.u[idx, 1] if brake else 0.0])
+                actions[a] = np.clip(u, self.robot.action_low, self.robot.action_high).astype(
+                    np.float32
+                )
+                tel["predicted"][a] = np.repeat(np.asarray(states[a][:2], float)[None], 2, 0)
+                braked.append(a)
+        return sorted(braked)
+
+    def _way_ahead(self, agent: str, state: np.ndarray, times: np.ndarray) -> np.ndarray:
+        """Where the agent's current plan has it at ``times`` from now (s), moved to start at
+        its measured position; standing there without a plan of its age."""
+        cfg = self.config
+        plan = self._plans.get(agent)
+        if plan is None or self._step - plan.step > cfg.recovery.fallback_max_age_steps:
+            return np.repeat(state[None, :2], len(times), 0)
+        t = ((self._step - plan.step) * self.control_period_s + times) / cfg.horizon.step_s
+        k = np.arange(len(plan.x))
+        xy = np.stack([np.interp(t, k, plan.x[:, 0]), np.interp(t, k, plan.x[:, 1])], axis=1)
+        return np.asarray(xy + (state[:2] - xy[0]), dtype=float)
 
     # ------------------------------------------------------------------ introspection
     @property
