@@ -803,3 +803,23 @@ def test_a_set_starting_afresh_lets_the_robot_behind_stand_where_guesses_meet() 
     assert staggered[0][0] is guesses[0][0]  # nearer its line: keeps its guess
     assert np.allclose(staggered[1][0][:, :2], states["robot_1"][:2])  # stands where it is
     assert not staggered[1][1].any() and np.allclose(staggered_paths[1], states["robot_1"][:2])
+
+
+def test_the_robot_behind_one_that_brakes_brakes_too() -> None:
+    """robot_0's fallback meets robot_2 head-on, so it brakes; robot_1 follows 1 m behind on a
+    plan that kept clear of robot_0's plan but not of its braking."""
+    view = intersection_case()
+    policy = SemanticMPC(coordination="dynamic")
+    policy.reset(view)
+    policy._step = 10
+    starts = {
+        "robot_0": (4.0, 8.0, 0.0, 1.0),
+        "robot_1": (3.0, 8.0, 0.0, 1.0),
+        "robot_2": (11.3, 8.0, np.pi, 1.0),  # meets robot_0 within 3 s, not robot_1
+    }
+    policy._plans = {a: _straight_plan(policy, s) for a, s in starts.items()}
+    states = {a: policy._plans[a].x[1] for a in starts}
+    actions = {a: np.zeros(2, dtype=np.float32) for a in starts}
+    tel = {"fallback": dict.fromkeys(starts, True), "predicted": {}}
+    # robot_2 then keeps clear of robot_0's braking and follows its plan.
+    assert policy._guard_fallbacks(states, actions, tel) == ["robot_0", "robot_1"]

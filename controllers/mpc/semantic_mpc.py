@@ -1082,8 +1082,7 @@ class SemanticMPC:
         paths: list[np.ndarray],
     ) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[np.ndarray]]:
         """A set starting afresh after failed solves: of two agents whose guesses come within
-        2 r_v, the one behind (no junction or passage grant, farther from its objective line)
-        starts from standing where it is.
+        2 r_v, the one farther from its objective line starts from standing where it is.
 
         Each agent's recovery guess (turned, round an obstacle, or alone) ignores the others;
         a robot queued 0.9 m behind another crept into it while the one ahead turned, and the
@@ -1091,14 +1090,13 @@ class SemanticMPC:
         patience = self.config.recovery.fresh_start_after_failures
         if patience is None or all(self._failed_steps.get(a, 0) < patience for a in names):
             return guesses, paths
-        held = {q[0] for q in self._arbiter.queues.values() if q}
 
-        def behind(a: str) -> tuple[bool, float]:
+        def behind(a: str) -> float:
             su = self._setups[a]
             if not len(su.obj_offset):
-                return a not in held, 0.0
+                return 0.0
             p = np.asarray(states[a][:2], dtype=float)
-            return a not in held, float(su.obj_offset[0] - su.obj_normal[0] @ p)
+            return float(su.obj_offset[0] - su.obj_normal[0] @ p)
 
         order = sorted(range(len(names)), key=lambda i: behind(names[i]))
         reach = 2.0 * self.robot.mpc_radius_m
@@ -1199,12 +1197,14 @@ class SemanticMPC:
         actions: dict[str, np.ndarray],
         tel: dict[str, Any],
     ) -> list[str]:
-        """Brake the agents whose fallback plan comes within 2 r_v of another agent's plan in
+        """Brake the agents whose fallback plan comes within 2 r_v of another agent's way in
         the next ``recovery.fallback_clear_s``; return them.
 
         A previous plan was made for the set of its time: two robots whose joint solves failed
         for some steps both followed plans made apart and drove into each other (measured on
-        ring corridors: 1-2 cm contacts, once for the rest of the episode)."""
+        ring corridors: 1-2 cm contacts, once for the rest of the episode). A braking agent's
+        way is its braking, so the robot behind one that brakes brakes too (repeated until no
+        more do)."""
         cfg = self.config
         followed = [
             a
@@ -1218,31 +1218,47 @@ class SemanticMPC:
         times = np.arange(0.0, cfg.recovery.fallback_clear_s + 1e-9, self.control_period_s)
         ways = {a: self._way_ahead(a, np.asarray(states[a], dtype=float), times) for a in actions}
         reach = 2.0 * self.robot.mpc_radius_m
-        braked = []
-        for a in followed:
-            gaps = [np.linalg.norm(ways[a] - w, axis=1).min() for b, w in ways.items() if b != a]
-            if min(gaps, default=np.inf) < reach:
+        braked: list[str] = []
+        changed = True
+        while changed:
+            changed = False
+            for a in followed:
+                if a in braked:
+                    continue
+                gaps = [
+                    np.linalg.norm(ways[a] - w, axis=1).min() for b, w in ways.items() if b != a
+                ]
+                if min(gaps, default=np.inf) >= reach:
+                    continue
+                x = np.asarray(states[a], dtype=float)
                 plan = self._plans[a]
-                idx = min(
-                    int((self._step - plan.step) * self.control_period_s / cfg.horizon.step_s),
-                    cfg.horizon.steps - 1,
-                )
-                brake = self.robot.a_min_mps2 if states[a][3] > 1e-3 else 0.0
-                u = np.array([brake, plan.u[idx, 1] if brake else 0.0])
+                idx = int((self._step - plan.step) * self.control_period_s / cfg.horizon.step_s)
+                turn = plan.u[min(idx, cfg.horizon.steps - 1), 1] if x[3] > 1e-3 else 0.0
+                u = np.array([self.robot.a_min_mps2 if x[3] > 1e-3 else 0.0, turn])
                 actions[a] = np.clip(u, self.robot.action_low, self.robot.action_high).astype(
                     np.float32
                 )
-                tel["predicted"][a] = np.repeat(np.asarray(states[a][:2], float)[None], 2, 0)
+                ways[a] = self._braking_way(x, times)
+                tel["predicted"][a] = ways[a].copy()
                 braked.append(a)
+                changed = True
         return sorted(braked)
+
+    def _braking_way(self, state: np.ndarray, times: np.ndarray) -> np.ndarray:
+        """Positions at ``times`` braking as hard as the robot can, straight on."""
+        v, decel = max(float(state[3]), 0.0), -self.robot.a_min_mps2
+        t = np.minimum(times, v / decel)
+        s = v * t - 0.5 * decel * t * t
+        heading = np.array([math.cos(state[2]), math.sin(state[2])])
+        return np.asarray(state[:2] + s[:, None] * heading, dtype=float)
 
     def _way_ahead(self, agent: str, state: np.ndarray, times: np.ndarray) -> np.ndarray:
         """Where the agent's current plan has it at ``times`` from now (s), moved to start at
-        its measured position; standing there without a plan of its age."""
+        its measured position; braking without a plan of its age (``_fallback``)."""
         cfg = self.config
         plan = self._plans.get(agent)
         if plan is None or self._step - plan.step > cfg.recovery.fallback_max_age_steps:
-            return np.repeat(state[None, :2], len(times), 0)
+            return self._braking_way(state, times)
         t = ((self._step - plan.step) * self.control_period_s + times) / cfg.horizon.step_s
         k = np.arange(len(plan.x))
         xy = np.stack([np.interp(t, k, plan.x[:, 0]), np.interp(t, k, plan.x[:, 1])], axis=1)
