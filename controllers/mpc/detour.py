@@ -69,7 +69,8 @@ def detour(region: shapely.Geometry, start: np.ndarray, goal: np.ndarray) -> np.
     # Shortest paths bend only at reflex corners (the region on the left of every oriented
     # ring, so a right turn).
     corners = []
-    for ring in (orient(part, 1.0).exterior, *orient(part, 1.0).interiors):
+    oriented = orient(part, 1.0)
+    for ring in (oriented.exterior, *oriented.interiors):
         v = np.asarray(ring.coords)[:-1]
         a, b = v - np.roll(v, 1, axis=0), np.roll(v, -1, axis=0) - v
         corners.append(v[a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0] < 0])

@@ -628,7 +628,7 @@ class SemanticMPC:
                 u,
                 True,
             )
-        shift = (self._step - plan.step) * self.control_period_s / cfg.horizon.step_s
+        shift = self._age_s(plan) / cfg.horizon.step_s
         ext_x = np.vstack(
             [
                 plan.x,
@@ -1182,14 +1182,30 @@ class SemanticMPC:
 
     def _fallback(self, agent: str, state: np.ndarray) -> tuple[np.ndarray, Plan | None]:
         """Safe action when a solve fails: the shifted previous plan if recent, else brake."""
-        robot, cfg = self.robot, self.config
         plan = self._plans.get(agent)
-        if plan is not None and self._step - plan.step <= cfg.recovery.fallback_max_age_steps:
-            shift = (self._step - plan.step) * self.control_period_s / cfg.horizon.step_s
-            idx = min(int(shift), cfg.horizon.steps - 1)
-            return plan.u[idx].copy(), plan
-        brake = robot.a_min_mps2 if state[3] > 1e-3 else 0.0
+        recent = self._recent_plan(agent)
+        if recent is not None:
+            return self._plan_input(recent).copy(), recent
+        brake = self.robot.a_min_mps2 if state[3] > 1e-3 else 0.0
         return np.array([brake, 0.0]), plan
+
+    def _age_s(self, plan: Plan) -> float:
+        """How long ago ``plan`` was made, seconds."""
+        return (self._step - plan.step) * self.control_period_s
+
+    def _recent_plan(self, agent: str) -> Plan | None:
+        """The agent's previous plan if young enough to fall back on
+        (``recovery.fallback_max_age_steps``)."""
+        plan = self._plans.get(agent)
+        if plan is None or self._step - plan.step > self.config.recovery.fallback_max_age_steps:
+            return None
+        return plan
+
+    def _plan_input(self, plan: Plan) -> np.ndarray:
+        """The input ``plan`` applies now."""
+        cfg = self.config
+        k = min(int(self._age_s(plan) / cfg.horizon.step_s), cfg.horizon.steps - 1)
+        return np.asarray(plan.u[k])
 
     def _guard_fallbacks(
         self,
@@ -1207,11 +1223,7 @@ class SemanticMPC:
         more do)."""
         cfg = self.config
         followed = [
-            a
-            for a in actions
-            if tel["fallback"].get(a)
-            and (plan := self._plans.get(a)) is not None
-            and self._step - plan.step <= cfg.recovery.fallback_max_age_steps
+            a for a in actions if tel["fallback"].get(a) and self._recent_plan(a) is not None
         ]
         if not followed:
             return []
@@ -1231,9 +1243,7 @@ class SemanticMPC:
                 if min(gaps, default=np.inf) >= reach:
                     continue
                 x = np.asarray(states[a], dtype=float)
-                plan = self._plans[a]
-                idx = int((self._step - plan.step) * self.control_period_s / cfg.horizon.step_s)
-                turn = plan.u[min(idx, cfg.horizon.steps - 1), 1] if x[3] > 1e-3 else 0.0
+                turn = self._plan_input(self._plans[a])[1] if x[3] > 1e-3 else 0.0
                 u = np.array([self.robot.a_min_mps2 if x[3] > 1e-3 else 0.0, turn])
                 actions[a] = np.clip(u, self.robot.action_low, self.robot.action_high).astype(
                     np.float32
@@ -1255,11 +1265,10 @@ class SemanticMPC:
     def _way_ahead(self, agent: str, state: np.ndarray, times: np.ndarray) -> np.ndarray:
         """Where the agent's current plan has it at ``times`` from now (s), moved to start at
         its measured position; braking without a plan of its age (``_fallback``)."""
-        cfg = self.config
-        plan = self._plans.get(agent)
-        if plan is None or self._step - plan.step > cfg.recovery.fallback_max_age_steps:
+        plan = self._recent_plan(agent)
+        if plan is None:
             return self._braking_way(state, times)
-        t = ((self._step - plan.step) * self.control_period_s + times) / cfg.horizon.step_s
+        t = (self._age_s(plan) + times) / self.config.horizon.step_s
         k = np.arange(len(plan.x))
         xy = np.stack([np.interp(t, k, plan.x[:, 0]), np.interp(t, k, plan.x[:, 1])], axis=1)
         return np.asarray(xy + (state[:2] - xy[0]), dtype=float)
