@@ -126,16 +126,20 @@ def run_job(job: Job) -> dict[str, Any]:
     from semnav_bench.provenance import provenance
 
     env = semnav_env.parallel_env(job.scenario)
+    policy = make_policy(job.configuration)
     try:
         record = run_episode(
             env,
-            make_policy(job.configuration),
+            policy,
             seed=job.seed,
             scenario=job.scenario,
             configuration=job.configuration,
         )
     finally:
         env.close()
+        close = getattr(policy, "close", None)  # e.g. the MPC's set-solver workers
+        if close is not None:
+            close()
     record.provenance = dict(provenance())
     return record.to_dict()
 

@@ -190,6 +190,9 @@ class WorldView(Protocol):
 class Policy(Protocol):
     """What the env's evaluation loop calls (``semnav_bench.rollout.run_episode``).
 
+    A policy that holds resources (the MPC's set-solver workers) may also have ``close()``;
+    whoever made it calls it when done (``semnav_bench.sweep.run_job`` does).
+
     Example:
         >>> import numpy as np
         >>> class Brake:

@@ -823,3 +823,36 @@ def test_the_robot_behind_one_that_brakes_brakes_too() -> None:
     tel = {"fallback": dict.fromkeys(starts, True), "predicted": {}}
     # robot_2 then keeps clear of robot_0's braking and follows its plan.
     assert policy._guard_fallbacks(states, actions, tel) == ["robot_0", "robot_1"]
+
+
+@pytest.mark.parametrize(
+    "coordination, gap_m, merged",
+    [
+        ("dynamic", 5.0, True),
+        ("dynamic", 12.0, False),
+        ("distance", 5.0, True),
+        ("never", 5.0, False),
+    ],
+)
+def test_sets_whose_plans_meet_are_merged(coordination: str, gap_m: float, merged: bool) -> None:
+    """Two robots head-on at 1 m/s in separate sets: plans that meet within
+    sets.plan_merge_s (4 s: 5 m apart) put them in one set, whatever the strategy says; plans
+    that stay apart (12 m) and a blind strategy (never) leave the sets alone."""
+    view = intersection_case()
+    policy = SemanticMPC(coordination=coordination)
+    policy.reset(view)
+    policy._step = 10
+    a = (5.0, 8.0, 0.0, 1.0)
+    b = (5.0 + gap_m + 1.0, 8.0, np.pi, 1.0)
+    policy._plans = {"robot_0": _straight_plan(policy, a), "robot_1": _straight_plan(policy, b)}
+    states = {n: policy._plans[n].x[1] for n in policy._plans}
+    apart = (frozenset({"robot_0"}), frozenset({"robot_1"}))
+    sets = policy._merge_meeting(apart, states) if policy._merges_plans() else apart
+    assert sets == ((frozenset({"robot_0", "robot_1"}),) if merged else apart)
+
+
+def test_the_paper_formulation_keeps_algorithm_2s_sets() -> None:
+    """The paper's sets are Algorithm 2's; merging where plans meet is an addition by name."""
+    assert SemanticMPC(formulation="paper").config.sets.plan_merge_s is None
+    assert SemanticMPC(formulation="paper+merge").config.sets.plan_merge_s == 4.0
+    assert SemanticMPC().config.sets.plan_merge_s == 4.0

@@ -254,9 +254,13 @@ class Recovery(_Group):
 
 @dataclass(frozen=True, kw_only=True)
 class Sets(_Group):
-    """Large coordinating sets solved as groups (off by default: measured, no general fix)."""
+    """Coordinating sets: merged where plans meet; large ones solved as groups (off by
+    default: measured, no general fix)."""
 
     path: ClassVar[str] = "sets"
+    # Robots of two sets whose plans come within 2 r_soft in the next this many seconds are
+    # solved in one set (not under "never"); None: the strategy's sets as they are (the paper).
+    plan_merge_s: float | None = 4.0
     max_size: int | None = None  # None: every set is one problem (not under "always")
     peer_slots: int = 3  # robots of earlier groups a robot avoids as moving discs
     peer_range_m: float = 6.0  # ... within this distance
@@ -265,6 +269,7 @@ class Sets(_Group):
         return {
             "max_size is None or >= 1": self.max_size is None or self.max_size >= 1,
             "peer_slots >= 0": self.peer_slots >= 0,
+            "plan_merge_s is None or > 0": self.plan_merge_s is None or self.plan_merge_s > 0,
         }
 
 

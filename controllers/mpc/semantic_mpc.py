@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from controllers.coordination import Partition, Strategy, make_strategy
+from controllers.coordination import Partition, Strategy, closure, make_strategy
 from controllers.mpc.detour import detour, free_region
 from controllers.mpc.formulations import (
     GOAL_ROW,
@@ -420,7 +420,7 @@ class SemanticMPC:
     def _maybe_reconfigure(self, view: WorldView, agents: tuple[str, ...]) -> float | None:
         where = {a: self._planning_route(view, a) for a in agents}
         key = (int(view.graph_version), tuple(where.items()))
-        per_step = getattr(self.strategy, "per_step", False)
+        per_step = getattr(self.strategy, "per_step", False) or self._merges_plans()
         if key == self._key and not per_step:
             return None
         t0 = time.perf_counter()
@@ -430,6 +430,8 @@ class SemanticMPC:
             world: WorldModel = view.world
             self._setups = {a: self._agent_setup(a, *where[a], view, world) for a in agents}
         sets = self.strategy(view)
+        if self._merges_plans():
+            sets = self._merge_meeting(sets, view.states())
         if not changed and sets == self._sets:
             return None
         self._sets = sets
@@ -447,6 +449,43 @@ class SemanticMPC:
         self._last_compile = self.cache.build_time_s - btime0
         self._last_builds = self.cache.builds - builds0
         return time.perf_counter() - t0
+
+    def _merges_plans(self) -> bool:
+        """Are sets whose plans meet merged (``MPCConfig.sets.plan_merge_s``)? Not under a
+        blind strategy (``never``)."""
+        return self.config.sets.plan_merge_s is not None and getattr(
+            self.strategy, "shares_grants", True
+        )
+
+    def _merge_meeting(self, sets: Partition, states: Mapping[str, np.ndarray]) -> Partition:
+        """``sets`` with any two merged whose robots' ways (their current plans, or braking)
+        come within 2 r_soft of each other at one time in the next ``sets.plan_merge_s``.
+
+        Not in the paper: Algorithm 2 coordinates by route horizons, counted in areas, and two
+        robots head-on in one long area or in areas a horizon apart meet unseen by each other's
+        problem. Measured on a ring corridor: two robots 2.6 m apart at 1 m/s towards each
+        other, in separate sets, their plans 0.41 m apart; merged at 2.2 m, the joint solve
+        failed and braking did not keep them apart (a 1.2 cm contact)."""
+        assert self.config.sets.plan_merge_s is not None  # _merges_plans
+        agents = sorted(states)
+        if len(sets) < 2:
+            return sets
+        times = np.arange(0.0, self.config.sets.plan_merge_s + 1e-9, self.control_period_s)
+        ways = np.stack(
+            [self._way_ahead(a, np.asarray(states[a], dtype=float), times) for a in agents]
+        )
+        gap = np.linalg.norm(ways[:, None] - ways[None], axis=-1).min(axis=-1)
+        reach = 2.0 * self.robot.soft_radius_m
+        which = {a: i for i, members in enumerate(sets) for a in members}
+        meets = [
+            (agents[i], agents[j])
+            for i, j in zip(*np.nonzero(np.triu(gap < reach, k=1)), strict=True)
+            if which[agents[i]] != which[agents[j]]
+        ]
+        if not meets:
+            return sets
+        within = [(min(m), a) for m in sets for a in m]
+        return closure(agents, [*within, *meets])
 
     @staticmethod
     def _planning_route(view: WorldView, agent: str) -> tuple[tuple[str, ...], int]:

@@ -23,7 +23,7 @@ Example:
     >>> formulation_class("paper").__name__
     'PaperFormulation'
     >>> sorted(formulation_class("paper").additions)
-    ['stage', 'traffic', 'tuned']
+    ['merge', 'stage', 'traffic', 'tuned']
 """
 
 from __future__ import annotations

@@ -47,15 +47,19 @@ class PaperFormulation(CompiledProblem):
     name = "paper"
     needs_vertices = True
     # As the paper wrote it: the terminal cost eq. (9) alone (no stage progress term), no
-    # junction stop lines, IPOPT's defaults and max_iter 150 (the paper's do-mpc set-up).
+    # junction stop lines, Algorithm 2's sets as they are, IPOPT's defaults and max_iter 150
+    # (the paper's do-mpc set-up).
     config_overrides: ClassVar[dict[str, dict[str, Any]]] = {
         "costs": {"progress_stage_weight": 0.0},
         "traffic": {"right_of_way": False},
+        "sets": {"plan_merge_s": None},
         "paper_ipopt": {"options": ()},
     }
     additions: ClassVar[dict[str, dict[str, dict[str, Any]]]] = {
         # junction right of way: stop lines as virtual boundaries (controllers/mpc/traffic.py)
         "traffic": {"traffic": {"right_of_way": True}},
+        # sets whose plans meet are solved as one (SemanticMPC._merge_meeting)
+        "merge": {"sets": {"plan_merge_s": 4.0}},
         # earlier progress is cheaper: eq. (9)'s linear term at every step (MPCConfig)
         "stage": {"costs": {"progress_stage_weight": 1.0}},
         # the IPOPT options this formulation had before issue 15 (warm start, adaptive mu)
