@@ -58,6 +58,24 @@ def test_a_room_behind_a_narrow_door_is_no_narrow_passage(world) -> None:
     assert arb.kind(world, "R0") is None and arb.kind(world, "R1") is None
 
 
+@pytest.mark.parametrize("width_m, passage", [(1.7, True), (2.2, False)])
+def test_a_corner_is_as_wide_as_the_corridors_it_joins(width_m: float, passage: bool) -> None:
+    """A square corner joining two corridors at right angles: one lane when they are (its
+    diagonal, 1.4 times as wide, is no way across)."""
+    w = width_m
+    plan = FloorPlan(
+        name="corner",
+        areas=[
+            AreaSpec(name="A", polygon=[(-6, 0), (0, 0), (0, w), (-6, w)]),
+            AreaSpec(name="K", polygon=[(0, 0), (w, 0), (w, w), (0, w)]),
+            AreaSpec(name="B", polygon=[(0, w), (w, w), (w, w + 6), (0, w + 6)]),
+        ],
+    )
+    corner = load_map_from_string(build_turtle(plan), "corner.ttl").world
+    assert free_width(corner, "K") == pytest.approx(w)
+    assert (_arbiter().kind(corner, "K") == "passage") is passage
+
+
 def _lines(world, x1: float, *, sets, shared: bool = True, v: float = 0.0):
     """robot_0 inside the door going east; robot_1 in R1 at ``x1`` coming west."""
     states = {"robot_0": _state(6.2, 4.6), "robot_1": _state(x1, 4.6, v)}

@@ -220,9 +220,9 @@ class Traffic(_Group):
     # waits at a stop line (first come, first served, fleet-wide unless the strategy shares none).
     right_of_way: bool = True
     junction_min_interfaces: int = 3
-    # A two-interface area narrower than this is a passage; None: 4 r_soft (two abreast).
+    # A two-interface area narrower than this is a passage; None: 4 r_v (two abreast).
     passing_width_m: float | None = None
-    # A junction's inscribed circle is below this; None: 1.5 passing widths (halls are open).
+    # A junction's inscribed circle is below this; None: 6 r_soft (halls are open).
     junction_max_size_m: float | None = None
     commit_margin_m: float = 0.3  # closer than braking distance + r_soft + this: go
 

@@ -182,19 +182,18 @@ class SemanticMPC:
             self._pool = make_pool(self.config, robot)
         timing = getattr(view, "timing", None)
         self.control_period_s = timing.control_period_s if timing is not None else 0.25
-        passing = (
-            self.config.traffic.passing_width_m
-            if self.config.traffic.passing_width_m is not None
-            else 4.0 * robot.soft_radius_m
-        )
+        traffic = self.config.traffic
         self._arbiter = JunctionArbiter(
-            self.config.traffic.junction_min_interfaces,
+            traffic.junction_min_interfaces,
             robot.a_min_mps2,
-            self.config.traffic.commit_margin_m,
-            passing,
-            self.config.traffic.junction_max_size_m
-            if self.config.traffic.junction_max_size_m is not None
-            else 1.5 * passing,
+            traffic.commit_margin_m,
+            # two robots abreast, each r_v clear of the walls and of the other
+            traffic.passing_width_m
+            if traffic.passing_width_m is not None
+            else 4.0 * robot.mpc_radius_m,
+            traffic.junction_max_size_m
+            if traffic.junction_max_size_m is not None
+            else 6.0 * robot.soft_radius_m,
             # A strategy written before the attribute existed shares them, like all but never.
             shared=getattr(self.strategy, "shares_grants", True),
         )

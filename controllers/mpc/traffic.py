@@ -9,9 +9,10 @@ mutually exclusive resource, granted in arrival order), stated on the semantic m
 * a *junction* is an area with at least ``MPCConfig.traffic.junction_min_interfaces`` (3) interfaces
   whose largest inscribed circle is narrower than ``junction_max_size_m`` (by default
   ``6 r_soft``: a confluence too small for robots to go round each other, not an open hall's
-  cell), or a *narrow passage*: an area with two interfaces whose free width (its span across
-  the way between them, less what obstacles in it take) is below ``passing_width_m`` (by
-  default ``4 r_soft``: two robots abreast), such as a door area, or a corridor narrowed by a
+  cell), or a *narrow passage*: an area with two interfaces whose free width (its narrowest
+  span across a way in, less what obstacles in it take: :func:`free_width`) is below
+  ``passing_width_m`` (by default ``4 r_v``: two robots abreast, each its hard radius clear of
+  the walls and of the other), such as a door area, or a corridor narrowed by a
   pallet or a parked robot to one lane -- not a room behind a narrow door, where robots pass
   each other. Robots from opposite sides cannot pass each other there, so it is granted like
   a junction, one side at a time;
@@ -262,10 +263,13 @@ def inscribed_diameter(polygon: Sequence[Sequence[float]]) -> float:
 
 
 def free_width(world: WorldModel, area: str) -> float:
-    """Free width of an area: its span across the way (the line between its first two
-    interfaces' midpoints), less the widest share of that span an obstacle in the area takes
-    (metres). Its interfaces' widths do not count: a room behind a narrow door is no narrow
-    passage (robots pass each other inside it); the door area is.
+    """Free width of an area: the narrowest of its spans across the ways in, each along an
+    interface's line (the span across the way that enters through it), less the widest share of
+    that span an obstacle in the area takes (metres). Its interfaces' widths do not count: a room
+    behind a narrow door is no narrow passage (robots pass each other inside it); the door area
+    is. Measured along each way in, a corner is as wide as the corridors it joins (measured
+    along the line between its interfaces' midpoints, a corner of a one-lane ring was its
+    diagonal, 1.4 times that: no passage, and robots waiting in it blocked the one coming out).
 
     Example:
         >>> from controllers.mpc.sandbox import sandbox_map
@@ -273,23 +277,21 @@ def free_width(world: WorldModel, area: str) -> float:
         2.0
     """
     a = world.areas[area]
-    lines = [np.asarray(world.interfaces[i].line, dtype=float) for i in a.interfaces]
-    if len(lines) >= 2:
-        u = lines[1].mean(axis=0) - lines[0].mean(axis=0)
-    else:  # a dead end: the way in and out is across its interface
-        t = lines[0][1] - lines[0][0]
-        u = np.array([-t[1], t[0]])
-    if float(np.linalg.norm(u)) < 1e-9:  # facing interfaces: the narrower one is the way
-        return min(float(np.linalg.norm(ln[1] - ln[0])) for ln in lines)
-    v = np.array([-u[1], u[0]]) / float(np.linalg.norm(u))
-    across = np.asarray(a.polygon, dtype=float) @ v
-    lo, hi = float(across.min()), float(across.max())
-    width = hi - lo
-    taken = 0.0
-    for name in a.boundaries:
-        b = world.boundaries[name]
-        if b.kind is not BoundaryKind.OBSTACLE:
-            continue
-        span = np.asarray(b.vertices, dtype=float) @ v
-        taken = max(taken, min(float(span.max()), hi) - max(float(span.min()), lo))
-    return width - max(taken, 0.0) if taken > 0.0 else width
+    polygon = np.asarray(a.polygon, dtype=float)
+    obstacles = [
+        np.asarray(world.boundaries[name].vertices, dtype=float)
+        for name in a.boundaries
+        if world.boundaries[name].kind is BoundaryKind.OBSTACLE
+    ]
+    widths = []
+    for name in a.interfaces:
+        line = np.asarray(world.interfaces[name].line, dtype=float)
+        v = (line[1] - line[0]) / max(float(np.linalg.norm(line[1] - line[0])), 1e-12)
+        across = polygon @ v
+        lo, hi = float(across.min()), float(across.max())
+        taken = 0.0
+        for vertices in obstacles:
+            span = vertices @ v
+            taken = max(taken, min(float(span.max()), hi) - max(float(span.min()), lo))
+        widths.append(hi - lo - taken)
+    return min(widths, default=float("inf"))
