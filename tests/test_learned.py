@@ -114,3 +114,30 @@ def test_smoke_training_writes_loadable_weights(tmp_path):
     env = semnav_env.parallel_env("scenario3", max_cycles=2)
     env.reset(seed=0)
     assert _is_partition(strat(env.world_view), env.agents)
+
+
+def test_robots_whose_plans_meet_coordinate_whatever_the_network_says():
+    """Safety by construction (sets.plan_merge_s): a network that never coordinates leaves
+    every robot alone, yet two robots whose plans meet head-on within 4 s share one set."""
+    from controllers import SemanticMPC
+    from controllers.mpc.model import rk4_rollout
+    from controllers.mpc.sandbox import intersection_case
+    from controllers.mpc.semantic_mpc import Plan
+
+    view = intersection_case()  # robot_0 at x = 7 heading east, robot_1 at x = 13.5 west
+    no = PairNetwork({"Wout": np.zeros((2, N_FEATURES)), "bout": np.array([1.0, -1.0])})
+    strategy = LearnedCoordination(no)
+    assert all(len(s) == 1 for s in strategy(view))
+    policy = SemanticMPC(coordination=strategy)
+    policy.reset(view)
+    policy._step = 10
+    cfg = policy.config
+    u = np.zeros((cfg.horizon.steps, 2))
+    for name in ("robot_0", "robot_1"):
+        x0 = np.array(view.state(name), dtype=float)[:4]
+        x0[3] = 1.0  # planned at 1 m/s along its heading
+        x = rk4_rollout(x0[None], u[None], cfg.horizon.step_s, 1)[0]
+        policy._plans[name] = Plan(x, u.copy(), policy._step, "ok")
+    policy._maybe_reconfigure(view, tuple(sorted(view.agents)))
+    assert frozenset({"robot_0", "robot_1"}) in policy.sets
+    assert frozenset({"robot_2"}) in policy.sets and frozenset({"robot_3"}) in policy.sets
