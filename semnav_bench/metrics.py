@@ -113,6 +113,7 @@ class CellMetrics:
     config_time_s: Stat  # at reconfiguration steps
     set_count: float
     set_size: float
+    coordinated_pairs: Stat  # per step: pairs of robots in one set (exchanging plans)
     min_agent_distance_m: float
     min_wall_clearance_m: float
     completed_runs: int
@@ -132,6 +133,7 @@ def cell_metrics(records: Sequence[EpisodeRecord]) -> CellMetrics:
         config_time_s=Stat.of(t for r in records for t in r.config_time_s),
         set_count=float(np.mean([c for r in records for c in r.set_count] or [math.nan])),
         set_size=float(np.mean([c for r in records for c in r.set_mean_size] or [math.nan])),
+        coordinated_pairs=Stat.of(n for r in records for n in r.coordinated_pairs),
         min_agent_distance_m=min((r.min_agent_distance_m for r in records), default=math.inf),
         min_wall_clearance_m=min((r.min_wall_clearance_m for r in records), default=math.inf),
         completed_runs=len(completed),

@@ -203,6 +203,13 @@ def markdown_tables(records: Sequence[EpisodeRecord]) -> str:
             ),
         ),
         table(
+            "Beyond the paper: what coordinating costs in communication, pairs of robots in one "
+            "set (exchanging plans) per step, min, avg, max (– in records written before it was "
+            "recorded)",
+            lambda m: stat(m.coordinated_pairs),
+            lambda s, c: "",
+        ),
+        table(
             "Beyond the paper: completed runs; failed solves per step (status infeasible: the "
             "plan comes inside r_v, or solver failed: the fallback plan is applied); median and "
             "max solve time per step, "

@@ -57,6 +57,23 @@ def test_stat_of_values_and_of_nothing():
     assert empty.n == 0 and math.isnan(empty.avg) and empty.fmt() == "–"
 
 
+def test_coordinated_pairs_are_the_pairs_sharing_a_set_each_step():
+    from semnav_bench.rollout import _record_telemetry
+
+    record = _record(0)
+    record.coordinated_pairs = []
+    sets = (frozenset("abc"), frozenset("d"), frozenset("ef"))
+    _record_telemetry(record, 0, {"sets": sets})  # 3 + 0 + 1 pairs
+    _record_telemetry(record, 1, {"sets": (frozenset("abcdef"),)})  # 15
+    assert record.coordinated_pairs == [4, 15]
+    m = cell_metrics([record])
+    assert (m.coordinated_pairs.min, m.coordinated_pairs.avg, m.coordinated_pairs.max) == (
+        4,
+        9.5,
+        15,
+    )
+
+
 def test_task_time_is_the_last_agents_completion_and_needs_all_agents():
     assert _record(0, completion=(80, 95)).task_time_steps == 95
     incomplete = _record(1, completion=(80,))

@@ -36,6 +36,8 @@ def test_tiny_sweep_records_every_run_and_completes(tiny_sweep):
     # Scenario 1's routes never overlap: dynamic keeps the two agents in separate sets.
     dynamic = [r for r in records if r.configuration == "dynamic"]
     assert all(set(r.set_mean_size) == {1.0} and r.set_count[0] == 2 for r in dynamic)
+    # ... so no pair exchanges plans, in dynamic or in never.
+    assert all(r.coordinated_pairs and not any(r.coordinated_pairs) for r in records)
 
 
 def test_rerunning_a_finished_sweep_runs_nothing(tiny_sweep, monkeypatch):
