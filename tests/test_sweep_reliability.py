@@ -158,10 +158,13 @@ def test_a_damaged_line_before_the_last_is_an_error_naming_it(tmp_path):
 
 # ----------------------------------------------------------------------- signals and kills
 _SWEEP = textwrap.dedent("""
-    import sys
+    import signal, sys
+    # As from a terminal: a shell starting the tests in the background (CI under `&`) hands its
+    # children SIGINT ignored, and Python then installs no KeyboardInterrupt handler.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     sys.path.insert(0, {root!r})
     from semnav_bench import sweep
-    jobs = sweep.plan(["scenario1"], ["never"], {runs})
+    jobs = sweep.plan(["scenario1"], ["never"], 12)
     try:
         sweep.run_sweep(jobs, {results!r}, workers=2)
     except KeyboardInterrupt:
@@ -170,13 +173,8 @@ _SWEEP = textwrap.dedent("""
 """)
 
 
-# Far more runs than can finish before the signal, even on a loaded machine: with 12, one CI
-# run's sweep ended normally (exit 0) instead of being interrupted.
-SWEEP_RUNS = 48
-
-
 def _start_sweep(results: Path) -> subprocess.Popen:
-    code = _SWEEP.format(root=str(ROOT), results=str(results), runs=SWEEP_RUNS)
+    code = _SWEEP.format(root=str(ROOT), results=str(results))
     return subprocess.Popen(
         [sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
@@ -210,7 +208,7 @@ def test_sigint_stops_the_sweep_at_once_and_keeps_every_finished_run(tmp_path):
     assert proc.returncode == 130 and "interrupted" in out, err
     assert took < 8.0, f"took {took:.1f} s to stop"
     lines = _lines(tmp_path)
-    assert 1 <= len(lines) < SWEEP_RUNS  # it did not drain the queue
+    assert 1 <= len(lines) < 12  # it did not drain the queue
     assert all(json.loads(line)["seed"] >= 0 for line in lines)  # every line whole
     assert not _wait_gone(workers, 5.0)
     # Resume runs exactly the missing ones (checked without running them).
