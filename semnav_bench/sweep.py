@@ -126,20 +126,22 @@ def run_job(job: Job) -> dict[str, Any]:
     from semnav_bench.provenance import provenance
 
     env = semnav_env.parallel_env(job.scenario)
-    policy = make_policy(job.configuration)
     try:
-        record = run_episode(
-            env,
-            policy,
-            seed=job.seed,
-            scenario=job.scenario,
-            configuration=job.configuration,
-        )
+        policy = make_policy(job.configuration)
+        try:
+            record = run_episode(
+                env,
+                policy,
+                seed=job.seed,
+                scenario=job.scenario,
+                configuration=job.configuration,
+            )
+        finally:
+            close = getattr(policy, "close", None)  # e.g. the MPC's set-solver workers
+            if close is not None:
+                close()
     finally:
         env.close()
-        close = getattr(policy, "close", None)  # e.g. the MPC's set-solver workers
-        if close is not None:
-            close()
     record.provenance = dict(provenance())
     return record.to_dict()
 
