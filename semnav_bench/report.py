@@ -432,7 +432,9 @@ def _solve_cell(m: RobustnessCell, mpc: bool) -> str:
     if not m.solve_steps:
         return "–"
     times = m.solve_time_s.fmt(1e3)
-    return f"{times}; {m.failed_solve_steps}/{m.solve_steps}" if mpc else times
+    if not mpc:
+        return times
+    return f"{times}; {m.failed_solve_steps}/{m.solve_steps}; {m.restored_steps} restored"
 
 
 NOT_RECORDED = "not recorded"
@@ -595,7 +597,9 @@ def write_layouts_report(
         "set-solve infeasible or solver_failed; – without an MPC) of N runs. Solve: the "
         "planner's time per control step, p50/p99/max in ms pooled over the steps of the cell's "
         "runs (MPC: the slowest of its set-solves, then steps with a failed set-solve / steps "
-        "with a solve; orca, hrvo: the slowest robot's navground computation).",
+        "with a solve, and steps with a set-solve whose plan came inside r_v and was solved "
+        "again from braking, `recovery.restore_patience`; orca, hrvo: the slowest robot's "
+        "navground computation).",
         "",
         layouts_table(records, manifest),
         "",

@@ -44,6 +44,8 @@ class EpisodeRecord:
     set_mean_size: list[float] = field(default_factory=list)  # per step
     # per step: pairs of robots in one set, who exchange plans (the cost of coordinating)
     coordinated_pairs: list[int] = field(default_factory=list)
+    # step, set: set-solves whose plan came inside r_v and were solved again from braking
+    restored_solves: list[dict[str, Any]] = field(default_factory=list)
     min_agent_distance_m: float = math.inf  # centre to centre, over the episode
     min_wall_clearance_m: float = math.inf  # centre to nearest physical boundary
     trajectories: dict[str, list[list[float]]] = field(default_factory=dict)  # agent -> [[x, y]]
@@ -185,6 +187,8 @@ def _record_telemetry(
         record.set_count.append(len(sets))
         record.set_mean_size.append(float(np.mean([len(s) for s in sets])))
         record.coordinated_pairs.append(sum(len(s) * (len(s) - 1) // 2 for s in sets))
+    for key in telemetry.get("restored") or ():
+        record.restored_solves.append({"step": step, "set": str(key)})
     for key, raw in (telemetry.get("status") or {}).items():
         status = SolveStatus.parse(raw)
         if status.failed:

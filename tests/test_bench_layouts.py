@@ -162,6 +162,7 @@ def test_table_counts_runs_and_pools_solve_steps():
                 {"step": 5, **failure},
                 {"step": 7, **failure},
             ],
+            restored_solves=[{"step": 8, "set": "robot_0"}, {"step": 8, "set": "robot_1"}],
         ),
         # orca on tiny seed 0: planner times but no set-solve statuses; a collision, completed.
         _record(
@@ -180,6 +181,7 @@ def test_table_counts_runs_and_pools_solve_steps():
     ]
     cell = robustness_cell(records[:3])
     assert (cell.failed_solve_runs, cell.failed_solve_steps, cell.solve_steps) == (1, 2, 100)
+    assert cell.restored_steps == 1  # two sets restored at one step
     lines = layouts_table(records, _manifest()).splitlines()
     assert lines[0] == (
         "| family | dynamic: runs | dynamic: solve [ms] | always: runs | "
@@ -187,7 +189,8 @@ def test_table_counts_runs_and_pools_solve_steps():
     )
     # Pooled 50 x 10 ms, 49 x 20 ms, 1 x 100 ms: p50 = (10 + 20) / 2, p99 = 20 + 0.01 x 80.
     assert lines[2] == (
-        "| tiny | 2/1/1/1 of 3 | 15.0/20.8/100; 2/100 | – | – | 1/0/1/– of 1 | 2.0/3.0/3.0 |"
+        "| tiny | 2/1/1/1 of 3 | 15.0/20.8/100; 2/100; 1 restored | – | – | 1/0/1/– of 1 | "
+        "2.0/3.0/3.0 |"
     )
     assert lines[3] == "| big | – | – | – | – | – | – |"
 

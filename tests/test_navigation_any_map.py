@@ -13,12 +13,15 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import shapely
 
 import semnav_env
-from controllers import SemanticMPC
+from controllers import MPCConfig, SemanticMPC
+from controllers.mpc.semantic_mpc import Plan
 from controllers.mpc.traffic import free_width
 from semnav_bench.rollout import run_episode
 from semnav_env.api import SolveStatus
@@ -287,3 +290,80 @@ def test_a_robot_facing_the_wall_beside_a_door_goes_round_its_jamb(
     finally:
         env.close()
     assert arrived
+
+
+# An 8 x 4 m hall with a 1 m pillar in the middle, and the hall beyond it.
+PILLAR = FloorPlan(
+    name="pillar",
+    areas=[
+        AreaSpec(name="H0", polygon=_rect(0.0, 0.0, 8.0, 4.0)),
+        AreaSpec(name="H1", polygon=_rect(8.0, 0.0, 12.0, 4.0)),
+    ],
+    obstacles=[ObstacleSpec(name="pillar", polygon=_rect(4.0, 1.5, 5.0, 2.5))],
+)
+
+
+@pytest.mark.parametrize("patience", [None, 4])
+def test_a_plan_through_an_obstacle_is_solved_again_from_braking(
+    tmp_path: Path, patience: int | None
+) -> None:
+    """The previous plan runs straight through the pillar: the SQP started from it stays inside
+    (infeasible, and the fallback replays it); solved again from braking, the plan is clear."""
+    scenario = _write(tmp_path, PILLAR, _agent("robot_0", ["H0", "H1"]))
+    env = semnav_env.parallel_env(str(scenario))
+    try:
+        obs, _ = env.reset(seed=0, options={"start_poses": {"robot_0": (3.0, 2.0, 0.0)}})
+        config = MPCConfig.from_dict({"recovery": {"restore_patience": patience}})
+        policy = SemanticMPC(coordination="dynamic", config=config)
+        policy.reset(env.world_view)
+        n, dt = config.horizon.steps, config.horizon.step_s
+        through = np.zeros((n + 1, 4))
+        through[:, 0] = 3.0 + np.arange(n + 1) * dt  # 1 m/s along y = 2, the pillar's centre
+        through[:, 1:] = (2.0, 0.0, 1.0)
+        policy._plans["robot_0"] = Plan(x=through, u=np.zeros((n, 2)), step=-1, status="ok")
+        _, tel = policy.predict(obs, env.world_view)
+    finally:
+        env.close()
+    plan = tel["predicted"]["robot_0"]
+    clearance = shapely.box(4.0, 1.5, 5.0, 2.5).distance(shapely.LineString(plan))
+    if patience is None:
+        assert tel["status"]["robot_0"] is SolveStatus.INFEASIBLE and tel["restored"] == []
+        assert clearance < RobotParams().footprint_radius_m
+    else:
+        assert tel["status"]["robot_0"] in (SolveStatus.OK, SolveStatus.INEXACT)
+        assert tel["restored"] == ["robot_0"]
+        assert clearance >= RobotParams().mpc_radius_m - 1e-3
+
+
+def test_a_plan_inside_the_margin_is_solved_again_for_patience_steps_only() -> None:
+    policy = SemanticMPC(
+        coordination="dynamic", config=MPCConfig.from_dict({"shapes": {"precompile": False}})
+    )
+    env = semnav_env.parallel_env("scenario1")
+    try:
+        env.reset(seed=0)
+        policy.reset(env.world_view)
+    finally:
+        env.close()
+    patience = policy.config.recovery.restore_patience
+    assert patience is not None
+
+    def solution(status: SolveStatus, inside_m: float) -> SimpleNamespace:
+        return SimpleNamespace(
+            status=status,
+            hard_violation_m=inside_m,
+            start_violation_m=0.0,
+            constraint_violation=0.0,
+        )
+
+    margin = RobotParams().mpc_radius_m - RobotParams().footprint_radius_m
+    relaxed, deep = (solution(SolveStatus.INFEASIBLE, f * margin) for f in (0.5, 2.0))
+    assert not policy._restores(["a"], solution(SolveStatus.OK, 0.0))
+    assert policy._restores(["a"], None) and policy._restores(["a"], deep)
+    assert policy._restores(["a"], relaxed)
+    policy._restore_streak = {"a": patience}
+    assert not policy._restores(["a"], relaxed)  # it takes its plan, inside the margin
+    assert policy._restores(["a"], deep)  # never the fallback where braking is clear
+    brake_x, brake_u = policy._brake_guess(np.array([0.0, 0.0, 0.0, 1.0]))
+    assert brake_x[-1, 3] == pytest.approx(0.0) and np.all(np.diff(brake_x[:, 3]) <= 1e-12)
+    assert np.all(brake_u[:, 0] >= RobotParams().a_min_mps2 - 1e-12)

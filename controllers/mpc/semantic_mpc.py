@@ -41,6 +41,7 @@ from controllers.mpc.formulations import (
 from controllers.mpc.geometry import (
     consistent_hyperplanes_batch,
     element_pieces,
+    hard_radius_violation,
     objective_line,
     open_hyperplanes,
     pad_pieces,
@@ -157,6 +158,8 @@ class SemanticMPC:
         # the constraints) is where the next step's SQP continues from (not applied: fallback).
         self._iterates: dict[str, Plan] = {}
         self._failed_steps: dict[str, int] = {}  # agent -> consecutive steps on the fallback
+        self._restored: set[str] = set()  # agents whose set was solved from braking this step
+        self._restore_streak: dict[str, int] = {}  # agent -> restored steps since a solve held
         self._still_steps: dict[str, int] = {}  # agent -> consecutive steps standing, not held
         self._errors: dict[str, str] = {}
         self._warm: dict[tuple[str, ProblemShape], SetSolution] = {}
@@ -309,6 +312,7 @@ class SemanticMPC:
             # agent -> (2, 2) stop line the arbiter gave it (on or behind its entry interface)
             "stop_lines": {a: line.copy() for a, line in self._stop_lines.items()},
         }
+        self._restored = set()
         for names, (sol, status, iters, dt) in self._solve_all(groups, states, view, tel):
             key = _set_key(names)
             tel["solve_time_s"][key] = dt
@@ -316,7 +320,13 @@ class SemanticMPC:
             tel["status"][key] = status
             for k, a in enumerate(names):
                 act, pred, fell = self._action(a, k, sol, status, states[a])
-                self._failed_steps[a] = self._failed_steps.get(a, 0) + 1 if fell else 0
+                # A restored plan brakes: it counts towards a fresh start as a fallback does.
+                held_up = fell or a in self._restored
+                self._failed_steps[a] = self._failed_steps.get(a, 0) + 1 if held_up else 0
+                streak = self._restore_streak.get(a, 0)
+                self._restore_streak[a] = (
+                    streak + 1 if a in self._restored else (streak if status.failed else 0)
+                )
                 # Nothing but its own plan holds a robot alone in its set and at no stop line.
                 alone = len(names) == 1
                 still = alone and self._free_to_turn(a, np.asarray(states[a], dtype=float)[None])
@@ -324,6 +334,8 @@ class SemanticMPC:
                 actions[a] = act
                 tel["predicted"][a] = pred
                 tel["fallback"][a] = fell
+        # sets whose plan came inside r_v and were solved again from braking (recovery)
+        tel["restored"] = sorted(k for k in tel["status"] if set(k.split("+")) <= self._restored)
         tel["braked"] = self._guard_fallbacks(states, actions, tel)
         times = list(tel["solve_time_s"].values())
         tel["solve_time_max_s"] = max(times, default=0.0)
@@ -647,11 +659,11 @@ class SemanticMPC:
         satisfied the previous constraints, so it lies in the free space. A cold start rolls
         out zero inputs from the current state.
         """
-        cfg, robot = self.config, self.robot
+        cfg = self.config
         N = cfg.horizon.steps
         plan = self._plans.get(agent)
         it = self._iterates.get(agent)
-        if it is not None and (plan is None or it.step > plan.step):
+        if it is not None and (plan is None or it.step >= plan.step):  # >=: a restored plan
             plan = it
         patience = cfg.recovery.fresh_start_after_failures
         afresh = patience is not None and self._failed_steps.get(agent, 0) >= patience
@@ -666,6 +678,25 @@ class SemanticMPC:
                 u,
                 True,
             )
+        xs, u = self._shifted(plan, x0)
+        # A plan that stands, or one that keeps putting off its start while the robot, alone in
+        # its set, has stood for turn_after_still_steps (beside a door, turned away from it, the
+        # plan crept away and stopped, every step anew): start from turning towards the way.
+        lingers = cfg.recovery.turn_after_still_steps
+        stuck = lingers is not None and self._still_steps.get(agent, 0) >= lingers
+        if self._free_to_turn(agent, x0[None] if stuck else xs):
+            turned = self._turn_guess(agent, x0)
+            if turned is not None:
+                return (*turned, False)
+        braked = self._stop_guess(agent, x0, xs, u)
+        if braked is not None:
+            return (*braked, False)
+        return xs, u, False
+
+    def _shifted(self, plan: Plan, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``plan`` shifted by its age, the measured state ``x0`` blended in at k = 0."""
+        cfg, robot = self.config, self.robot
+        N = cfg.horizon.steps
         shift = self._age_s(plan) / cfg.horizon.step_s
         ext_x = np.vstack(
             [
@@ -684,20 +715,7 @@ class SemanticMPC:
         delta = x0 - xs[0]
         delta[2] = wrap_angle(delta[2])
         fade = np.exp(-np.arange(N + 1) / 4.0)[:, None]
-        xs = xs + fade * delta
-        # A plan that stands, or one that keeps putting off its start while the robot, alone in
-        # its set, has stood for turn_after_still_steps (beside a door, turned away from it, the
-        # plan crept away and stopped, every step anew): start from turning towards the way.
-        lingers = cfg.recovery.turn_after_still_steps
-        stuck = lingers is not None and self._still_steps.get(agent, 0) >= lingers
-        if self._free_to_turn(agent, x0[None] if stuck else xs):
-            turned = self._turn_guess(agent, x0)
-            if turned is not None:
-                return (*turned, False)
-        braked = self._stop_guess(agent, x0, xs, u)
-        if braked is not None:
-            return (*braked, False)
-        return xs, u, False
+        return xs + fade * delta, u
 
     def _free_to_turn(self, agent: str, xs: np.ndarray) -> bool:
         """States ``xs`` all stand still and no stop line holds the agent."""
@@ -1107,10 +1125,78 @@ class SemanticMPC:
         else:
             self._warm.pop(wkey, None)
         finite = sol is not None and bool(np.all(np.isfinite(sol.x)) and np.all(np.isfinite(sol.u)))
-        if sol is not None and finite and fast and not self._usable(sol, sol.status):
+        restore = fast and self._restores(names, sol)
+        if sol is not None and finite and fast and (restore or not self._usable(sol, sol.status)):
             for i, a in enumerate(names):
                 self._iterates[a] = Plan(sol.x[i].copy(), sol.u[i].copy(), self._step, "iterate")
+        if restore:
+            # Applied instead of the failed plan; the next step still continues from the iterate.
+            restored = yield from self._restore(names, shape, states)
+            if restored is not None:
+                iters += max(restored.iterations, 0)
+                if self._rank(restored) >= 2:
+                    self._restored.update(names)
+                    return restored, restored.status, iters + solo_qps
         return sol, (sol.status if sol is not None else SolveStatus.SOLVER_FAILED), iters + solo_qps
+
+    def _restores(self, names: list[str], sol: SetSolution | None) -> bool:
+        """Is a failed set solved once more from braking (:meth:`_restore`)? Always when its plan
+        cannot be applied; when it can (inside r_v by less than the margin to the footprint)
+        for the first ``recovery.restore_patience`` steps only: a door barely wider than 2 r_v
+        is passed that way, and a robot restored to a stand for good would never pass it
+        (office seed 7: 4 of 8 robots)."""
+        patience = self.config.recovery.restore_patience
+        if patience is None or (sol is not None and not sol.status.failed):
+            return False
+        if sol is None or not self._usable(sol, sol.status):
+            return True
+        return all(self._restore_streak.get(a, 0) < patience for a in names)
+
+    def _restore(
+        self, names: list[str], shape: ProblemShape, states: Mapping[str, np.ndarray]
+    ) -> Generator[SolveRequest, SetSolution, SetSolution | None]:
+        """One more solve of a set whose plan came inside the hard radius, started from a clear
+        guess (``recovery.restore_patience``): the agents' last plans, shifted, if all are recent
+        and still clear, else every agent braking to a stand, if that is clear.
+
+        The shifted plan the failed solve started from was inside r_v itself (a corner cut
+        while turning, a pair planned through each other), and the SQP with hyperplanes fixed
+        around it converged to a plan that stays inside (mixed seed 9: a robot beside a pillar,
+        50 iterations, still 0.12 m inside). A clear guess is feasible for the constraints
+        linearised around it, and an SQP started there keeps the exact penalty's slack at zero:
+        the last plans keep the robots going; braking is the one manoeuvre that needs no plan
+        (a fail-safe stop)."""
+        x0 = {a: np.asarray(states[a], dtype=float) for a in names}
+        brake = [self._brake_guess(x0[a]) for a in names]
+        recent = {a: p for a in names if (p := self._recent_plan(a)) is not None}
+        candidates = [brake]
+        if len(recent) == len(names):  # the last plans, if still clear, first
+            candidates.insert(0, [self._shifted(recent[a], x0[a]) for a in names])
+        r_v = self.robot.mpc_radius_m
+        for guesses in candidates:
+            paths = [g[0][:, :2] for g in guesses]
+            inp = self._inputs(names, shape, states, guesses, paths)
+            inside = hard_radius_violation(
+                inp.guess_x[:, :, :2], inp.pieces, r_v, offsets=inp.piece_offsets
+            )
+            if inside > self.config.constraints.hard_violation_tol_m:
+                continue
+            try:
+                return (yield SolveRequest(shape, inp, None, self.config.solver.qp_budget))
+            except Exception:
+                return None
+        return None  # no stop in time either: the failed plan's fallback decides
+
+    def _brake_guess(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """States and inputs of braking to a stand as hard as the bounds allow, heading held."""
+        cfg, robot = self.config, self.robot
+        dt, N = cfg.horizon.step_s, cfg.horizon.steps
+        u = np.zeros((N, 2))
+        v = float(x0[3])
+        for k in range(N):
+            u[k, 0] = max(robot.a_min_mps2, -v / dt)
+            v = max(v + u[k, 0] * dt, 0.0)
+        return rk4_rollout(x0[None], u[None], dt, cfg.horizon.rk4_substeps)[0], u
 
     def _stagger(
         self,
@@ -1208,7 +1294,8 @@ class SemanticMPC:
         if sol is not None and self._usable(sol, status):  # anything worse falls back
             plan = Plan(x=sol.x[k].copy(), u=sol.u[k].copy(), step=self._step, status=status)
             self._plans[agent] = plan
-            self._iterates.pop(agent, None)
+            if agent not in self._restored:
+                self._iterates.pop(agent, None)
             u = plan.u[0]
             fell = False
         else:
