@@ -336,9 +336,10 @@ def test_a_plan_through_an_obstacle_is_solved_again_from_braking(
 
 
 def test_a_plan_inside_the_margin_is_solved_again_for_patience_steps_only() -> None:
-    policy = SemanticMPC(
-        coordination="dynamic", config=MPCConfig.from_dict({"shapes": {"precompile": False}})
+    config = MPCConfig.from_dict(
+        {"shapes": {"precompile": False}, "recovery": {"restore_patience": 4}}
     )
+    policy = SemanticMPC(coordination="dynamic", config=config)
     env = semnav_env.parallel_env("scenario1")
     try:
         env.reset(seed=0)
@@ -363,7 +364,7 @@ def test_a_plan_inside_the_margin_is_solved_again_for_patience_steps_only() -> N
     assert policy._restores(["a"], relaxed)
     policy._restore_streak = {"a": patience}
     assert not policy._restores(["a"], relaxed)  # it takes its plan, inside the margin
-    assert policy._restores(["a"], deep)  # never the fallback where braking is clear
+    assert not policy._restores(["a"], deep)  # the fallback and the fresh start take over
     brake_x, brake_u = policy._brake_guess(np.array([0.0, 0.0, 0.0, 1.0]))
     assert brake_x[-1, 3] == pytest.approx(0.0) and np.all(np.diff(brake_x[:, 3]) <= 1e-12)
     assert np.all(brake_u[:, 0] >= RobotParams().a_min_mps2 - 1e-12)
