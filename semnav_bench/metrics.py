@@ -250,7 +250,7 @@ class RobustnessCell:
     collision_runs: int  # some contact, robot-robot or robot-boundary
     failed_solve_runs: int  # some set-solve infeasible or solver_failed
     failed_solve_steps: int  # steps with such a set-solve, summed over the runs
-    restored_steps: int  # steps with a set-solve solved again from braking (ok, not failed)
+    restored_steps: int  # steps with a set-solve solved again from a clear guess (not failed)
     solve_steps: int  # steps with any solve telemetry, summed over the runs (0: no MPC)
     solve_time_s: Percentiles  # per step, max over sets, pooled over the runs' steps
 

@@ -44,7 +44,7 @@ class EpisodeRecord:
     set_mean_size: list[float] = field(default_factory=list)  # per step
     # per step: pairs of robots in one set, who exchange plans (the cost of coordinating)
     coordinated_pairs: list[int] = field(default_factory=list)
-    # step, set: set-solves whose plan came inside r_v and were solved again from braking
+    # step, set: set-solves whose plan came inside r_v and were solved again from a clear guess
     restored_solves: list[dict[str, Any]] = field(default_factory=list)
     min_agent_distance_m: float = math.inf  # centre to centre, over the episode
     min_wall_clearance_m: float = math.inf  # centre to nearest physical boundary

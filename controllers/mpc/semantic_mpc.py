@@ -158,7 +158,7 @@ class SemanticMPC:
         # the constraints) is where the next step's SQP continues from (not applied: fallback).
         self._iterates: dict[str, Plan] = {}
         self._failed_steps: dict[str, int] = {}  # agent -> consecutive steps on the fallback
-        self._restored: set[str] = set()  # agents whose set was solved from braking this step
+        self._restored: set[str] = set()  # agents whose set was restored this step (_restore)
         self._restore_streak: dict[str, int] = {}  # agent -> restored steps since a solve held
         self._still_steps: dict[str, int] = {}  # agent -> consecutive steps standing, not held
         self._errors: dict[str, str] = {}
@@ -320,7 +320,7 @@ class SemanticMPC:
             tel["status"][key] = status
             for k, a in enumerate(names):
                 act, pred, fell = self._action(a, k, sol, status, states[a])
-                # A restored plan brakes: it counts towards a fresh start as a fallback does.
+                # A restored plan holds the robot up: it counts towards a fresh start.
                 held_up = fell or a in self._restored
                 self._failed_steps[a] = self._failed_steps.get(a, 0) + 1 if held_up else 0
                 streak = self._restore_streak.get(a, 0)
@@ -334,7 +334,7 @@ class SemanticMPC:
                 actions[a] = act
                 tel["predicted"][a] = pred
                 tel["fallback"][a] = fell
-        # sets whose plan came inside r_v and were solved again from braking (recovery)
+        # sets whose plan came inside r_v and were solved again from a clear guess (_restore)
         tel["restored"] = sorted(k for k in tel["status"] if set(k.split("+")) <= self._restored)
         tel["braked"] = self._guard_fallbacks(states, actions, tel)
         times = list(tel["solve_time_s"].values())
