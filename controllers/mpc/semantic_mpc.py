@@ -313,11 +313,15 @@ class SemanticMPC:
             "stop_lines": {a: line.copy() for a, line in self._stop_lines.items()},
         }
         self._restored = set()
+        # sets whose plan came inside r_v and were solved again from a clear guess (_restore)
+        tel["restored"] = []
         for names, (sol, status, iters, dt) in self._solve_all(groups, states, view, tel):
             key = _set_key(names)
             tel["solve_time_s"][key] = dt
             tel["iterations"][key] = iters
             tel["status"][key] = status
+            if self._restored.issuperset(names):
+                tel["restored"].append(key)
             for k, a in enumerate(names):
                 act, pred, fell = self._action(a, k, sol, status, states[a])
                 # A restored plan holds the robot up: it counts towards a fresh start.
@@ -334,8 +338,7 @@ class SemanticMPC:
                 actions[a] = act
                 tel["predicted"][a] = pred
                 tel["fallback"][a] = fell
-        # sets whose plan came inside r_v and were solved again from a clear guess (_restore)
-        tel["restored"] = sorted(k for k in tel["status"] if set(k.split("+")) <= self._restored)
+        tel["restored"].sort()
         tel["braked"] = self._guard_fallbacks(states, actions, tel)
         times = list(tel["solve_time_s"].values())
         tel["solve_time_max_s"] = max(times, default=0.0)
