@@ -248,9 +248,8 @@ class Recovery(_Group):
     # After this many steps on the fallback start cold: the last iterate failed the same way.
     fresh_start_after_failures: int | None = 4
     # A set whose plan comes inside r_v is solved once more from a clear guess (the last plans,
-    # else braking), for at most this many steps running. None (default: measured, fewer failed
-    # solves but two deadlocks in mixed layouts): never.
-    restore_patience: int | None = None
+    # else braking), for at most this many steps running. None: never.
+    restore_patience: int | None = 4
     # After this many steps standing alone in its set at no stop line, warm-start turned towards
     # the way (a plan that puts off its start every step never moves). None: never.
     turn_after_still_steps: int | None = 16

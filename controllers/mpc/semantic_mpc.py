@@ -622,11 +622,7 @@ class SemanticMPC:
         right = np.array([travel[1], -travel[0]])
         across = np.asarray(area.polygon, dtype=float) @ right
         half = 0.5 * float(across.max() - across.min())
-        if len(area.interfaces) == 1:
-            opening = np.asarray(world.interfaces[area.interfaces[0]].line, dtype=float) @ right
-            if float(abs(opening[1] - opening[0])) < 2.0 * half - 1e-6:
-                return None
-        elif len(area.interfaces) != 2 or self._arbiter.kind(world, name) == "passage":
+        if not self._arbiter.has_lanes(world, name):
             return None
         offset = min(self.config.traffic.lane_offset_m, half - r_soft)
         if offset <= 0.0:

@@ -194,10 +194,11 @@ class JunctionArbiter:
             if key in last:  # stop behind the one in front (where it stops), not beside it
                 s_ahead, b = last[key]
                 shift = max(min(s_ahead + 2.0 * r_soft[b], room), 0.0)
-            elif self.kind(world, areas[0]) == "passage":
+            else:
                 cur = view.route(a)[int(view.mode(a))]
-                back = self._set_back_m(world, cur, line, away, r_soft[a])
-                shift = max(min(back, room), 0.0)
+                if self.kind(world, areas[0]) == "passage" or not self.has_lanes(world, cur):
+                    back = self._set_back_m(world, cur, line, away, r_soft[a])
+                    shift = max(min(back, room), 0.0)
             lines[a] = line + shift * away
             last[key] = (shift, a)
         return lines
@@ -239,13 +240,31 @@ class JunctionArbiter:
             self._exclusive[area] = kind
         return self._exclusive[area]
 
+    def has_lanes(self, world: WorldModel, area: str) -> bool:
+        """Does ``area`` have keep-right lanes (``SemanticMPC._lane``)? A corridor: two
+        interfaces and no narrow passage, or a dead end whose one interface spans its whole
+        width (a corridor's last segment, a bay); not a room behind a narrower door, not an open
+        hall's cell."""
+        a = world.areas[area]
+        if len(a.interfaces) == 2:
+            return self.kind(world, area) != "passage"
+        if len(a.interfaces) != 1:
+            return False
+        line = np.asarray(world.interfaces[a.interfaces[0]].line, dtype=float)
+        along = (line[1] - line[0]) / max(float(np.linalg.norm(line[1] - line[0])), 1e-12)
+        span = np.asarray(a.polygon, dtype=float) @ along
+        return float(abs((line[1] - line[0]) @ along)) >= float(span.max() - span.min()) - 1e-6
+
     def _set_back_m(
         self, world: WorldModel, area: str, line: np.ndarray, away: np.ndarray, r: float
     ) -> float:
-        """How far behind a passage's entry line a robot waits: one robot diameter, so that the
-        robot coming out of the passage has room to leave its mouth (waiting right at a door,
-        it blocked the door for the one it waited for), but no farther than its area allows
-        (``away``: the line's unit normal on the robot's side)."""
+        """How far behind an entry line a robot waits: one robot diameter, so that a robot
+        coming out has room to leave the mouth, but no farther than its area allows (``away``:
+        the line's unit normal on the robot's side). At a passage's entry (waiting right at a
+        door, it blocked the door for the one it waited for), and wherever the robot waits in an
+        area without lanes (:meth:`has_lanes`): nothing there keeps it on its side of the way,
+        and standing in a junction's mouth it blocked the robots leaving it (an office corridor
+        opening into a hall, mixed layouts)."""
         polygon = np.asarray(world.areas[area].polygon, dtype=float)
         depth = float(np.max((polygon - line[0]) @ away))
         return float(np.clip(min(2.0 * r, depth - 2.0 * r - self.margin), 0.0, None))
