@@ -364,7 +364,7 @@ def test_a_plan_inside_the_margin_is_solved_again_for_patience_steps_only() -> N
     assert policy._restores(["a"], relaxed)
     policy._restore_streak = {"a": patience}
     assert not policy._restores(["a"], relaxed)  # it takes its plan, inside the margin
-    assert not policy._restores(["a"], deep)  # the fallback and the fresh start take over
+    assert policy._restores(["a"], deep)  # never the fallback where a clear guess exists
     brake_x, brake_u = policy._brake_guess(np.array([0.0, 0.0, 0.0, 1.0]))
     assert brake_x[-1, 3] == pytest.approx(0.0) and np.all(np.diff(brake_x[:, 3]) <= 1e-12)
     assert np.all(brake_u[:, 0] >= RobotParams().a_min_mps2 - 1e-12)

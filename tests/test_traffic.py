@@ -1,5 +1,6 @@
-"""The right-of-way rules of :mod:`controllers.mpc.traffic` on a door between two rooms:
-what is a narrow passage, where a robot waits for one, and whose grants bind whom."""
+"""The right-of-way rules of :mod:`controllers.mpc.traffic` on a door between two rooms and on
+a junction between a corridor and a room: what is a narrow passage, where a robot waits for one
+or for a junction, and whose grants bind whom."""
 
 from __future__ import annotations
 
@@ -105,3 +106,56 @@ def test_grants_bind_robots_of_other_sets_unless_the_strategy_is_blind(world) ->
     apart = (frozenset({"robot_0"}), frozenset({"robot_1"}))
     assert "robot_1" in _lines(world, 9.0, sets=apart, shared=True)
     assert _lines(world, 9.0, sets=apart, shared=False) == {}
+
+
+# A 2 x 2 m junction J: a dead-end corridor W to its west, a bay N above it, a 6 x 6 m room R
+# to its east (its 2 m opening narrower than the room: no lanes there).
+JUNCTION = FloorPlan(
+    name="junction",
+    areas=[
+        AreaSpec(name="W", polygon=[(0, 0), (6, 0), (6, 2), (0, 2)]),
+        AreaSpec(name="J", polygon=[(6, 0), (8, 0), (8, 2), (6, 2)]),
+        AreaSpec(name="N", polygon=[(6, 2), (8, 2), (8, 5), (6, 5)]),
+        AreaSpec(name="R", polygon=[(8, -4), (14, -4), (14, 2), (8, 2)]),
+    ],
+)
+
+
+class _RouteView(_View):
+    def __init__(self, routes: dict[str, tuple[str, ...]], modes: dict[str, int]) -> None:
+        super().__init__(modes)
+        self.routes = routes
+
+    def route(self, agent: str) -> tuple[str, ...]:
+        return self.routes[agent]
+
+
+def test_a_robot_waits_for_a_junction_one_diameter_back_only_where_nothing_keeps_it_aside() -> None:
+    """From the room (no lanes) the robot waiting for J stands one robot diameter behind J's
+    mouth, as at a door: standing right in it, it blocked the robots leaving J (an office
+    corridor opening into a hall). From the corridor, whose lanes keep a waiting robot on its
+    side, it waits at the entry itself."""
+    world = load_map_from_string(build_turtle(JUNCTION), "junction.ttl").world
+    arb = _arbiter()
+    assert arb.kind(world, "J") == "junction"
+    assert arb.has_lanes(world, "W") and arb.has_lanes(world, "N")  # dead ends as wide as J
+    assert not arb.has_lanes(world, "R") and not arb.has_lanes(world, "J")
+    r = {"robot_0": R_SOFT, "robot_1": R_SOFT}
+    everyone = (frozenset(r),)
+    # robot_0 holds J, come from the corridor; robot_1 waits in the room.
+    view = _RouteView(
+        {"robot_0": ("W", "J", "R"), "robot_1": ("R", "J", "W")}, {"robot_0": 1, "robot_1": 0}
+    )
+    states = {"robot_0": _state(7.0, 1.0), "robot_1": _state(11.0, 1.0)}
+    lines = arb.stop_lines(world, view, states, everyone, r)
+    assert list(lines) == ["robot_1"]
+    assert lines["robot_1"][:, 0] == pytest.approx([8.0 + 2 * R_SOFT] * 2)
+    # robot_0 holds J, come from the room; robot_1 waits in the corridor.
+    arb = _arbiter()
+    view = _RouteView(
+        {"robot_0": ("R", "J", "W"), "robot_1": ("W", "J", "R")}, {"robot_0": 1, "robot_1": 0}
+    )
+    states = {"robot_0": _state(7.0, 1.0), "robot_1": _state(3.0, 1.0)}
+    lines = arb.stop_lines(world, view, states, everyone, r)
+    assert list(lines) == ["robot_1"]
+    assert lines["robot_1"][:, 0] == pytest.approx([6.0, 6.0])

@@ -1139,16 +1139,17 @@ class SemanticMPC:
         return sol, (sol.status if sol is not None else SolveStatus.SOLVER_FAILED), iters + solo_qps
 
     def _restores(self, names: list[str], sol: SetSolution | None) -> bool:
-        """Is a failed set solved once more from a clear guess (:meth:`_restore`)? For the first
-        ``recovery.restore_patience`` steps running only; then, until a solve holds again, its
-        plan (inside r_v by less than the margin to the footprint) or the fallback and the
-        fresh start act as without it. A door barely wider than 2 r_v is passed on such plans
-        (restored for good: office seed 7, 4 of 8 robots), and restored to a stand for good, a
-        set whose solves all failed never left its conflict (mixed seeds 0 and 3: 5 of 11 and
-        7 of 11 robots)."""
+        """Is a failed set solved once more from a clear guess (:meth:`_restore`)? Always when its
+        plan cannot be applied; when it can (inside r_v by less than the margin to the
+        footprint), for the first ``recovery.restore_patience`` steps running only: a door
+        barely wider than 2 r_v is passed on such plans (restored for good: office seed 7, 4 of
+        8 robots). Limited to those steps for every failed plan, sets that failed at their cold
+        start stood still (obstacles seed 0: 0 of 6 robots; queue seeds 0 and 1)."""
         patience = self.config.recovery.restore_patience
         if patience is None or (sol is not None and not sol.status.failed):
             return False
+        if sol is None or not self._usable(sol, sol.status):
+            return True
         return all(self._restore_streak.get(a, 0) < patience for a in names)
 
     def _restore(

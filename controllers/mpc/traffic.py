@@ -38,7 +38,11 @@ mutually exclusive resource, granted in arrival order), stated on the semantic m
   junction's holders leave by (that gridlocked a 32-robot fleet). The first one waiting for a
   narrow passage stops one robot diameter behind its entry (as far as its area and its
   braking allow), so the robot coming out has room to leave the passage's mouth: waiting
-  right at a door, it blocked the door for the robot it waited for (office floors);
+  right at a door, it blocked the door for the robot it waited for (office floors). So does
+  the first one waiting for a junction from an area without keep-right lanes (an open hall's
+  cell, a room; :meth:`JunctionArbiter.has_lanes`): nothing there keeps it on its side of the
+  way, and standing in the mouth of an office corridor that opens into a hall, it blocked the
+  robots leaving the corridor for good (mixed layouts);
 * grants bind the whole fleet (``shared``), not only the agent's coordinating set: granted per
   set, two robots not yet in one set took the two halves of each other's chain (a door and
   the corridor behind it) and, once in one set, waited for each other for good. Only a
