@@ -47,6 +47,25 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _mpc_config(text: str | None) -> Any:
+    """``semnav run --config``: changes to the default ``MPCConfig`` as a JSON object of its
+    groups, e.g. ``{"recovery": {"restore_patience": null}}``; None: the defaults."""
+    if text is None:
+        return None
+    from controllers import MPCConfig
+
+    try:
+        changes = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"--config is not JSON ({exc.msg}, character {exc.pos}): {text}") from None
+    if not isinstance(changes, dict):
+        raise ValueError(f"--config must be a JSON object of MPCConfig groups, got: {text}")
+    try:
+        return MPCConfig.from_dict(changes)
+    except TypeError as exc:  # a field of the wrong type
+        raise ValueError(f"--config: {exc}") from None
+
+
 def _run_episode(args: argparse.Namespace, out_dir: Path, recorder: Any) -> None:
     from tqdm import tqdm
 
@@ -57,9 +76,12 @@ def _run_episode(args: argparse.Namespace, out_dir: Path, recorder: Any) -> None
     from semnav_env.plot import save_map_png
     from semnav_env.render import Overlay, save_video
 
+    config = _mpc_config(args.config)  # before the episode: a bad --config must not cost one
     render_mode = "rgb_array" if args.video else None
     env = semnav_env.parallel_env(args.scenario, render_mode=render_mode)
-    policy = SemanticMPC(coordination=args.coordination, formulation=args.formulation)
+    policy = SemanticMPC(
+        coordination=args.coordination, formulation=args.formulation, config=config
+    )
     frames: list = []
     with tqdm(
         total=env.unwrapped.max_cycles,
@@ -294,6 +316,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="never, always, dynamic, distance or learned (default: dynamic)",
     )
     run.add_argument("--formulation", default="fast", help="fast (default) or paper")
+    run.add_argument(
+        "--config",
+        metavar="JSON",
+        default=None,
+        help='MPCConfig changes as JSON, e.g. \'{"solver": {"qp_budget": 6}}\' '
+        "(controllers/mpc/params.py)",
+    )
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("--out", default="out", help="folder for the PNG, JSON record and video")
     run.add_argument("--video", action="store_true", help="also write an MP4 of the episode")

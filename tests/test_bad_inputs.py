@@ -170,3 +170,38 @@ def test_remove_boundary_on_a_moving_obstacle_removes_it_for_good():
     env.step({a: np.zeros(2, np.float32) for a in env.agents})
     env.reset(seed=1)
     env.step({a: np.zeros(2, np.float32) for a in env.agents})
+
+
+@pytest.mark.parametrize(
+    "text, names",
+    [
+        ("{solver", "not JSON"),
+        ("[1, 2]", "JSON object"),
+        ('{"solver": {"qp_budgett": 6}}', "qp_budgett"),
+        ('{"solver": {"qp_budget": "six"}}', "MPCConfig.solver.qp_budget"),
+    ],
+)
+def test_semnav_run_names_what_is_wrong_with_its_config(tmp_path, capsys, text, names):
+    out = tmp_path / "out"
+    assert main(["run", "scenario1", "--config", text, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "semnav: error:" in err and names in err and "Traceback" not in err
+    assert not list(out.glob("*.json"))  # no episode ran
+
+
+def test_semnav_run_applies_its_config(tmp_path, monkeypatch):
+    import controllers
+
+    made = []
+
+    class Spy(controllers.SemanticMPC):
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            made.append(self)
+
+    monkeypatch.setattr(controllers, "SemanticMPC", Spy)
+    config = '{"horizon": {"steps": 10}, "recovery": {"restore_patience": null}}'
+    assert main(["run", "scenario1", "--config", config, "--out", str(tmp_path)]) == 0
+    (policy,) = made
+    assert policy.config.horizon.steps == 10 and policy.config.recovery.restore_patience is None
+    assert policy.config.solver == controllers.MPCConfig().solver  # the rest is the default
