@@ -248,7 +248,9 @@ class Recovery(_Group):
     # After this many steps on the fallback start cold: the last iterate failed the same way.
     fresh_start_after_failures: int | None = 4
     # A set whose plan comes inside r_v is solved once more from a clear guess (the last plans,
-    # else braking), for at most this many steps running. None: never.
+    # else braking): always when the plan cannot be applied, for at most this many steps
+    # running when it is inside by less than the margin (a door barely wider than 2 r_v).
+    # None: never.
     restore_patience: int | None = 4
     # After this many steps standing alone in its set at no stop line, warm-start turned towards
     # the way (a plan that puts off its start every step never moves). None: never.
