@@ -131,7 +131,10 @@ def test_a_dead_end_corridor_has_a_keep_right_lane_and_a_room_behind_a_door_none
     the robot coming out of it (obstacles family): a dead end whose one interface spans its
     width is a corridor and gets a lane; a room behind a narrower door does not."""
     world = load_map(_write(tmp_path, OBSTACLE, "").with_suffix(".ttl")).world
-    policy = SemanticMPC(coordination="never")
+    policy = SemanticMPC(
+        coordination="never", config=MPCConfig.from_dict({"shapes": {"precompile": False}})
+    )
+    policy.reset(SimpleNamespace())  # the default robot; the arbiter says what has lanes
     east = np.array([1.0, 0.0])
     r_soft = RobotParams().soft_radius_m
     lane = policy._lane(world, "C0", east, r_soft)  # C0 has one interface, 2 m wide as C0
