@@ -28,11 +28,12 @@ ROUTES = {"robot_0": ("R0", "D", "R1"), "robot_1": ("R1", "D", "R0")}
 class _View:
     """The two things the arbiter reads of a view: routes and modes."""
 
-    def __init__(self, modes: dict[str, int]) -> None:
+    def __init__(self, modes: dict[str, int], routes: dict[str, tuple[str, ...]] = ROUTES) -> None:
         self.modes = modes
+        self.routes = routes
 
     def route(self, agent: str) -> tuple[str, ...]:
-        return ROUTES[agent]
+        return self.routes[agent]
 
     def mode(self, agent: str) -> int:
         return self.modes[agent]
@@ -121,15 +122,6 @@ JUNCTION = FloorPlan(
 )
 
 
-class _RouteView(_View):
-    def __init__(self, routes: dict[str, tuple[str, ...]], modes: dict[str, int]) -> None:
-        super().__init__(modes)
-        self.routes = routes
-
-    def route(self, agent: str) -> tuple[str, ...]:
-        return self.routes[agent]
-
-
 def test_a_robot_waits_for_a_junction_one_diameter_back_only_where_nothing_keeps_it_aside() -> None:
     """From the room (no lanes) the robot waiting for J stands one robot diameter behind J's
     mouth, as at a door: standing right in it, it blocked the robots leaving J (an office
@@ -143,8 +135,8 @@ def test_a_robot_waits_for_a_junction_one_diameter_back_only_where_nothing_keeps
     r = {"robot_0": R_SOFT, "robot_1": R_SOFT}
     everyone = (frozenset(r),)
     # robot_0 holds J, come from the corridor; robot_1 waits in the room.
-    view = _RouteView(
-        {"robot_0": ("W", "J", "R"), "robot_1": ("R", "J", "W")}, {"robot_0": 1, "robot_1": 0}
+    view = _View(
+        {"robot_0": 1, "robot_1": 0}, {"robot_0": ("W", "J", "R"), "robot_1": ("R", "J", "W")}
     )
     states = {"robot_0": _state(7.0, 1.0), "robot_1": _state(11.0, 1.0)}
     lines = arb.stop_lines(world, view, states, everyone, r)
@@ -152,8 +144,8 @@ def test_a_robot_waits_for_a_junction_one_diameter_back_only_where_nothing_keeps
     assert lines["robot_1"][:, 0] == pytest.approx([8.0 + 2 * R_SOFT] * 2)
     # robot_0 holds J, come from the room; robot_1 waits in the corridor.
     arb = _arbiter()
-    view = _RouteView(
-        {"robot_0": ("R", "J", "W"), "robot_1": ("W", "J", "R")}, {"robot_0": 1, "robot_1": 0}
+    view = _View(
+        {"robot_0": 1, "robot_1": 0}, {"robot_0": ("R", "J", "W"), "robot_1": ("W", "J", "R")}
     )
     states = {"robot_0": _state(7.0, 1.0), "robot_1": _state(3.0, 1.0)}
     lines = arb.stop_lines(world, view, states, everyone, r)

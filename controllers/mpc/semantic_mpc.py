@@ -616,14 +616,13 @@ class SemanticMPC:
         its whole width (a corridor's last segment, a bay): robots queued there for the area
         ahead stood across the way of the robot coming out of it. A room behind a door
         narrower than the room gets no lane."""
-        area = world.areas[name]
         if travel is None or self.config.traffic.lane_weight == 0.0:
             return None
-        right = np.array([travel[1], -travel[0]])
-        across = np.asarray(area.polygon, dtype=float) @ right
-        half = 0.5 * float(across.max() - across.min())
         if not self._arbiter.has_lanes(world, name):
             return None
+        right = np.array([travel[1], -travel[0]])
+        across = np.asarray(world.areas[name].polygon, dtype=float) @ right
+        half = 0.5 * float(across.max() - across.min())
         offset = min(self.config.traffic.lane_offset_m, half - r_soft)
         if offset <= 0.0:
             return None
