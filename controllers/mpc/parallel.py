@@ -267,16 +267,21 @@ class SetSolverPool:
         return 0
 
     def run(
-        self, gens: Sequence[SetSolver], tel: dict[str, Any] | None = None
+        self,
+        gens: Sequence[SetSolver],
+        tel: dict[str, Any] | None = None,
+        sizes: Sequence[int] | None = None,
     ) -> list[tuple[SetSolution | None, SolveStatus, int, float]]:
         """Drive every generator to its end on the workers; returns, in order, each one's
         result extended by its solve time (its geometry here + its problems' solve time on a
-        worker, compiles excluded). ``tel`` gets ``solve_wall_s`` (the whole phase),
-        ``ship_time_s`` (sum over problems of the round trip less the worker's time: pickling,
-        transfer, waiting to be read), ``worker_compile_s`` and ``worker_builds`` (compiles
-        on the workers, answered this step), ``worker_crashes``,
-        ``solve_local_s`` (the generators' own time here), ``solve_backend`` and
-        ``solve_workers``."""
+        worker, compiles excluded). The generators start largest set first (``sizes``: robots
+        per set; None: in order), and each first problem is sent as soon as it is ready, so the
+        workers solve while the later sets' geometry is done here. ``tel`` gets
+        ``solve_wall_s`` (the whole phase), ``ship_time_s`` (sum over problems of the round
+        trip less the worker's time: pickling, transfer, waiting to be read),
+        ``worker_compile_s`` and ``worker_builds`` (compiles on the workers, answered this
+        step), ``worker_crashes``, ``solve_local_s`` (the generators' own time here),
+        ``solve_backend`` and ``solve_workers``."""
         if self.closed:
             raise RuntimeError(f"{type(self).__name__} is closed")
         t_start = time.perf_counter()
@@ -300,16 +305,25 @@ class SetSolverPool:
             finally:
                 own_s[i] += time.perf_counter() - t0
 
+        order = sorted(range(n), key=lambda i: -sizes[i]) if sizes is not None else range(n)
+        unstarted = deque(order)
         try:
-            for i in range(n):
-                advance(i)
-            while ready or any(not wk.idle for wk in self._workers):
+            while unstarted or ready or any(not wk.idle for wk in self._workers):
                 ready.sort(key=lambda item: (-size[item[0]], item[0]))
                 for w, wk in enumerate(self._workers):
                     if wk.idle and ready:
                         i, req = ready.pop(self._pick(w, ready))
                         self._post(w, ("solve", req), _Sent("solve", time.perf_counter(), i))
-                for w, reply in self._collect():
+                if unstarted:
+                    # Answers first, if any are in (a worker waits on them); else the next set's
+                    # geometry here while the workers solve.
+                    got = self._replies(0.0)
+                    if not got:
+                        advance(unstarted.popleft())
+                        continue
+                else:
+                    got = self._collect()
+                for w, reply in got:
                     sent = self._workers[w].sent.popleft()
                     if reply is None:  # the worker is gone: fail what it had
                         lost = [sent, *self._workers[w].sent]

@@ -1043,7 +1043,8 @@ class SemanticMPC:
                 out.append((n, (*self._solve_set(n, states, view), time.perf_counter() - t0)))
             return out
         gens = [self._set_solver(n, states, view) for n in names]
-        return list(zip(names, self._pool.run(gens, tel), strict=True))
+        sizes = [len(n) for n in names]
+        return list(zip(names, self._pool.run(gens, tel, sizes), strict=True))
 
     def _solve_set(
         self, names: list[str], states: Mapping[str, np.ndarray], view: WorldView
