@@ -67,6 +67,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import semnav_env
 from controllers import MPCConfig, SemanticMPC
 from semnav_bench.outputs import OUT, add_update_flag, choose_output
+from semnav_bench.provenance import machine_description, provenance
 from semnav_bench.rollout import EpisodeRecord, run_episode
 from semnav_env.semantics import load_map
 from semnav_env.semantics.generate import GridWarehouse, random_scenario, scenario_toml
@@ -492,8 +493,8 @@ def plot_lanes(fleet: list[dict[str, Any]], path: Path) -> Path:
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7)
     fig.suptitle(
-        "median over steps (median over runs), lanes in lockstep in one process; 2 cores "
-        "shared with other jobs: " + platform.processor()[:30],
+        "median over steps (median over runs), lanes in lockstep in one process; "
+        + machine_description()[:60],
         fontsize=8,
     )
     fig.tight_layout(rect=(0, 0, 1, 0.94))
@@ -550,7 +551,13 @@ def merge(paths: Sequence[Path], out: Path) -> dict[str, Any]:
         if not isinstance(data, dict) or not isinstance(data.get("runs"), list):
             raise SystemExit(f"--merge: {path} is not a bench_scale output (no 'runs' list)")
         rows += [{**row, "source": str(path)} for row in data["runs"]]
-        sources.append({"path": str(path), "settings": data.get("settings")})
+        sources.append(
+            {
+                "path": str(path),
+                "settings": data.get("settings"),
+                "provenance": data.get("provenance"),
+            }
+        )
     fleet = summarise_lanes(rows)
     result = {"merged_from": sources, "summary": summarise(rows), "fleet": fleet, "runs": rows}
     out.mkdir(parents=True, exist_ok=True)
@@ -752,6 +759,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             "platform": platform.platform(),
         },
         "settings": {**vars(args), "out": str(args.out), "caps": caps, "mpc_config": repr(config)},
+        # which commit, machine and command made these figures
+        "provenance": {**provenance(), "command": " ".join(["bench_scale.py", *sys.argv[1:]])},
         "infeasible_from": infeasible_from,
         "summary": summary,
         "fleet": fleet,
