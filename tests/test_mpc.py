@@ -16,7 +16,7 @@ from controllers.mpc.geometry import (
     separating_hyperplanes,
 )
 from controllers.mpc.model import rk4_numpy, rk4_rollout, unicycle_exact
-from controllers.mpc.params import Constraints, MPCConfig, Sets, Solver, Traffic
+from controllers.mpc.params import MPCConfig, Sets, Solver, Traffic
 from controllers.mpc.sandbox import (
     SandboxView,
     corner_case,
@@ -672,47 +672,6 @@ def test_an_iterate_whose_rollout_is_not_clear_returns_the_rollout_to_relinearis
     assert sol.status == "solver_failed" and "not clear" in sol.solver_status
     assert sol.hard_violation_m > 0.1
     assert prob.dynamics_defect(sol) < 1e-9
-
-
-@pytest.mark.parametrize("margin", [0.01, 0.0])
-def test_a_plan_pressed_against_a_wall_keeps_the_hard_margin(margin: float) -> None:
-    # A strong pull towards the line y = 3 behind a wall at y = 1.5 presses the plan through
-    # the soft band: it stops at r_v + hard_margin_m from the wall (r_v exactly without it),
-    # so an inexact iterate or a tracking error does not start the next step inside r_v.
-    N = 25
-    cfg = MPCConfig(constraints=Constraints(hard_margin_m=margin))
-    prob = CompiledProblem(ProblemShape("fast", 1, 2, 4), cfg, RobotParams())
-    x0 = np.array([[0.0, 0.0, 0.0, 0.8]])
-    gx = np.repeat(x0[:, None], N + 1, axis=1)
-    for k in range(N):
-        gx[:, k + 1] = rk4_numpy(gx[:, k], np.zeros((1, 2)), 0.5, 2)
-    pieces = np.full((1, 2, 4, 2), np.nan)
-    pieces[0, 0] = [[-10.0, 1.5], [40.0, 1.5], [40.0, 2.0], [-10.0, 2.0]]
-    normal = np.zeros((1, N, 2, 2))
-    offset = np.full((1, N, 2), -np.inf)
-    normal[0, :, 0] = (0.0, -1.0)  # from the wall towards the robot
-    offset[0, :, 0] = -1.5 + 0.45  # support + r_soft
-    objectives = np.zeros((1, 4, 4))
-    objectives[0, 0] = (0.0, 1.0, 3.0, 30.0)
-    inp = SetInputs(
-        x0=x0,
-        guess_x=gx,
-        guess_u=np.zeros((1, N, 2)),
-        pieces=pieces,
-        objectives=objectives,
-        v_max=np.ones((1, N)),
-        r_soft=np.array([0.45]),
-        wall_normal=normal,
-        wall_offset=offset,
-        pair_normal=np.zeros((0, N, 2)),
-    )
-    sol = None
-    for _ in range(6):  # control steps from the same state: the SQP converges
-        sol = prob.solve(inp, sol)
-        inp.guess_x, inp.guess_u = sol.x.copy(), sol.u.copy()
-    assert sol is not None and sol.status is SolveStatus.OK
-    closest = float(piece_distances(sol.x[:, 1:, :2], pieces).min())
-    assert closest == pytest.approx(RobotParams().mpc_radius_m + margin, abs=1e-4)
 
 
 def test_a_plan_through_a_new_stop_line_is_replaced_by_braking_before_it() -> None:

@@ -149,16 +149,6 @@ class Constraints(_Group):
     # samples stays clear (the paper's collisions "between sample points").
     segment_constraints: bool = True
     hard_violation_tol_m: float = 1.0e-3  # above this the solve is reported "infeasible"
-    # The QP keeps r_v + this where the soft band allows (checked at r_v): an iterate applied
-    # "inexact" (solver.inexact_tol off its constraints) or tracked a little off its plan still
-    # keeps r_v. Zero: a plan at r_v exactly, and the next step starts inside it.
-    hard_margin_m: float = 0.01
-
-    def _checks(self) -> dict[str, bool]:
-        return {
-            "hard_violation_tol_m >= 0": self.hard_violation_tol_m >= 0.0,
-            "hard_margin_m >= 0": self.hard_margin_m >= 0.0,
-        }
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -5,9 +5,8 @@ The hyperplanes are not optimised: they are computed in numpy from the shifted p
 constraints ``n·p >= support + r``; the agent-agent constraints are linearised the same way
 (``n·(p_i - p_j) >= r_i + r_j``, conservative for a unit ``n``). Each constraint is imposed on
 both ends of its prediction segment, so the chord between two samples stays clear too. The
-hard radius is enforced by bounding the soft slack (``0 <= s <= r_soft - r_v - margin``, with
-``constraints.hard_margin_m`` where the soft band has room for it) and a heavily penalised,
-normally zero, "hard" slack keeps the problem always feasible. A plan that comes
+hard radius is enforced by bounding the soft slack (``0 <= s <= r_soft - r_v``) and a heavily
+penalised, normally zero, "hard" slack keeps the problem always feasible. A plan that comes
 inside the hard radius ``r_v`` of a piece or another agent, measured on the true geometry at
 the samples and the segment midpoints (:func:`controllers.mpc.geometry.hard_radius_violation`),
 is reported as ``infeasible``; a positive hard slack alone is not, since the linearisation is
@@ -253,8 +252,7 @@ class FastFormulation(CompiledProblem):
     def bounds_extra(
         self, inp: SetInputs, lbx: np.ndarray, ubx: np.ndarray, w0: np.ndarray
     ) -> None:
-        lay = self.layout
-        r_v = self.robot.mpc_radius_m + self.cfg.constraints.hard_margin_m  # kept where room
+        lay, r_v = self.layout, self.robot.mpc_radius_m
         for i in range(self.shape.n_agents):
             ubx[lay.sl("sw", i)] = max(inp.r_soft[i] - r_v, 0.0)
             lbx[lay.sl("hw", i)] = 0.0
