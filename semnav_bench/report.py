@@ -423,6 +423,38 @@ def layouts_table(records: Sequence[EpisodeRecord], manifest: Manifest) -> str:
     return "\n".join([head, rule, *rows])
 
 
+def coordination_table(records: Sequence[EpisodeRecord], manifest: Manifest) -> str:
+    """What coordinating costs, a row per family and MPC configuration: solve time per step
+    (mean of the max over sets, mean of the sum over sets), pairs of robots in one set
+    (exchanging plans) per step, and the last robot's task time over the completed runs."""
+    cells = _family_cells(records, manifest)
+    configurations = list(manifest.configurations)
+    configurations += sorted({c for _, c in cells} - set(configurations))
+    mpc = [c for c in configurations if c not in POLICY_CONFIGURATIONS]
+    rows = [
+        "| family | configuration | solve per step, max over sets, mean [ms] | sum over sets, "
+        "mean [ms] | coordinating pairs per step, mean | task time, mean [steps] (completed "
+        "runs) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for family in manifest.families:
+        for c in mpc:
+            rs = cells.get((family, c), [])
+            if not rs:
+                continue
+            m = cell_metrics(rs)
+            rows.append(
+                f"| {family} | {c} | {_mean(m.solve_time_s, 1e3)} | "
+                f"{_mean(m.solve_time_sum_s, 1e3)} | {_mean(m.coordinated_pairs, digits=2)} | "
+                f"{_mean(m.task_time_steps)} ({m.completed_runs} of {m.runs}) |"
+            )
+    return "\n".join(rows)
+
+
+def _mean(x: Stat, scale: float = 1.0, digits: int = 1) -> str:
+    return "–" if x.n == 0 else f"{x.avg * scale:.{digits}f}"
+
+
 def _runs_cell(m: RobustnessCell, mpc: bool) -> str:
     failed = str(m.failed_solve_runs) if mpc else "–"
     return f"{m.completed_runs}/{m.deadlock_runs}/{m.collision_runs}/{failed} of {m.runs}"
@@ -602,6 +634,10 @@ def write_layouts_report(
         "navground computation).",
         "",
         layouts_table(records, manifest),
+        "",
+        "What coordinating costs (MPC configurations):",
+        "",
+        coordination_table(records, manifest),
         "",
     ]
     if skipped:

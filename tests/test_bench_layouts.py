@@ -20,7 +20,7 @@ from semnav_bench.metrics import (
     robustness_cell,
     stall_onset,
 )
-from semnav_bench.report import layouts_table
+from semnav_bench.report import coordination_table, layouts_table
 from semnav_bench.rollout import EpisodeRecord
 from semnav_bench.sweep import RECORDS_FILE, load_records
 
@@ -193,6 +193,37 @@ def test_table_counts_runs_and_pools_solve_steps():
         "2.0/3.0/3.0 |"
     )
     assert lines[3] == "| big | – | – | – | – | – | – |"
+
+
+def test_coordination_table_gives_the_mean_costs_per_family_and_mpc_configuration():
+    done = _series(_moving(50))
+    cost = {"solve_time_max_s": [0.010] * 30 + [0.040] * 20, "solve_time_sum_s": [0.030] * 50}
+    records = [
+        _record(
+            {"robot_0": done, "robot_1": done},
+            {"robot_0": 50, "robot_1": 40},
+            coordinated_pairs=[1] * 10 + [0] * 40,
+            **cost,
+        ),
+        _record(  # an unfinished run: its costs count, its task time does not
+            {"robot_0": done, "robot_1": done},
+            {"robot_0": 50},
+            scenario="maps/tiny_s1.toml",
+            seed=1,
+            coordinated_pairs=[0] * 50,
+            **cost,
+        ),
+        _record(
+            {"robot_0": done},
+            {"robot_0": 70},
+            configuration="orca",
+            solve_time_max_s=[0.001] * 50,
+        ),
+    ]
+    lines = coordination_table(records, _manifest()).splitlines()
+    assert len(lines) == 3  # head, rule, one row: orca reports no sets and is left out
+    # Mean of 30 x 10 ms and 20 x 40 ms over both runs = 22 ms; pairs 10 of 100 steps.
+    assert lines[2] == "| tiny | dynamic | 22.0 | 30.0 | 0.10 | 50.0 (1 of 2) |"
 
 
 def test_always_is_skipped_beyond_six_robots():
