@@ -298,9 +298,10 @@ def test_a_standing_robots_recovery_guess_goes_round_the_robots_of_its_set_that_
 
 
 def test_of_two_standing_robots_nose_to_nose_the_one_farther_from_its_line_waits() -> None:
-    """Two robots of one set standing nose to nose in a corridor (128-robot fleets: 300 steps),
-    each with a recovery guess round the other where it stands: both guesses take the same
-    side. The one farther from its objective line starts standing; the other goes round it."""
+    """Two robots of one set standing nose to nose in a corridor after failed solves (128-robot
+    fleets: 223 steps), each with a recovery guess round the other where it stands: both
+    guesses take the same side. The one farther from its line starts standing; the other goes
+    round it."""
     from controllers.mpc.sandbox import _view
 
     routes = {
@@ -322,15 +323,14 @@ def test_of_two_standing_robots_nose_to_nose_the_one_farther_from_its_line_waits
 
     assert gap(guesses[0][0], guesses[1][0]) < 2 * r_v  # both round the other: a conflict
     paths = [g[0][:, :2] for g in guesses]
-    staggered, _ = mpc._stagger(names, states, guesses, paths, turned=set(names))
+    assert mpc._stagger(names, states, guesses, paths)[0] == guesses  # no failed solves yet
+    mpc._failed_steps = dict.fromkeys(names, mpc.config.recovery.fresh_start_after_failures)
+    staggered, _ = mpc._stagger(names, states, guesses, paths)
     # north is 2.94 m from its line (y = 14), south 2.96 m from its own (y = 9): south waits.
     assert np.allclose(staggered[1][0][:, :2], states["south"][:2]) and not staggered[1][1].any()
     assert staggered[0][0] is guesses[0][0]
     # Round it: 2 r_v less what steering past the detour's corners cuts (the SQP keeps r_v).
     assert gap(staggered[0][0], staggered[1][0]) >= 1.9 * r_v
-    # Neither robot recovering: nothing changes.
-    same, _ = mpc._stagger(names, states, guesses, paths, turned=set())
-    assert same == guesses
 
 
 def test_two_robots_standing_nose_to_nose_after_failed_solves_both_arrive() -> None:
@@ -884,11 +884,11 @@ def test_a_set_starting_afresh_lets_the_robot_behind_stand_where_guesses_meet() 
     ]
     paths = [g[0][:, :2] for g in guesses]
 
-    same, _ = policy._stagger(names, states, guesses, paths, turned=set())
+    same, _ = policy._stagger(names, states, guesses, paths)
     assert all(s[0] is g[0] for s, g in zip(same, guesses, strict=True))  # no failed solves yet
 
     policy._failed_steps = dict.fromkeys(names, cfg.recovery.fresh_start_after_failures)
-    staggered, staggered_paths = policy._stagger(names, states, guesses, paths, turned=set())
+    staggered, staggered_paths = policy._stagger(names, states, guesses, paths)
     assert staggered[0][0] is guesses[0][0]  # nearer its line: keeps its guess
     assert np.allclose(staggered[1][0][:, :2], states["robot_1"][:2])  # stands where it is
     assert not staggered[1][1].any() and np.allclose(staggered_paths[1], states["robot_1"][:2])

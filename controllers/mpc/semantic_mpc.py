@@ -702,6 +702,24 @@ class SemanticMPC:
             return Guess(*braked, cold=False, recovery=False)
         return Guess(xs, u, cold=False, recovery=False)
 
+    def _in_the_way(
+        self, agent: str, names: Sequence[str], states: Mapping[str, np.ndarray]
+    ) -> list[np.ndarray]:
+        """Where the robots of ``agent``'s set stand that a recovery guess goes round: standing
+        still and not going its way (the next objectives' normals more than 60 degrees apart, or
+        none). One queued ahead on the same way moves on: overtaking it, a robot took the
+        obstacle's gap from it (obstacles seed 8: 5 -> 1 of 5 robots, 301 failed steps)."""
+        mine = self._setups[agent].obj_normal
+        out = []
+        for b in names:
+            if b == agent or abs(float(states[b][3])) >= self.config.recovery.stall_speed_mps:
+                continue
+            theirs = self._setups[b].obj_normal
+            if len(mine) and len(theirs) and float(np.dot(mine[0], theirs[0])) > 0.5:
+                continue
+            out.append(np.asarray(states[b][:2], dtype=float))
+        return out
+
     def _shifted(self, plan: Plan, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``plan`` shifted by its age, the measured state ``x0`` blended in at k = 0."""
         cfg, robot = self.config, self.robot
@@ -1078,21 +1096,14 @@ class SemanticMPC:
         (here: :func:`solve_here`; a worker pool: :mod:`controllers.mpc.parallel`)."""
         shape = self._shape(names)
         guesses, cold = [], False
-        paths, turned, around = [], set(), set()
-        stall = self.config.recovery.stall_speed_mps
+        paths, around = [], set()
         for a in names:
-            standing = [
-                np.asarray(states[b][:2], dtype=float)
-                for b in names
-                if b != a and abs(float(states[b][3])) < stall
-            ]
+            standing = self._in_the_way(a, names, states)
             g = self._guess(a, np.asarray(states[a], dtype=float), standing)
             guesses.append((g.x, g.u))
             cold |= g.cold
-            if g.recovery:
-                turned.add(a)
-                if standing:
-                    around.add(a)
+            if g.recovery and standing:
+                around.add(a)
             plan = self._plans.get(a)
             paths.append(plan.x[:, :2] if plan is not None else g.x[:, :2])
         wkey = (_set_key(names), shape)
@@ -1122,7 +1133,7 @@ class SemanticMPC:
             )
             r = 1
         if len(names) > 1:
-            guesses, paths = self._stagger(names, states, guesses, paths, turned)
+            guesses, paths = self._stagger(names, states, guesses, paths)
         while r < max_rounds and (budget is None or iters < budget):
             inp = self._inputs(names, shape, states, guesses, paths)
             left = None if budget is None else budget - iters
@@ -1233,24 +1244,20 @@ class SemanticMPC:
         states: Mapping[str, np.ndarray],
         guesses: list[tuple[np.ndarray, np.ndarray]],
         paths: list[np.ndarray],
-        turned: set[str],
     ) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[np.ndarray]]:
         """A set starting afresh after failed solves: of two agents whose guesses come within
-        2 r_v, the one farther from its objective line starts from standing where it is. So
-        do two of the set's standing robots that both start from a recovery guess (``turned``).
+        2 r_v, the one farther from its objective line starts from standing where it is.
 
         Each agent's recovery guess (turned, round an obstacle, or alone) ignores the others;
         a robot queued 0.9 m behind another crept into it while the one ahead turned, and the
         joint SQP never left that conflict (obstacles seed 2: two robots stood 240 steps).
         Two robots standing nose to nose in a corridor, each turned round the other where it
-        stood, both took the same side (128-robot fleets: 300 steps); the one that now stands
-        is where the other's guess went round."""
+        stood, both take the same side; the one that now stands is where the other's guess
+        went round. (Staggering any two recovering robots, failed solves or not, made a robot
+        queued behind another stand while the one ahead left: obstacles seed 8, 0 -> 300
+        failed steps.)"""
         patience = self.config.recovery.fresh_start_after_failures
-        afresh = patience is not None and any(
-            self._failed_steps.get(a, 0) >= patience for a in names
-        )
-        movable = set(names) if afresh else turned
-        if len(movable) < 2:
+        if patience is None or all(self._failed_steps.get(a, 0) < patience for a in names):
             return guesses, paths
 
         def behind(a: str) -> float:
@@ -1264,11 +1271,7 @@ class SemanticMPC:
         reach = 2.0 * self.robot.mpc_radius_m
         guesses, paths = list(guesses), list(paths)
         for rank, i in enumerate(order):
-            if names[i] not in movable:
-                continue
             for j in order[:rank]:
-                if names[j] not in movable:
-                    continue
                 gap = np.linalg.norm(guesses[i][0][1:, :2] - guesses[j][0][1:, :2], axis=1)
                 if float(gap.min()) < reach:
                     x0 = np.asarray(states[names[i]], dtype=float)
