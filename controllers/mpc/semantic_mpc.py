@@ -24,7 +24,7 @@ import math
 import time
 from collections.abc import Generator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
@@ -86,15 +86,6 @@ class Plan:
     u: np.ndarray  # (N, 2)
     step: int  # control step of the solve
     status: str
-
-
-class Guess(NamedTuple):
-    """A warm start (:meth:`SemanticMPC._guess`)."""
-
-    x: np.ndarray  # (N+1, 4)
-    u: np.ndarray  # (N, 2)
-    cold: bool  # no plan to shift: the set's first solve
-    recovery: bool  # turned towards the way from standing (SemanticMPC._turn_guess)
 
 
 def _set_key(agents: Sequence[str]) -> str:
@@ -419,7 +410,7 @@ class SemanticMPC:
             if d > cfg.sets.peer_range_m:
                 break
             xb = np.asarray(states[b], dtype=float)
-            path = self._guess(b, xb).x[:, :2]
+            path = self._guess(b, xb)[0][:, :2]
             out.append((disc + xb[:2], path - path[0]))
         return out
 
@@ -657,15 +648,14 @@ class SemanticMPC:
         )
 
     # ------------------------------------------------------------------ solving
-    def _guess(self, agent: str, x0: np.ndarray, standing: Sequence[np.ndarray] = ()) -> Guess:
+    def _guess(self, agent: str, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
         """Warm start: the previous plan shifted by the elapsed time (half a step at 4 Hz).
 
         States and inputs are interpolated at ``t_k = k + shift`` (in prediction steps); the
         last half step is extrapolated with the last input. The shifted *plan* (not a rollout
         of its inputs, which drifts over 12.5 s) is what the hyperplanes are computed from: it
         satisfied the previous constraints, so it lies in the free space. A cold start rolls
-        out zero inputs from the current state. ``standing``: where the other robots of its set
-        stand still; a recovery guess (:meth:`_turn_guess`) goes round them.
+        out zero inputs from the current state.
         """
         cfg = self.config
         N = cfg.horizon.steps
@@ -678,14 +668,13 @@ class SemanticMPC:
         if plan is None or afresh:
             u = np.zeros((N, 2))
             if afresh and self._free_to_turn(agent, x0[None]):
-                turned = self._turn_guess(agent, x0, standing)
+                turned = self._turn_guess(agent, x0)
                 if turned is not None:
-                    return Guess(*turned, cold=True, recovery=True)
-            return Guess(
+                    return (*turned, True)
+            return (
                 rk4_rollout(x0[None], u[None], cfg.horizon.step_s, cfg.horizon.rk4_substeps)[0],
                 u,
-                cold=True,
-                recovery=False,
+                True,
             )
         xs, u = self._shifted(plan, x0)
         # A plan that stands, or one that keeps putting off its start while the robot, alone in
@@ -694,31 +683,13 @@ class SemanticMPC:
         lingers = cfg.recovery.turn_after_still_steps
         stuck = lingers is not None and self._still_steps.get(agent, 0) >= lingers
         if self._free_to_turn(agent, x0[None] if stuck else xs):
-            turned = self._turn_guess(agent, x0, standing)
+            turned = self._turn_guess(agent, x0)
             if turned is not None:
-                return Guess(*turned, cold=False, recovery=True)
+                return (*turned, False)
         braked = self._stop_guess(agent, x0, xs, u)
         if braked is not None:
-            return Guess(*braked, cold=False, recovery=False)
-        return Guess(xs, u, cold=False, recovery=False)
-
-    def _in_the_way(
-        self, agent: str, names: Sequence[str], states: Mapping[str, np.ndarray]
-    ) -> list[np.ndarray]:
-        """Where the robots of ``agent``'s set stand that a recovery guess goes round: standing
-        still and not going its way (the next objectives' normals more than 60 degrees apart, or
-        none). One queued ahead on the same way moves on: overtaking it, a robot took the
-        obstacle's gap from it (obstacles seed 8: 5 -> 1 of 5 robots, 301 failed steps)."""
-        mine = self._setups[agent].obj_normal
-        out = []
-        for b in names:
-            if b == agent or abs(float(states[b][3])) >= self.config.recovery.stall_speed_mps:
-                continue
-            theirs = self._setups[b].obj_normal
-            if len(mine) and len(theirs) and float(np.dot(mine[0], theirs[0])) > 0.5:
-                continue
-            out.append(np.asarray(states[b][:2], dtype=float))
-        return out
+            return (*braked, False)
+        return xs, u, False
 
     def _shifted(self, plan: Plan, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``plan`` shifted by its age, the measured state ``x0`` blended in at k = 0."""
@@ -781,9 +752,7 @@ class SemanticMPC:
             0
         ], ub
 
-    def _turn_guess(
-        self, agent: str, x0: np.ndarray, standing: Sequence[np.ndarray] = ()
-    ) -> tuple[np.ndarray, np.ndarray] | None:
+    def _turn_guess(self, agent: str, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """Guess for an agent standing still (not held by a stop line): turn towards its
         objective and creep forward. At ``v = 0`` the positions do not depend on the heading to
         first order, and hyperplanes taken at a standing position can leave only a wedge the
@@ -813,7 +782,7 @@ class SemanticMPC:
         # (an obstacle just past the line, in the lane the robot waited in).
         reach_m = cfg.recovery.stall_creep_mps * cfg.horizon.steps * cfg.horizon.step_s
         far = target + max(reach_m - float(np.linalg.norm(target - x0[:2])), su.r_soft) * n
-        way = self._detour(agent, [x0[:2], target, far], standing)
+        way = self._detour(agent, [x0[:2], target, far])
         if way is not None:  # an obstacle in the way: go round it
             return self._follow(x0, way)
         err = wrap_angle(heading - x0[2])
@@ -835,17 +804,13 @@ class SemanticMPC:
         start[3] = max(x0[3], robot.v_min_mps)
         return rk4_rollout(start[None], u[None], cfg.horizon.step_s, cfg.horizon.rk4_substeps)[0], u
 
-    def _detour(
-        self, agent: str, stops: Sequence[np.ndarray], standing: Sequence[np.ndarray] = ()
-    ) -> np.ndarray | None:
+    def _detour(self, agent: str, stops: Sequence[np.ndarray]) -> np.ndarray | None:
         """The shortest way through ``stops`` in the agent's horizon areas, clear of its pieces
-        and of the robots ``standing`` there by halfway between r_v and r_soft (see
-        :mod:`controllers.mpc.detour`); None where the straight legs are clear (or no way is
-        found)."""
+        by halfway between r_v and r_soft (see :mod:`controllers.mpc.detour`); None where the
+        straight legs are clear (or no way is found)."""
         su = self._setups[agent]
         clearance = 0.5 * (self.robot.mpc_radius_m + su.r_soft)
-        r_v = self.robot.mpc_radius_m
-        region = free_region(su.horizon_polys, su.pieces, clearance, [(p, r_v) for p in standing])
+        region = free_region(su.horizon_polys, su.pieces, clearance)
         way: list[np.ndarray] = []
         bent = False
         for a, b in itertools.pairwise(stops):
@@ -1096,16 +1061,13 @@ class SemanticMPC:
         (here: :func:`solve_here`; a worker pool: :mod:`controllers.mpc.parallel`)."""
         shape = self._shape(names)
         guesses, cold = [], False
-        paths, around = [], set()
+        paths = []
         for a in names:
-            standing = self._in_the_way(a, names, states)
-            g = self._guess(a, np.asarray(states[a], dtype=float), standing)
-            guesses.append((g.x, g.u))
-            cold |= g.cold
-            if g.recovery and standing:
-                around.add(a)
+            gx, gu, c = self._guess(a, np.asarray(states[a], dtype=float))
+            guesses.append((gx, gu))
+            cold |= c
             plan = self._plans.get(a)
-            paths.append(plan.x[:, :2] if plan is not None else g.x[:, :2])
+            paths.append(plan.x[:, :2] if plan is not None else gx[:, :2])
         wkey = (_set_key(names), shape)
         warm = self._warm.get(wkey)
         cfg = self.config
@@ -1128,9 +1090,7 @@ class SemanticMPC:
             # linearisation then starts from paths that already show who reaches a conflict
             # first (a stationary guess gives "everybody waits" hyperplanes: a deadlock). The
             # single-agent problems are a fraction of the joint one's cost.
-            guesses, paths, solo_qps = yield from self._solo_guesses(
-                names, states, guesses, paths, keep=around
-            )
+            guesses, paths, solo_qps = yield from self._solo_guesses(names, states, guesses, paths)
             r = 1
         if len(names) > 1:
             guesses, paths = self._stagger(names, states, guesses, paths)
@@ -1250,12 +1210,7 @@ class SemanticMPC:
 
         Each agent's recovery guess (turned, round an obstacle, or alone) ignores the others;
         a robot queued 0.9 m behind another crept into it while the one ahead turned, and the
-        joint SQP never left that conflict (obstacles seed 2: two robots stood 240 steps).
-        Two robots standing nose to nose in a corridor, each turned round the other where it
-        stood, both take the same side; the one that now stands is where the other's guess
-        went round. (Staggering any two recovering robots, failed solves or not, made a robot
-        queued behind another stand while the one ahead left: obstacles seed 8, 0 -> 300
-        failed steps.)"""
+        joint SQP never left that conflict (obstacles seed 2: two robots stood 240 steps)."""
         patience = self.config.recovery.fresh_start_after_failures
         if patience is None or all(self._failed_steps.get(a, 0) < patience for a in names):
             return guesses, paths
@@ -1288,19 +1243,13 @@ class SemanticMPC:
         states: Mapping[str, np.ndarray],
         guesses: list[tuple[np.ndarray, np.ndarray]],
         paths: list[np.ndarray],
-        keep: set[str],
     ) -> Generator[
         SolveRequest, SetSolution, tuple[list[tuple[np.ndarray, np.ndarray]], list[np.ndarray], int]
     ]:
         """Each agent's plan when alone (one short solve each), as the joint problem's guess;
-        and the QPs it took (a generator like :meth:`_set_solver`). The agents in ``keep``
-        keep their guesses: recovery guesses round robots of the set that stand, which a plan
-        made alone would run into (128-robot fleets: two robots nose to nose in a corridor,
-        223 steps of failed solves restored to a stand)."""
+        and the QPs it took (a generator like :meth:`_set_solver`)."""
         guesses, paths, qps = list(guesses), list(paths), 0
         for i, a in enumerate(names):
-            if a in keep:
-                continue
             shape = self._shape([a])
             inp = self._inputs([a], shape, states, [guesses[i]], [paths[i]])
             try:
