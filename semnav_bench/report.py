@@ -399,12 +399,19 @@ def _family_cells(
     return cells
 
 
+def _configurations(
+    cells: dict[tuple[str, str], list[EpisodeRecord]], manifest: Manifest
+) -> list[str]:
+    """The manifest's configurations, then any others that have records, by name."""
+    planned = list(manifest.configurations)
+    return planned + sorted({c for _, c in cells} - set(planned))
+
+
 def layouts_table(records: Sequence[EpisodeRecord], manifest: Manifest) -> str:
     """The robustness table: a row per family, two columns per configuration (run counts; solve
     time percentiles and failed-solve steps)."""
     cells = _family_cells(records, manifest)
-    configurations = list(manifest.configurations)
-    configurations += sorted({c for _, c in cells} - set(configurations))
+    configurations = _configurations(cells, manifest)
     head = "| family | " + " | ".join(f"{c}: runs | {c}: solve [ms]" for c in configurations) + " |"
     rule = "|---|" + "---|---|" * len(configurations)
     rows = []
@@ -428,8 +435,7 @@ def coordination_table(records: Sequence[EpisodeRecord], manifest: Manifest) -> 
     (mean of the max over sets, mean of the sum over sets), pairs of robots in one set
     (exchanging plans) per step, and the last robot's task time over the completed runs."""
     cells = _family_cells(records, manifest)
-    configurations = list(manifest.configurations)
-    configurations += sorted({c for _, c in cells} - set(configurations))
+    configurations = _configurations(cells, manifest)
     mpc = [c for c in configurations if c not in POLICY_CONFIGURATIONS]
     rows = [
         "| family | configuration | solve per step, max over sets, mean [ms] | sum over sets, "
