@@ -43,3 +43,23 @@ def test_ends_outside_the_free_space_move_to_its_nearest_points() -> None:
 def test_no_room_no_way() -> None:
     region = free_region(CORRIDOR, WALLS, 1.1)  # a 2 m corridor, a 2.2 m disc
     assert detour(region, np.array([1.0, 1.0]), np.array([9.0, 1.0])) is None
+
+
+def test_the_way_round_a_standing_robot_keeps_both_radii_clear() -> None:
+    # A robot standing in the lower half of a 3 m corridor: the way from behind it to past it
+    # bends over it, its centre at least the robot's radius plus the clearance from the other's.
+    corridor = [np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 3.0], [0.0, 3.0]])]
+    walls = [np.array([[0.0, 0.0], [10.0, 0.0]]), np.array([[0.0, 3.0], [10.0, 3.0]])]
+    clearance, radius, robot = 0.42, 0.4, np.array([5.0, 1.0])
+    region = free_region(corridor, walls, clearance, [(robot, radius)])
+    way = detour(region, np.array([3.0, 1.0]), np.array([7.0, 1.0]))
+    assert way is not None and len(way) > 2
+    line = shapely.LineString(way)
+    assert line.distance(shapely.Point(robot)) >= radius + clearance - 1e-6
+    assert line.distance(shapely.LineString(walls[1])) >= clearance - 1e-6
+    assert max(y for _, y in way) > 1.0 + radius + clearance - 1e-6  # over it, not through
+    # Without the robot the way is straight through where it stands.
+    plain = detour(
+        free_region(corridor, walls, clearance), np.array([3.0, 1.0]), np.array([7.0, 1.0])
+    )
+    assert plain is not None and len(plain) == 2

@@ -271,6 +271,95 @@ def test_an_agent_pushed_out_of_its_area_is_configured_where_it_is() -> None:
     _assert_clean(res)
 
 
+def test_a_standing_robots_recovery_guess_goes_round_the_robots_of_its_set_that_stand() -> None:
+    """A junction's holder turned away from its way out, nose to nose with a robot standing
+    where it leaves by (128-robot fleets: the set solved "ok" with both standing for 300 steps).
+    Its recovery guess goes round the standing robot instead of into it."""
+    from controllers.mpc.sandbox import _view
+
+    routes = {
+        "holder": ("V_1_1", "X_1_1", "H_0_1", "X_0_1"),  # X_1_1 is x 9..11, y 7..9
+        "waiter": ("H_0_1", "X_1_1", "V_1_1", "X_1_2"),
+    }
+    view = _view(routes, {"holder": (9.29, 7.43, -0.76, 0.0), "waiter": (8.42, 7.66, 0.05, 0.0)})
+    view.modes["holder"] = 1
+    mpc = SemanticMPC(coordination="always")
+    mpc.reset(view)
+    mpc.predict({}, view)
+    x0, other = view.state("holder"), view.state("waiter")[:2]
+    r_v = mpc.robot.mpc_radius_m
+
+    def gap(guess: tuple[np.ndarray, np.ndarray] | None) -> float:
+        assert guess is not None
+        return float(np.min(np.linalg.norm(guess[0][:, :2] - other, axis=1)))
+
+    assert gap(mpc._turn_guess("holder", x0)) < 2 * r_v  # blind to it: into the waiter
+    assert gap(mpc._turn_guess("holder", x0, [other])) >= 2 * r_v
+
+
+def test_of_two_standing_robots_nose_to_nose_the_one_farther_from_its_line_waits() -> None:
+    """Two robots of one set standing nose to nose in a corridor after failed solves (128-robot
+    fleets: 223 steps), each with a recovery guess round the other where it stands: both
+    guesses take the same side. The one farther from its line starts standing; the other goes
+    round it."""
+    from controllers.mpc.sandbox import _view
+
+    routes = {
+        "south": ("X_1_2", "V_1_1", "X_1_1", "H_0_1"),  # V_1_1 is x 9..11, y 9..14
+        "north": ("X_1_1", "V_1_1", "X_1_2", "V_1_2"),
+    }
+    view = _view(routes, {"south": (10.4, 11.96, 0.2, 0.0), "north": (10.46, 11.06, 1.51, 0.0)})
+    view.modes.update(south=1, north=1)
+    mpc = SemanticMPC(coordination="always")
+    mpc.reset(view)
+    mpc.predict({}, view)
+    names, states = ["north", "south"], view.states()
+    guesses = [mpc._turn_guess(a, states[a], [states[b][:2]]) for a, b in (names, names[::-1])]
+    assert all(g is not None for g in guesses)
+    r_v = mpc.robot.mpc_radius_m
+
+    def gap(a: np.ndarray, b: np.ndarray) -> float:
+        return float(np.min(np.linalg.norm(a[1:, :2] - b[1:, :2], axis=1)))
+
+    assert gap(guesses[0][0], guesses[1][0]) < 2 * r_v  # both round the other: a conflict
+    paths = [g[0][:, :2] for g in guesses]
+    assert mpc._stagger(names, states, guesses, paths)[0] == guesses  # no failed solves yet
+    mpc._failed_steps = dict.fromkeys(names, mpc.config.recovery.fresh_start_after_failures)
+    staggered, _ = mpc._stagger(names, states, guesses, paths)
+    # north is 2.94 m from its line (y = 14), south 2.96 m from its own (y = 9): south waits.
+    assert np.allclose(staggered[1][0][:, :2], states["south"][:2]) and not staggered[1][1].any()
+    assert staggered[0][0] is guesses[0][0]
+    # Round it: 2 r_v less what steering past the detour's corners cuts (the SQP keeps r_v).
+    assert gap(staggered[0][0], staggered[1][0]) >= 1.9 * r_v
+
+
+def test_two_robots_standing_nose_to_nose_after_failed_solves_both_arrive() -> None:
+    """The closed loop of the case above, as a 128-robot fleet left it after 223 steps of
+    failed solves restored to a stand: each robot holds the junction the other just left, both
+    plans stand, the set starts afresh every step. Before, the plans made alone (each through
+    the other) kept the set standing for good."""
+    from controllers.mpc.sandbox import _view
+
+    routes = {"south": ("V_1_1", "X_1_1", "H_0_1"), "north": ("V_1_1", "X_1_2", "V_1_2")}
+    view = _view(routes, {"south": (10.4, 11.96, 0.2, 0.0), "north": (10.46, 11.06, 1.51, 0.0)})
+    mpc = SemanticMPC(coordination="always")
+    mpc.reset(view)
+    mpc._arbiter.queues.update(X_1_1=["south"], X_1_2=["north"])
+    mpc.predict({}, view)
+    n = mpc.config.horizon.steps
+    for a in view.agents:
+        stand = np.repeat(np.asarray(view.state(a), dtype=float)[None], n + 1, axis=0)
+        mpc._plans[a] = Plan(stand, np.zeros((n, 2)), mpc._step, "ok")
+        mpc._iterates.pop(a, None)
+        mpc._failed_steps[a] = mpc.config.recovery.fresh_start_after_failures
+    mpc._warm.clear()
+    while view.agents and view.step_count < 150:
+        actions, _ = mpc.predict({}, view)
+        view.step(actions)
+    assert set(view.done) == {"south", "north"}, view.step_count
+    assert not view.collisions
+
+
 def test_problem_shapes_are_cached_and_reconfiguration_reuses_them() -> None:
     view = corridor_case()
     mpc = SemanticMPC(coordination="never")
@@ -686,10 +775,10 @@ def test_a_plan_through_a_new_stop_line_is_replaced_by_braking_before_it() -> No
     mpc.predict({}, view)
     state = np.asarray(view.state("robot_0"), dtype=float)
     line = np.asarray(view.world.interface_between("H_0_1", "X_1_1").line, dtype=float)
-    old, _, _ = mpc._guess("robot_0", state)
+    old = mpc._guess("robot_0", state).x
     assert old[-1, 0] > line[0, 0] + 1.0  # the plan made alone drives through the junction
     mpc._stop_lines = {"robot_0": line}
-    xs, u, cold = mpc._guess("robot_0", state)
+    xs, u, cold, _ = mpc._guess("robot_0", state)
     gap = piece_distances(xs[None, :, :2], line[None, None])[0, :, 0]
     r_soft = mpc.setup("robot_0").r_soft
     assert not cold and gap.min() > r_soft - 0.02 and xs[-1, 0] < line[0, 0]
@@ -735,11 +824,11 @@ def test_a_lone_robot_that_stood_for_long_is_warm_started_turning_to_its_way() -
     policy._plans["robot_0"] = Plan(plan_x, u, policy._step, "ok")
 
     policy._still_steps["robot_0"] = cfg.recovery.turn_after_still_steps - 1
-    gx, _, _ = policy._guess("robot_0", state)
+    gx = policy._guess("robot_0", state).x
     assert abs(abs(gx[-1, 2]) - np.pi) < 0.3  # the shifted plan: still facing away
 
     policy._still_steps["robot_0"] = cfg.recovery.turn_after_still_steps
-    gx, _, _ = policy._guess("robot_0", state)
+    gx = policy._guess("robot_0", state).x
     assert abs(np.cos(gx[-1, 2]) - 1.0) < 0.1  # turned towards +x
     assert gx[-1, 0] > state[0]  # and creeping that way
 

@@ -7,9 +7,11 @@ drives into the obstacle, every plan comes inside ``r_v`` of it, and the robot s
 terminal cost only rewards progress across the objective line, so no local step of the SQP
 leaves that pocket; a guess along the shortest path round the obstacle does.
 
-The free space is the union of the agent's horizon areas less its constrained pieces grown by
-a clearance; the path is the shortest one in the visibility graph of that region's vertices
-(shapely for the geometry, networkx for the search). Computed only when a guess is needed.
+The free space is the union of the agent's horizon areas less its constrained pieces and the
+robots of its set that stand (a junction's holder nose to nose with the robot waiting where it
+leaves by: 128-robot fleets), grown by a clearance; the path is the shortest one in the
+visibility graph of that region's vertices (shapely for the geometry, networkx for the search).
+Computed only when a guess is needed.
 """
 
 from __future__ import annotations
@@ -28,10 +30,14 @@ _QUAD_SEGS = 2
 
 
 def free_region(
-    areas: Sequence[np.ndarray], pieces: Sequence[np.ndarray], clearance: float
+    areas: Sequence[np.ndarray],
+    pieces: Sequence[np.ndarray],
+    clearance: float,
+    discs: Sequence[tuple[np.ndarray, float]] = (),
 ) -> shapely.Geometry:
     """Where a disc of radius ``clearance`` fits: the areas' union less the grown pieces
-    (segments and convex polygons, as in the MPC's constraints)."""
+    (segments and convex polygons, as in the MPC's constraints) and less the ``discs``
+    (centre, radius: standing robots) grown likewise."""
     room = shapely.union_all([shapely.Polygon(a) for a in areas]).buffer(1e-9)
     # Round joins of 2 segments a quarter circle, grown so that their chords keep the clearance.
     grow = clearance / math.cos(math.pi / (4 * _QUAD_SEGS))
@@ -41,6 +47,8 @@ def free_region(
         )
         for p in pieces
     ]
+    chord = math.cos(math.pi / (4 * _QUAD_SEGS))
+    grown += [shapely.Point(c).buffer(r / chord + grow, quad_segs=_QUAD_SEGS) for c, r in discs]
     return room.difference(shapely.union_all(grown)) if grown else room
 
 

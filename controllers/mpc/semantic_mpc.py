@@ -24,7 +24,7 @@ import math
 import time
 from collections.abc import Generator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -86,6 +86,15 @@ class Plan:
     u: np.ndarray  # (N, 2)
     step: int  # control step of the solve
     status: str
+
+
+class Guess(NamedTuple):
+    """A warm start (:meth:`SemanticMPC._guess`)."""
+
+    x: np.ndarray  # (N+1, 4)
+    u: np.ndarray  # (N, 2)
+    cold: bool  # no plan to shift: the set's first solve
+    around: bool  # a recovery guess round robots of its set that stand (SemanticMPC._turn_guess)
 
 
 def _set_key(agents: Sequence[str]) -> str:
@@ -410,7 +419,7 @@ class SemanticMPC:
             if d > cfg.sets.peer_range_m:
                 break
             xb = np.asarray(states[b], dtype=float)
-            path = self._guess(b, xb)[0][:, :2]
+            path = self._guess(b, xb).x[:, :2]
             out.append((disc + xb[:2], path - path[0]))
         return out
 
@@ -648,14 +657,15 @@ class SemanticMPC:
         )
 
     # ------------------------------------------------------------------ solving
-    def _guess(self, agent: str, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+    def _guess(self, agent: str, x0: np.ndarray, standing: Sequence[np.ndarray] = ()) -> Guess:
         """Warm start: the previous plan shifted by the elapsed time (half a step at 4 Hz).
 
         States and inputs are interpolated at ``t_k = k + shift`` (in prediction steps); the
         last half step is extrapolated with the last input. The shifted *plan* (not a rollout
         of its inputs, which drifts over 12.5 s) is what the hyperplanes are computed from: it
         satisfied the previous constraints, so it lies in the free space. A cold start rolls
-        out zero inputs from the current state.
+        out zero inputs from the current state. ``standing``: where the other robots of its set
+        stand still; a recovery guess (:meth:`_turn_guess`) goes round them.
         """
         cfg = self.config
         N = cfg.horizon.steps
@@ -668,13 +678,14 @@ class SemanticMPC:
         if plan is None or afresh:
             u = np.zeros((N, 2))
             if afresh and self._free_to_turn(agent, x0[None]):
-                turned = self._turn_guess(agent, x0)
+                turned = self._turn_guess(agent, x0, standing)
                 if turned is not None:
-                    return (*turned, True)
-            return (
+                    return Guess(*turned[:2], cold=True, around=turned[2])
+            return Guess(
                 rk4_rollout(x0[None], u[None], cfg.horizon.step_s, cfg.horizon.rk4_substeps)[0],
                 u,
-                True,
+                cold=True,
+                around=False,
             )
         xs, u = self._shifted(plan, x0)
         # A plan that stands, or one that keeps putting off its start while the robot, alone in
@@ -683,13 +694,31 @@ class SemanticMPC:
         lingers = cfg.recovery.turn_after_still_steps
         stuck = lingers is not None and self._still_steps.get(agent, 0) >= lingers
         if self._free_to_turn(agent, x0[None] if stuck else xs):
-            turned = self._turn_guess(agent, x0)
+            turned = self._turn_guess(agent, x0, standing)
             if turned is not None:
-                return (*turned, False)
+                return Guess(*turned[:2], cold=False, around=turned[2])
         braked = self._stop_guess(agent, x0, xs, u)
         if braked is not None:
-            return (*braked, False)
-        return xs, u, False
+            return Guess(*braked, cold=False, around=False)
+        return Guess(xs, u, cold=False, around=False)
+
+    def _in_the_way(
+        self, agent: str, names: Sequence[str], states: Mapping[str, np.ndarray]
+    ) -> list[np.ndarray]:
+        """Where the robots of ``agent``'s set stand that a recovery guess goes round: standing
+        still and not going its way (the next objectives' normals more than 60 degrees apart, or
+        none). One queued ahead on the same way moves on: overtaking it, a robot took the
+        obstacle's gap from it (obstacles seed 8: 5 -> 1 of 5 robots, 301 failed steps)."""
+        mine = self._setups[agent].obj_normal
+        out = []
+        for b in names:
+            if b == agent or abs(float(states[b][3])) >= self.config.recovery.stall_speed_mps:
+                continue
+            theirs = self._setups[b].obj_normal
+            if len(mine) and len(theirs) and float(np.dot(mine[0], theirs[0])) > 0.5:
+                continue
+            out.append(np.asarray(states[b][:2], dtype=float))
+        return out
 
     def _shifted(self, plan: Plan, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``plan`` shifted by its age, the measured state ``x0`` blended in at k = 0."""
@@ -752,12 +781,15 @@ class SemanticMPC:
             0
         ], ub
 
-    def _turn_guess(self, agent: str, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    def _turn_guess(
+        self, agent: str, x0: np.ndarray, standing: Sequence[np.ndarray] = ()
+    ) -> tuple[np.ndarray, np.ndarray, bool] | None:
         """Guess for an agent standing still (not held by a stop line): turn towards its
         objective and creep forward. At ``v = 0`` the positions do not depend on the heading to
         first order, and hyperplanes taken at a standing position can leave only a wedge the
         current heading does not point into, so an SQP linearised at a stationary plan stays
-        put (the stall after braking hard at a stop line next to a corner)."""
+        put (the stall after braking hard at a stop line next to a corner). The flag: whether
+        the guess goes round robots ``standing`` in its way."""
         cfg, robot = self.config, self.robot
         su = self._setups.get(agent)
         if su is None or not len(su.obj_offset):
@@ -782,9 +814,19 @@ class SemanticMPC:
         # (an obstacle just past the line, in the lane the robot waited in).
         reach_m = cfg.recovery.stall_creep_mps * cfg.horizon.steps * cfg.horizon.step_s
         far = target + max(reach_m - float(np.linalg.norm(target - x0[:2])), su.r_soft) * n
-        way = self._detour(agent, [x0[:2], target, far])
-        if way is not None:  # an obstacle in the way: go round it
-            return self._follow(x0, way)
+        stops = [x0[:2], target, far]
+        way, around = self._way(agent, stops), False
+        if standing:
+            # Round the robots of its set that stand where they are in the way (a junction's
+            # holder nose to nose with the robot waiting where it leaves: 128-robot fleets).
+            # Where they leave only a straight stub, the way round the obstacles alone (a
+            # crowded Y-junction: junctions seed 3, 7 -> 0 of 7 robots when it was dropped).
+            theirs = self._way(agent, stops, standing)
+            if theirs is not None and len(theirs) > len(stops):
+                around = way is None or way.shape != theirs.shape or not np.allclose(way, theirs)
+                way = theirs
+        if way is not None and len(way) > len(stops):  # bent: an obstacle in the way
+            return (*self._follow(x0, way), around)
         err = wrap_angle(heading - x0[2])
         N, w_max = cfg.horizon.steps, float(robot.action_high[1])
         u = np.zeros((N, 2))
@@ -802,24 +844,27 @@ class SemanticMPC:
                 v += u[k, 0] * cfg.horizon.step_s
         start = np.array(x0, dtype=float)
         start[3] = max(x0[3], robot.v_min_mps)
-        return rk4_rollout(start[None], u[None], cfg.horizon.step_s, cfg.horizon.rk4_substeps)[0], u
+        x = rk4_rollout(start[None], u[None], cfg.horizon.step_s, cfg.horizon.rk4_substeps)[0]
+        return x, u, False
 
-    def _detour(self, agent: str, stops: Sequence[np.ndarray]) -> np.ndarray | None:
+    def _way(
+        self, agent: str, stops: Sequence[np.ndarray], standing: Sequence[np.ndarray] = ()
+    ) -> np.ndarray | None:
         """The shortest way through ``stops`` in the agent's horizon areas, clear of its pieces
-        by halfway between r_v and r_soft (see :mod:`controllers.mpc.detour`); None where the
-        straight legs are clear (or no way is found)."""
+        and of the robots ``standing`` there by halfway between r_v and r_soft (see
+        :mod:`controllers.mpc.detour`): as many points as ``stops`` where the legs are
+        straight; None where no way is found."""
         su = self._setups[agent]
         clearance = 0.5 * (self.robot.mpc_radius_m + su.r_soft)
-        region = free_region(su.horizon_polys, su.pieces, clearance)
+        r_v = self.robot.mpc_radius_m
+        region = free_region(su.horizon_polys, su.pieces, clearance, [(p, r_v) for p in standing])
         way: list[np.ndarray] = []
-        bent = False
         for a, b in itertools.pairwise(stops):
             leg = detour(region, a, b)
             if leg is None:
                 return None
-            bent |= len(leg) > 2
             way.extend(leg[1:] if way else leg)
-        return np.array(way) if bent else None
+        return np.array(way)
 
     def _follow(self, x0: np.ndarray, way: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Guess that steers along the polyline ``way`` (its first point the robot's position)
@@ -1061,13 +1106,16 @@ class SemanticMPC:
         (here: :func:`solve_here`; a worker pool: :mod:`controllers.mpc.parallel`)."""
         shape = self._shape(names)
         guesses, cold = [], False
-        paths = []
+        paths, around = [], set()
         for a in names:
-            gx, gu, c = self._guess(a, np.asarray(states[a], dtype=float))
-            guesses.append((gx, gu))
-            cold |= c
+            standing = self._in_the_way(a, names, states)
+            g = self._guess(a, np.asarray(states[a], dtype=float), standing)
+            guesses.append((g.x, g.u))
+            cold |= g.cold
+            if g.around:
+                around.add(a)
             plan = self._plans.get(a)
-            paths.append(plan.x[:, :2] if plan is not None else gx[:, :2])
+            paths.append(plan.x[:, :2] if plan is not None else g.x[:, :2])
         wkey = (_set_key(names), shape)
         warm = self._warm.get(wkey)
         cfg = self.config
@@ -1090,7 +1138,9 @@ class SemanticMPC:
             # linearisation then starts from paths that already show who reaches a conflict
             # first (a stationary guess gives "everybody waits" hyperplanes: a deadlock). The
             # single-agent problems are a fraction of the joint one's cost.
-            guesses, paths, solo_qps = yield from self._solo_guesses(names, states, guesses, paths)
+            guesses, paths, solo_qps = yield from self._solo_guesses(
+                names, states, guesses, paths, keep=around
+            )
             r = 1
         if len(names) > 1:
             guesses, paths = self._stagger(names, states, guesses, paths)
@@ -1210,7 +1260,12 @@ class SemanticMPC:
 
         Each agent's recovery guess (turned, round an obstacle, or alone) ignores the others;
         a robot queued 0.9 m behind another crept into it while the one ahead turned, and the
-        joint SQP never left that conflict (obstacles seed 2: two robots stood 240 steps)."""
+        joint SQP never left that conflict (obstacles seed 2: two robots stood 240 steps).
+        Two robots standing nose to nose in a corridor, each turned round the other where it
+        stood, both take the same side; the one that now stands is where the other's guess
+        went round. (Staggering any two recovering robots, failed solves or not, made a robot
+        queued behind another stand while the one ahead left: obstacles seed 8, 0 -> 300
+        failed steps.)"""
         patience = self.config.recovery.fresh_start_after_failures
         if patience is None or all(self._failed_steps.get(a, 0) < patience for a in names):
             return guesses, paths
@@ -1243,13 +1298,19 @@ class SemanticMPC:
         states: Mapping[str, np.ndarray],
         guesses: list[tuple[np.ndarray, np.ndarray]],
         paths: list[np.ndarray],
+        keep: set[str],
     ) -> Generator[
         SolveRequest, SetSolution, tuple[list[tuple[np.ndarray, np.ndarray]], list[np.ndarray], int]
     ]:
         """Each agent's plan when alone (one short solve each), as the joint problem's guess;
-        and the QPs it took (a generator like :meth:`_set_solver`)."""
+        and the QPs it took (a generator like :meth:`_set_solver`). The agents in ``keep``
+        keep their guesses: recovery guesses round robots of the set that stand, which a plan
+        made alone would run into (128-robot fleets: two robots nose to nose in a corridor,
+        223 steps of failed solves restored to a stand)."""
         guesses, paths, qps = list(guesses), list(paths), 0
         for i, a in enumerate(names):
+            if a in keep:
+                continue
             shape = self._shape([a])
             inp = self._inputs([a], shape, states, [guesses[i]], [paths[i]])
             try:
