@@ -180,6 +180,36 @@ def test_a_robot_standing_turned_into_an_obstacle_goes_round_it(tmp_path: Path) 
     assert failed <= 2
 
 
+def test_a_recovery_guess_goes_round_standing_robots_or_else_round_the_obstacle(
+    tmp_path: Path,
+) -> None:
+    """Standing in front of the box, a robot's recovery guess goes round the robots of its set
+    that stand where they bend its way (one standing past the box). One standing beside the
+    box leaves only a straight stub up to it: the guess is then the way round the box alone
+    (dropping that too, a crowded Y-junction stood for good: junctions seed 3, 7 -> 0 of 7)."""
+    agents = _agent("robot_0", ["C1", "C2"]) + _agent("robot_1", ["C2", "C1", "C0"])
+    env = semnav_env.parallel_env(str(_write(tmp_path, OBSTACLE, agents)))
+    poses = {"robot_0": (8.0, 0.45, -0.8), "robot_1": (16.0, 1.5, math.pi)}
+    obs, _ = env.reset(seed=0, options={"start_poses": poses})
+    policy = SemanticMPC(coordination="dynamic")
+    policy.reset(env.world_view)
+    policy.predict(obs, env.world_view)
+    x0 = np.asarray(env.world_view.state("robot_0"), dtype=float)
+    env.close()
+    alone = policy._turn_guess("robot_0", x0)
+    assert alone is not None and not alone[2]
+    beside = alone[0][(alone[0][:, 0] > 8.5) & (alone[0][:, 0] < 9.5)]
+    assert len(beside) and np.all(beside[:, 1] > 0.9)  # round the box's left
+    past = np.array([9.9, 1.25])
+    round_it = policy._turn_guess("robot_0", x0, [past])
+    assert round_it is not None and round_it[2]
+    r_v = policy.robot.mpc_radius_m
+    assert np.min(np.linalg.norm(alone[0][:, :2] - past, axis=1)) < r_v
+    assert np.min(np.linalg.norm(round_it[0][:, :2] - past, axis=1)) > 1.5 * r_v
+    stub = policy._turn_guess("robot_0", x0, [np.array([8.0, 1.45])])
+    assert stub is not None and not stub[2] and np.array_equal(stub[0], alone[0])
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_robots_meet_head_on_at_a_one_lane_obstacle(tmp_path: Path, seed: int) -> None:
     agents = (

@@ -860,7 +860,8 @@ class SemanticMPC:
         region = free_region(su.horizon_polys, su.pieces, clearance, [(p, r_v) for p in standing])
         way: list[np.ndarray] = []
         for a, b in itertools.pairwise(stops):
-            leg = detour(region, a, b)
+            # From where the last leg ended: short of its stop where that is out of reach.
+            leg = detour(region, way[-1] if way else a, b)
             if leg is None:
                 return None
             way.extend(leg[1:] if way else leg)
