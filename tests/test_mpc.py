@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import shapely
@@ -295,6 +297,28 @@ def test_a_standing_robots_recovery_guess_goes_round_the_robots_of_its_set_that_
 
     assert gap(mpc._turn_guess("holder", x0)) < 2 * r_v  # blind to it: into the waiter
     assert gap(mpc._turn_guess("holder", x0, [other])) >= 2 * r_v
+
+
+def test_a_recovery_guess_goes_round_standing_robots_that_do_not_go_its_way() -> None:
+    """Of the robots of its set, a recovery guess goes round those that stand and do not go
+    its way: not one queued ahead on the same way, which moves on (overtaking it took an
+    obstacle's gap from it: obstacles seed 8, 301 failed steps), nor one that moves."""
+    from controllers.mpc.sandbox import _view
+
+    east, west = ("H_0_0", "X_1_0", "H_1_0"), ("H_0_0", "X_0_0", "V_0_0")
+    routes = {"behind": east, "ahead": east, "facing": west, "passing": west}
+    states = {
+        "behind": (4.0, 0.6, 0.0, 0.0),
+        "ahead": (5.2, 0.6, 0.0, 0.0),
+        "facing": (7.5, 1.4, math.pi, 0.0),
+        "passing": (3.0, 1.4, math.pi, 0.5),
+    }
+    view = _view(routes, states)
+    mpc = SemanticMPC(coordination="always")
+    mpc.reset(view)
+    mpc.predict({}, view)
+    around = mpc._in_the_way("behind", list(routes), view.states())
+    assert len(around) == 1 and np.allclose(around[0], (7.5, 1.4))
 
 
 def test_of_two_standing_robots_nose_to_nose_the_one_farther_from_its_line_waits() -> None:
