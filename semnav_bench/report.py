@@ -329,7 +329,12 @@ def write_plots(records: Sequence[EpisodeRecord], out: Path) -> list[Path]:
         ax.set_xlabel("control step")
         ax.yaxis.get_major_locator().set_params(integer=True)
     axes[0].set_ylabel("coordinating sets\n(lines offset ±0.12 to stay visible)")
-    axes[-1].legend(fontsize=7)
+    # One legend for all panels; a configuration may have lines in some scenarios only.
+    lines = {
+        label: h for ax in axes for h, label in zip(*ax.get_legend_handles_labels(), strict=True)
+    }
+    if lines:
+        axes[-1].legend(list(lines.values()), list(lines), fontsize=7)
     fig.tight_layout()
     path = out / "sets_over_time.png"
     fig.savefig(path)
