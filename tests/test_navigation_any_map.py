@@ -155,17 +155,24 @@ def test_a_robot_passes_an_obstacle_in_its_keep_right_lane(tmp_path: Path, seed:
     assert len(beside) and np.all(beside[:, 1] > 0.9 + 0.3)  # it went round the box's left
 
 
-def test_a_robot_standing_turned_into_an_obstacle_goes_round_it(tmp_path: Path) -> None:
-    """Standing in front of the box, turned into the wall beside it, with a robot coming the
-    other way: every plan towards the objective line came inside r_v of the box and the two
-    stood for good (199 failed set-solves in 200 steps). The recovery guess follows the
-    shortest free path round the box instead."""
+def _standing_before_the_box(tmp_path: Path):
+    """robot_0 standing in front of the box, turned into the wall beside it, robot_1 coming the
+    other way: the env after reset, its observations and a reset `dynamic` MPC."""
     agents = _agent("robot_0", ["C1", "C2"]) + _agent("robot_1", ["C2", "C1", "C0"])
     env = semnav_env.parallel_env(str(_write(tmp_path, OBSTACLE, agents)))
     poses = {"robot_0": (8.0, 0.45, -0.8), "robot_1": (16.0, 1.5, math.pi)}
     obs, _ = env.reset(seed=0, options={"start_poses": poses})
     policy = SemanticMPC(coordination="dynamic")
     policy.reset(env.world_view)
+    return env, obs, policy
+
+
+def test_a_robot_standing_turned_into_an_obstacle_goes_round_it(tmp_path: Path) -> None:
+    """Standing in front of the box, turned into the wall beside it, with a robot coming the
+    other way: every plan towards the objective line came inside r_v of the box and the two
+    stood for good (199 failed set-solves in 200 steps). The recovery guess follows the
+    shortest free path round the box instead."""
+    env, obs, policy = _standing_before_the_box(tmp_path)
     failed, arrived = 0, set()
     for _ in range(150):
         if not env.agents:
@@ -187,12 +194,7 @@ def test_a_recovery_guess_goes_round_standing_robots_or_else_round_the_obstacle(
     that stand where they bend its way (one standing past the box). One standing beside the
     box leaves only a straight stub up to it: the guess is then the way round the box alone
     (dropping that too, a crowded Y-junction stood for good: junctions seed 3, 7 -> 0 of 7)."""
-    agents = _agent("robot_0", ["C1", "C2"]) + _agent("robot_1", ["C2", "C1", "C0"])
-    env = semnav_env.parallel_env(str(_write(tmp_path, OBSTACLE, agents)))
-    poses = {"robot_0": (8.0, 0.45, -0.8), "robot_1": (16.0, 1.5, math.pi)}
-    obs, _ = env.reset(seed=0, options={"start_poses": poses})
-    policy = SemanticMPC(coordination="dynamic")
-    policy.reset(env.world_view)
+    env, obs, policy = _standing_before_the_box(tmp_path)
     policy.predict(obs, env.world_view)
     x0 = np.asarray(env.world_view.state("robot_0"), dtype=float)
     env.close()
