@@ -10,6 +10,10 @@ a failed solve and with a collision, and the median solve per step (the max over
 steps of all runs pooled); then new/old of that median and the median and range of the per-run
 ratios. Make the trees with ``git worktree add --detach DIR COMMIT``.
 
+A scenario may be a path with ``{seed}`` in it, filled with each run's seed: a generated layout
+family, run ``k`` on layout seed ``k`` as in ``semnav bench --suite layouts``
+(``--scenarios 'results/layouts/maps/junctions_s{seed}.toml' --configurations dynamic``).
+
 Timings are wall clock on whatever machine runs it; compare the ratio, not the figures.
 """
 
@@ -116,7 +120,9 @@ def main(argv: list[str] | None = None) -> int:
                 for k in range(args.runs):
                     order = (0, 1) if k % 2 == 0 else (1, 0)
                     for i in order:
-                        runs[i].append(trees[i].run(scenario, configuration, args.seed + k))
+                        seed = args.seed + k
+                        name = scenario.format(seed=seed)
+                        runs[i].append(trees[i].run(name, configuration, seed))
                 (old_text, old), (new_text, new) = (_summary(r) for r in runs)
                 ratios = [
                     statistics.median(b["solve_ms"]) / statistics.median(a["solve_ms"])

@@ -149,6 +149,17 @@ class Constraints(_Group):
     # samples stays clear (the paper's collisions "between sample points").
     segment_constraints: bool = True
     hard_violation_tol_m: float = 1.0e-3  # above this the solve is reported "infeasible"
+    # Hyperplane slots per robot and prediction segment, filled with the pieces whose
+    # linearised constraint has the least margin at the guess there (None: one slot per piece
+    # of the semantic horizon). A joint QP's cost grows with its rows: 44 pieces at a junction.
+    nearest_pieces: int | None = 8
+
+    def _checks(self) -> dict[str, bool]:
+        return {
+            "hard_violation_tol_m >= 0": self.hard_violation_tol_m >= 0.0,
+            "nearest_pieces is None or >= 1": self.nearest_pieces is None
+            or self.nearest_pieces >= 1,
+        }
 
 
 @dataclass(frozen=True, kw_only=True)

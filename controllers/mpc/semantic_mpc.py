@@ -105,6 +105,33 @@ def _pad(n: int, multiple: int) -> int:
     return max(multiple, math.ceil(n / multiple) * multiple)
 
 
+def _nearest_slots(
+    positions: np.ndarray, normal: np.ndarray, offset: np.ndarray, k: int, segments: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """The ``k`` hyperplanes per agent and segment whose constraint ``n·p >= c`` has the least
+    margin at the guessed positions ``(A, N+1, 2)`` (both ends of a segment with
+    ``segments``, else its end), in slot order: ``normal (A,N,S,2)``, ``offset (A,N,S)`` ->
+    ``(A,N,k,2)``, ``(A,N,k)``. Unused slots (offset -inf) come last.
+
+    Example:
+        >>> pos = np.zeros((1, 2, 2))
+        >>> n = np.array([[[[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]]]])
+        >>> c = np.array([[[-3.0, -1.0, -2.0]]])
+        >>> _nearest_slots(pos, n, c, 2, segments=True)[1]
+        array([[[-1., -2.]]])
+    """
+    margin = np.einsum("ank,ansk->ans", positions[:, 1:], normal) - offset
+    if segments:
+        start = np.einsum("ank,ansk->ans", positions[:, :-1], normal) - offset
+        margin[:, 1:] = np.minimum(margin[:, 1:], start[:, 1:])  # x_0 is given: not constrained
+    margin = np.where(np.isfinite(offset), margin, np.inf)
+    keep = np.sort(np.argsort(margin, axis=-1, kind="stable")[..., :k], axis=-1)
+    return (
+        np.take_along_axis(normal, keep[..., None], axis=2),
+        np.take_along_axis(offset, keep, axis=2),
+    )
+
+
 class SemanticMPC:
     """Semantic MPC (de Vos et al.) as a :class:`controllers.policy.Policy`.
 
@@ -242,9 +269,7 @@ class SemanticMPC:
         reserves = [1 if cfg.traffic.right_of_way else 0]
         if self._splits(len(agents)):  # groups of split sets carry their peers' discs
             reserves.append(reserves[0] + cfg.sets.peer_slots)
-        slots = sorted(
-            {_pad(n + r, cfg.shapes.slot_multiple) for n, _, _ in per_agent for r in reserves}
-        )
+        slots = sorted({self._slots(n + r) for n, _, _ in per_agent for r in reserves})
         n_obj = _pad(max(o for _, o, _ in per_agent), cfg.shapes.objective_multiple)
         n_vert = _pad(max(v for _, _, v in per_agent), 4) if self._form.needs_vertices else 0
         shapes = [ProblemShape(self.formulation, k, s, n_obj, n_vert) for k in sizes for s in slots]
@@ -651,10 +676,18 @@ class SemanticMPC:
         return ProblemShape(
             self.formulation,
             len(names),
-            _pad(n_pieces, cfg.shapes.slot_multiple),
+            self._slots(n_pieces),
             _pad(n_obj, cfg.shapes.objective_multiple),
             n_vert,
         )
+
+    def _slots(self, n_pieces: int) -> int:
+        """Hyperplane slots per agent for ``n_pieces`` pieces: padded, and at most
+        ``constraints.nearest_pieces`` where the formulation selects pieces per segment."""
+        cfg = self.config
+        n = _pad(n_pieces, cfg.shapes.slot_multiple)
+        k = cfg.constraints.nearest_pieces
+        return min(n, k) if k is not None and self._form.selects_pieces else n
 
     # ------------------------------------------------------------------ solving
     def _guess(self, agent: str, x0: np.ndarray, standing: Sequence[np.ndarray] = ()) -> Guess:
@@ -910,19 +943,24 @@ class SemanticMPC:
         # start with a dynamics defect of 2 pi (the SQP then wanders far from a feasible guess).
         x0[:, 2] = gx[:, 0, 2]
         gu = np.stack([g[1] for g in guesses])
-        pieces = np.stack([pad_pieces(self._pieces_of(a), S, V) for a in names])
+        own = [self._pieces_of(a) for a in names]
+        # A formulation that selects pieces sees every piece; its S slots hold the nearest.
+        S_all = max(S, max(map(len, own))) if self._form.selects_pieces else S
+        pieces = np.stack([pad_pieces(p, S_all, V) for p in own])
         r_soft = np.array([self._setups[a].r_soft for a in names])
         # Fast: one hyperplane per prediction segment (both ends constrained); paper: the warm
         # start of a, b at the sampled positions 1..N. One numpy pass for all agents.
         form = self._form
         seg = cfg.constraints.segment_constraints and form.segment_hyperplanes
-        offsets = self._piece_offsets(names, S) if form.moving_pieces else None
+        offsets = self._piece_offsets(names, S_all) if form.moving_pieces else None
         wn, sup = consistent_hyperplanes_batch(
             gx[:, :, :2], pieces, segments=seg, r_hard=robot.mpc_radius_m, offsets=offsets
         )
         if form.opens_hyperplanes and cfg.constraints.open_hyperplanes:
             wn, sup = self._open(names, gx, pieces, wn, sup, r_soft, offsets)
         wo = sup + r_soft[:, None, None]
+        if S_all > S:
+            wn, wo = _nearest_slots(gx[:, :, :2], wn, wo, S, segments=seg)
         pairs = [(i, j) for i in range(A) for j in range(i + 1, A)]
         pn = np.zeros((len(pairs), N, 2))
         for p, (i, j) in enumerate(pairs):

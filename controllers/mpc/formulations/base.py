@@ -49,7 +49,7 @@ class ProblemShape:
 
     formulation: str
     n_agents: int
-    n_slots: int  # boundary pieces per agent (padded)
+    n_slots: int  # hyperplane slots per agent (padded; see CompiledProblem.selects_pieces)
     n_objectives: int  # objective slots per agent (padded)
     n_vertices: int = 0  # vertices per piece (formulations with needs_vertices only)
 
@@ -60,7 +60,8 @@ class SetInputs:
 
     Shapes: ``x0 (A,4)``, ``guess_x (A,N+1,4)``, ``guess_u (A,N,2)``, ``pieces (A,S,V,2)``
     (NaN where unused), ``wall_normal (A,N,S,2)`` and ``wall_offset (A,N,S)`` (fast: per
-    prediction segment, offset already includes ``r_soft``), ``pair_normal (P,N,2)``,
+    prediction segment, offset already includes ``r_soft``; its ``S`` slots hold each segment's
+    nearest of the ``pieces``, which may be more), ``pair_normal (P,N,2)``,
     ``objectives (A,n_obj,4)`` rows ``(n_x, n_y, c, w)``, ``v_max (A,N)``, ``r_soft (A,)``;
     ``piece_offsets (A,N+1,S,2)``: fast, where each piece will have moved at the prediction
     times (moving obstacles; None: all static); ``lanes (A,N,4)``: fast, rows
@@ -143,6 +144,9 @@ class CompiledProblem:
     # What the policy prepares for this formulation (SemanticMPC reads these, not the name).
     needs_vertices: ClassVar[bool] = False  # ProblemShape.n_vertices: pieces' vertices
     segment_hyperplanes: ClassVar[bool] = False  # one hyperplane per prediction segment
+    # Slots are parameters per segment, so each may hold a different piece: the segment's
+    # nearest (MPCConfig.constraints.nearest_pieces); SetInputs.pieces keeps every piece.
+    selects_pieces: ClassVar[bool] = False
     moving_pieces: ClassVar[bool] = False  # SetInputs.piece_offsets (moving obstacles)
     opens_hyperplanes: ClassVar[bool] = False  # geometry.open_hyperplanes on the guess
     uses_lanes: ClassVar[bool] = False  # SetInputs.lanes

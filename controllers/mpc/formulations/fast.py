@@ -51,6 +51,7 @@ class FastFormulation(CompiledProblem):
 
     name = "fast"
     segment_hyperplanes = True
+    selects_pieces = True
     moving_pieces = True
     opens_hyperplanes = True
     uses_lanes = True
