@@ -384,6 +384,60 @@ def test_two_robots_standing_nose_to_nose_after_failed_solves_both_arrive() -> N
     assert not view.collisions
 
 
+def _first_inputs(nearest: int | None) -> tuple[SemanticMPC, SetInputs]:
+    """The intersection's 4 robots, ``always``: the first set inputs of the first step."""
+    view = intersection_case()
+    mpc = SemanticMPC(
+        coordination="always",
+        config=MPCConfig.from_dict({"constraints": {"nearest_pieces": nearest}}),
+    )
+    mpc.reset(view)
+    seen: list[SetInputs] = []
+    inputs = mpc._inputs
+    mpc._inputs = lambda *a, **k: seen.append(inputs(*a, **k)) or seen[-1]  # type: ignore[method-assign]
+    mpc.predict({}, view)
+    return mpc, seen[0]
+
+
+def test_each_prediction_segment_keeps_the_pieces_nearest_its_guess() -> None:
+    few_mpc, few = _first_inputs(4)
+    _, full = _first_inputs(None)
+    assert full.wall_offset.shape[2] > 4 == few.wall_offset.shape[2]
+    assert max(sh.n_slots for sh in few_mpc.cache._problems) == 4
+    n = few.pieces.shape[1]  # the true geometry stays whole (full pads it to its slots)
+    np.testing.assert_array_equal(few.pieces, full.pieces[:, :n])
+    assert np.isnan(full.pieces[:, n:]).all()
+    pos = full.guess_x[:, :, :2]
+
+    def margins(inp: SetInputs) -> np.ndarray:  # (A,N,S): the least over a segment's two ends
+        n, c = inp.wall_normal, inp.wall_offset
+        end = np.einsum("ank,ansk->ans", pos[:, 1:], n) - c
+        start = np.einsum("ank,ansk->ans", pos[:, :-1], n) - c
+        end[:, 1:] = np.minimum(end[:, 1:], start[:, 1:])
+        return np.where(np.isfinite(c), end, np.inf)
+
+    kept, every = margins(few), margins(full)
+    for a in range(kept.shape[0]):
+        for k in range(kept.shape[1]):
+            assert np.isin(few.wall_offset[a, k], full.wall_offset[a, k]).all()
+            dropped = np.sort(every[a, k])[4:]
+            assert kept[a, k].max() <= dropped.min(initial=np.inf)
+
+
+def test_a_set_constrained_by_its_nearest_pieces_only_still_passes_clear() -> None:
+    # From standing, plans go far from their guesses: without the pieces a plan went through
+    # solved again in its slots (SemanticMPC._missed_pieces), the first step is infeasible.
+    view = intersection_case()
+    mpc = SemanticMPC(
+        coordination="always", config=MPCConfig.from_dict({"constraints": {"nearest_pieces": 4}})
+    )
+    res = run_closed_loop(mpc, view, max_steps=200)
+    assert len(view.done) == 4 and not view.collisions
+    assert {sh.n_slots for sh in mpc.cache._problems} == {4}
+    failed = [s for t in res["telemetry"] for s in t["status"].values() if s.failed]
+    assert not failed
+
+
 def test_problem_shapes_are_cached_and_reconfiguration_reuses_them() -> None:
     view = corridor_case()
     mpc = SemanticMPC(coordination="never")

@@ -464,6 +464,41 @@ def hard_radius_violation(
     constraints of the fast formulation are conservative, so their slack can be positive where
     the plan is in fact clear.
     """
+    pts, dist = _plan_distances(xy, pieces, midpoints, offsets)
+    worst = float(np.max(r_hard - dist, initial=0.0))
+    for i in range(xy.shape[0]):
+        for j in range(i + 1, xy.shape[0]):
+            gap = np.linalg.norm(pts[i] - pts[j], axis=-1)
+            worst = max(worst, float(np.max(2.0 * r_hard - gap)))
+    return max(worst, 0.0)
+
+
+def pieces_inside(
+    xy: np.ndarray,
+    pieces: np.ndarray,
+    r_hard: float,
+    midpoints: bool = True,
+    offsets: np.ndarray | None = None,
+    tol: float = 0.0,
+) -> np.ndarray:
+    """``(A, S)``: the pieces each agent's plan comes inside ``r_hard`` of (by more than
+    ``tol``), checked as :func:`hard_radius_violation` does.
+
+    Example:
+        >>> wall = np.array([[[[0.0, 1.0], [4.0, 1.0]], [[0.0, 9.0], [4.0, 9.0]]]])
+        >>> plan = np.array([[[0.0, 0.0], [1.0, 0.8], [2.0, 0.0]]])
+        >>> pieces_inside(plan, wall, 0.4).tolist()
+        [[True, False]]
+    """
+    _, dist = _plan_distances(xy, pieces, midpoints, offsets)
+    return np.any(dist < r_hard - tol, axis=1)
+
+
+def _plan_distances(
+    xy: np.ndarray, pieces: np.ndarray, midpoints: bool, offsets: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The checked points ``(A, M, 2)`` of plans ``xy (A, N+1, 2)`` (positions 1..N, then the
+    segments' midpoints) and their distances ``(A, M, S)`` to the pieces where they are then."""
     pts = xy[:, 1:]
     if midpoints:
         pts = np.concatenate([pts, 0.5 * (xy[:, 1:] + xy[:, :-1])], axis=1)
@@ -472,12 +507,7 @@ def hard_radius_violation(
         if midpoints:
             at = np.concatenate([at, 0.5 * (offsets[:, 1:] + offsets[:, :-1])], axis=1)
         pieces = pieces[:, None] + at[:, :, :, None, :]  # (A,M,S,V,2): each point's time
-    worst = float(np.max(r_hard - piece_distances(pts, pieces), initial=0.0))
-    for i in range(xy.shape[0]):
-        for j in range(i + 1, xy.shape[0]):
-            gap = np.linalg.norm(pts[i] - pts[j], axis=-1)
-            worst = max(worst, float(np.max(2.0 * r_hard - gap)))
-    return max(worst, 0.0)
+    return pts, piece_distances(pts, pieces)
 
 
 def open_hyperplanes(

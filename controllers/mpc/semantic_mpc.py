@@ -47,6 +47,7 @@ from controllers.mpc.geometry import (
     pad_pieces,
     pair_hyperplanes,
     piece_distances,
+    pieces_inside,
     points_in_polygon,
 )
 from controllers.mpc.model import rk4_numpy, rk4_rollout, wrap_angle
@@ -106,29 +107,40 @@ def _pad(n: int, multiple: int) -> int:
 
 
 def _nearest_slots(
-    positions: np.ndarray, normal: np.ndarray, offset: np.ndarray, k: int, segments: bool
-) -> tuple[np.ndarray, np.ndarray]:
+    positions: np.ndarray,
+    normal: np.ndarray,
+    offset: np.ndarray,
+    k: int,
+    segments: bool,
+    keep: Sequence[frozenset[int]] = (),
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The ``k`` hyperplanes per agent and segment whose constraint ``n·p >= c`` has the least
     margin at the guessed positions ``(A, N+1, 2)`` (both ends of a segment with
-    ``segments``, else its end), in slot order: ``normal (A,N,S,2)``, ``offset (A,N,S)`` ->
-    ``(A,N,k,2)``, ``(A,N,k)``. Unused slots (offset -inf) come last.
+    ``segments``, else its end), in slot order, and the pieces ``keep[i]`` first:
+    ``normal (A,N,S,2)``, ``offset (A,N,S)`` -> ``(A,N,k,2)``, ``(A,N,k)`` and the pieces'
+    indices ``(A,N,k)``. Unused slots (offset -inf) come last.
 
     Example:
         >>> pos = np.zeros((1, 2, 2))
         >>> n = np.array([[[[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]]]])
         >>> c = np.array([[[-3.0, -1.0, -2.0]]])
-        >>> _nearest_slots(pos, n, c, 2, segments=True)[1]
-        array([[[-1., -2.]]])
+        >>> _nearest_slots(pos, n, c, 2, segments=True)[2]
+        array([[[1, 2]]])
+        >>> _nearest_slots(pos, n, c, 2, segments=True, keep=[frozenset({0})])[2]
+        array([[[0, 1]]])
     """
     margin = np.einsum("ank,ansk->ans", positions[:, 1:], normal) - offset
     if segments:
         start = np.einsum("ank,ansk->ans", positions[:, :-1], normal) - offset
         margin[:, 1:] = np.minimum(margin[:, 1:], start[:, 1:])  # x_0 is given: not constrained
     margin = np.where(np.isfinite(offset), margin, np.inf)
-    keep = np.sort(np.argsort(margin, axis=-1, kind="stable")[..., :k], axis=-1)
+    for i, forced in enumerate(keep):
+        margin[i, :, sorted(forced)] = -np.inf
+    idx = np.sort(np.argsort(margin, axis=-1, kind="stable")[..., :k], axis=-1)
     return (
-        np.take_along_axis(normal, keep[..., None], axis=2),
-        np.take_along_axis(offset, keep, axis=2),
+        np.take_along_axis(normal, idx[..., None], axis=2),
+        np.take_along_axis(offset, idx, axis=2),
+        idx,
     )
 
 
@@ -929,7 +941,10 @@ class SemanticMPC:
         states: Mapping[str, np.ndarray],
         guesses: list[tuple[np.ndarray, np.ndarray]],
         weight_paths: list[np.ndarray],
+        keep: Sequence[frozenset[int]] = (),
     ) -> SetInputs:
+        """The set's numerical inputs around ``guesses``; ``keep[i]``: pieces agent ``i``'s
+        slots hold whatever their margin (see :meth:`_missed_pieces`)."""
         cfg, robot = self.config, self.robot
         N, A, S, n_obj = cfg.horizon.steps, shape.n_agents, shape.n_slots, shape.n_objectives
         V = max(
@@ -959,8 +974,9 @@ class SemanticMPC:
         if form.opens_hyperplanes and cfg.constraints.open_hyperplanes:
             wn, sup = self._open(names, gx, pieces, wn, sup, r_soft, offsets)
         wo = sup + r_soft[:, None, None]
+        slot_pieces = None
         if S_all > S:
-            wn, wo = _nearest_slots(gx[:, :, :2], wn, wo, S, segments=seg)
+            wn, wo, slot_pieces = _nearest_slots(gx[:, :, :2], wn, wo, S, seg, keep)
         pairs = [(i, j) for i in range(A) for j in range(i + 1, A)]
         pn = np.zeros((len(pairs), N, 2))
         for p, (i, j) in enumerate(pairs):
@@ -1031,6 +1047,7 @@ class SemanticMPC:
             lanes=lanes if form.uses_lanes else None,
             goals=goals,
             funnels=funnels if form.uses_funnels else None,
+            slot_pieces=slot_pieces,
         )
 
     def _open(
@@ -1183,8 +1200,9 @@ class SemanticMPC:
             r = 1
         if len(names) > 1:
             guesses, paths = self._stagger(names, states, guesses, paths)
+        keep: list[frozenset[int]] = [frozenset()] * len(names)
         while r < max_rounds and (budget is None or iters < budget):
-            inp = self._inputs(names, shape, states, guesses, paths)
+            inp = self._inputs(names, shape, states, guesses, paths, keep)
             left = None if budget is None else budget - iters
             try:
                 sol = yield SolveRequest(shape, inp, warm, left)
@@ -1192,13 +1210,17 @@ class SemanticMPC:
                 self._errors[_set_key(names)] = f"{type(exc).__name__}: {exc}"
                 return None, SolveStatus.SOLVER_FAILED, iters + solo_qps
             iters += max(sol.iterations, 0)
-            r += 1
             finite = bool(np.all(np.isfinite(sol.x)) and np.all(np.isfinite(sol.u)))
             if sol.iterations < 0 or not finite:
                 break  # the solver raised, or nothing to re-linearise around
             rank = self._rank(sol)
             if (rank, -sol.hard_violation_m) >= best_rank:  # the better, then the clearer
                 best, best_rank = sol, (rank, -sol.hard_violation_m)
+            grown = [k | m for k, m in zip(keep, self._missed_pieces(inp, sol), strict=True)]
+            if grown != keep:  # solved again from the same guess, those pieces in its slots
+                keep = grown
+                continue
+            r += 1
             guesses = [(sol.x[i], sol.u[i]) for i in range(len(names))]
             if not sol.status.failed:
                 paths = [sol.x[i, :, :2] for i in range(len(names))]
@@ -1226,6 +1248,29 @@ class SemanticMPC:
                     self._restored.update(names)
                     return restored, restored.status, iters + solo_qps
         return sol, (sol.status if sol is not None else SolveStatus.SOLVER_FAILED), iters + solo_qps
+
+    def _missed_pieces(self, inp: SetInputs, sol: SetSolution) -> list[frozenset[int]]:
+        """Per agent, the pieces its plan came inside r_v of that were not in its slots at every
+        segment (``constraints.nearest_pieces``): nothing held the plan off them.
+
+        Chosen by their margin at the guess, the slots miss where a plan goes far from it: a
+        cold start from standing, planned 10 m down the corridor (the sandbox intersection with 4
+        slots: infeasible at its first step, clear with the pieces it went through kept)."""
+        if inp.slot_pieces is None or sol.status is not SolveStatus.INFEASIBLE:
+            return [frozenset()] * len(sol.x)
+        inside = pieces_inside(
+            sol.x[:, :, :2],
+            inp.pieces,
+            self.robot.mpc_radius_m,
+            midpoints=self.config.constraints.segment_constraints,
+            offsets=inp.piece_offsets,
+            tol=self.config.constraints.hard_violation_tol_m,
+        )
+        out = []
+        for i in range(len(sol.x)):
+            always = set.intersection(*(set(row) for row in inp.slot_pieces[i].tolist()))
+            out.append(frozenset(int(s) for s in np.flatnonzero(inside[i]) if s not in always))
+        return out
 
     def _restores(self, names: list[str], sol: SetSolution | None) -> bool:
         """Is a failed set solved once more from a clear guess (:meth:`_restore`)? Always when its
@@ -1351,12 +1396,22 @@ class SemanticMPC:
             if a in keep:
                 continue
             shape = self._shape([a])
-            inp = self._inputs([a], shape, states, [guesses[i]], [paths[i]])
-            try:
-                sol = yield SolveRequest(shape, inp, None, self.config.solver.sqp_iter_per_call)
-            except Exception:  # keep the rolled-out guess; the joint solve reports trouble
+            cap, kept = self.config.solver.sqp_iter_per_call, [frozenset[int]()]
+            sol, start = None, qps
+            while qps - start < self.config.solver.qp_budget:
+                inp = self._inputs([a], shape, states, [guesses[i]], [paths[i]], kept)
+                try:
+                    sol = yield SolveRequest(shape, inp, None, cap)
+                except Exception:  # keep the rolled-out guess; the joint solve reports trouble
+                    sol = None
+                    break
+                qps += max(sol.iterations, 0)
+                grown = [kept[0] | self._missed_pieces(inp, sol)[0]]
+                if grown == kept:
+                    break
+                kept = grown  # again, with the pieces its plan went through in its slots
+            if sol is None:
                 continue
-            qps += max(sol.iterations, 0)
             if np.all(np.isfinite(sol.x)) and np.all(np.isfinite(sol.u)):
                 guesses[i] = (sol.x[0], sol.u[0])
                 paths[i] = sol.x[0, :, :2]

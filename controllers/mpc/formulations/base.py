@@ -68,7 +68,9 @@ class SetInputs:
     ``(r_x, r_y, c, w)`` of the keep-right cost ``w (r·p_k - c)²`` (None: none);
     ``goals (A,6)``: rows ``(g_x, g_y, cos θ_g, sin θ_g, w_p, w_θ)`` of the goal-pose cost
     (None: no goals); ``funnels (A,n_obj,3)``: fast, rows ``(m_x, m_y, a)`` measuring the
-    terminal progress to each objective's segment (None: to the infinite lines).
+    terminal progress to each objective's segment (None: to the infinite lines);
+    ``slot_pieces (A,N,S)``: the index into ``pieces`` of the piece each slot holds (None: slot
+    ``s`` holds piece ``s``).
     """
 
     x0: np.ndarray
@@ -85,6 +87,7 @@ class SetInputs:
     lanes: np.ndarray | None = None
     goals: np.ndarray | None = None
     funnels: np.ndarray | None = None
+    slot_pieces: np.ndarray | None = None
 
 
 @dataclass
