@@ -491,7 +491,7 @@ def pieces_inside(
         [[True, False]]
     """
     _, dist = _plan_distances(xy, pieces, midpoints, offsets)
-    return np.any(dist < r_hard - tol, axis=1)
+    return np.asarray(np.any(dist < r_hard - tol, axis=1))
 
 
 def _plan_distances(

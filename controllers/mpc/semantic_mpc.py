@@ -1200,27 +1200,23 @@ class SemanticMPC:
             r = 1
         if len(names) > 1:
             guesses, paths = self._stagger(names, states, guesses, paths)
-        keep: list[frozenset[int]] = [frozenset()] * len(names)
         while r < max_rounds and (budget is None or iters < budget):
-            inp = self._inputs(names, shape, states, guesses, paths, keep)
             left = None if budget is None else budget - iters
             try:
-                sol = yield SolveRequest(shape, inp, warm, left)
+                sol, qps = yield from self._solve_keeping(
+                    names, shape, states, guesses, paths, warm, left
+                )
             except Exception as exc:  # never crash the episode: the fallback acts
                 self._errors[_set_key(names)] = f"{type(exc).__name__}: {exc}"
                 return None, SolveStatus.SOLVER_FAILED, iters + solo_qps
-            iters += max(sol.iterations, 0)
+            iters += qps
+            r += 1
             finite = bool(np.all(np.isfinite(sol.x)) and np.all(np.isfinite(sol.u)))
             if sol.iterations < 0 or not finite:
                 break  # the solver raised, or nothing to re-linearise around
             rank = self._rank(sol)
             if (rank, -sol.hard_violation_m) >= best_rank:  # the better, then the clearer
                 best, best_rank = sol, (rank, -sol.hard_violation_m)
-            grown = [k | m for k, m in zip(keep, self._missed_pieces(inp, sol), strict=True)]
-            if grown != keep:  # solved again from the same guess, those pieces in its slots
-                keep = grown
-                continue
-            r += 1
             guesses = [(sol.x[i], sol.u[i]) for i in range(len(names))]
             if not sol.status.failed:
                 paths = [sol.x[i, :, :2] for i in range(len(names))]
@@ -1241,13 +1237,41 @@ class SemanticMPC:
                 self._iterates[a] = Plan(sol.x[i].copy(), sol.u[i].copy(), self._step, "iterate")
         if restore:
             # Applied instead of the failed plan; the next step still continues from the iterate.
-            restored = yield from self._restore(names, shape, states)
-            if restored is not None:
-                iters += max(restored.iterations, 0)
-                if self._rank(restored) >= 2:
-                    self._restored.update(names)
-                    return restored, restored.status, iters + solo_qps
+            restored, qps = yield from self._restore(names, shape, states)
+            iters += qps
+            if restored is not None and self._rank(restored) >= 2:
+                self._restored.update(names)
+                return restored, restored.status, iters + solo_qps
         return sol, (sol.status if sol is not None else SolveStatus.SOLVER_FAILED), iters + solo_qps
+
+    def _solve_keeping(
+        self,
+        names: list[str],
+        shape: ProblemShape,
+        states: Mapping[str, np.ndarray],
+        guesses: list[tuple[np.ndarray, np.ndarray]],
+        paths: list[np.ndarray],
+        warm: SetSolution | None,
+        max_qp: int | None,
+        per_solve: int | None = None,
+    ) -> Generator[SolveRequest, SetSolution, tuple[SetSolution, int]]:
+        """Solve the set from ``guesses``; while its plan comes inside r_v of pieces its slots
+        missed (:meth:`_missed_pieces`), again from the same guesses with them kept. At most
+        ``max_qp`` QPs in all (None: no cap) and ``per_solve`` per solve; returns the last
+        solution and the QPs taken."""
+        keep: list[frozenset[int]] = [frozenset()] * len(names)
+        qps = 0
+        while True:
+            left = None if max_qp is None else max_qp - qps
+            caps = [c for c in (left, per_solve) if c is not None]
+            inp = self._inputs(names, shape, states, guesses, paths, keep)
+            sol = yield SolveRequest(shape, inp, warm, min(caps) if caps else None)
+            qps += max(sol.iterations, 0)
+            grown = [k | m for k, m in zip(keep, self._missed_pieces(inp, sol), strict=True)]
+            out_of_qps = max_qp is not None and qps >= max_qp
+            if grown == keep or out_of_qps or sol.iterations < 0:
+                return sol, qps
+            keep = grown
 
     def _missed_pieces(self, inp: SetInputs, sol: SetSolution) -> list[frozenset[int]]:
         """Per agent, the pieces its plan came inside r_v of that were not in its slots at every
@@ -1288,7 +1312,7 @@ class SemanticMPC:
 
     def _restore(
         self, names: list[str], shape: ProblemShape, states: Mapping[str, np.ndarray]
-    ) -> Generator[SolveRequest, SetSolution, SetSolution | None]:
+    ) -> Generator[SolveRequest, SetSolution, tuple[SetSolution | None, int]]:
         """One more solve of a set whose plan came inside the hard radius, started from a clear
         guess (``recovery.restore_patience``): the agents' last plans, shifted, if all are recent
         and still clear, else every agent braking to a stand, if that is clear.
@@ -1316,10 +1340,14 @@ class SemanticMPC:
             if inside > self.config.constraints.hard_violation_tol_m:
                 continue
             try:
-                return (yield SolveRequest(shape, inp, None, self.config.solver.qp_budget))
+                return (
+                    yield from self._solve_keeping(
+                        names, shape, states, guesses, paths, None, self.config.solver.qp_budget
+                    )
+                )
             except Exception:
-                return None
-        return None  # no stop in time either: the failed plan's fallback decides
+                return None, 0
+        return None, 0  # no stop in time either: the failed plan's fallback decides
 
     def _brake_guess(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """States and inputs of braking to a stand as hard as the bounds allow, heading held."""
@@ -1395,23 +1423,21 @@ class SemanticMPC:
         for i, a in enumerate(names):
             if a in keep:
                 continue
-            shape = self._shape([a])
-            cap, kept = self.config.solver.sqp_iter_per_call, [frozenset[int]()]
-            sol, start = None, qps
-            while qps - start < self.config.solver.qp_budget:
-                inp = self._inputs([a], shape, states, [guesses[i]], [paths[i]], kept)
-                try:
-                    sol = yield SolveRequest(shape, inp, None, cap)
-                except Exception:  # keep the rolled-out guess; the joint solve reports trouble
-                    sol = None
-                    break
-                qps += max(sol.iterations, 0)
-                grown = [kept[0] | self._missed_pieces(inp, sol)[0]]
-                if grown == kept:
-                    break
-                kept = grown  # again, with the pieces its plan went through in its slots
-            if sol is None:
+            cfg = self.config.solver
+            try:
+                sol, n = yield from self._solve_keeping(
+                    [a],
+                    self._shape([a]),
+                    states,
+                    [guesses[i]],
+                    [paths[i]],
+                    None,
+                    cfg.qp_budget,
+                    cfg.sqp_iter_per_call,
+                )
+            except Exception:  # keep the rolled-out guess; the joint solve reports trouble
                 continue
+            qps += n
             if np.all(np.isfinite(sol.x)) and np.all(np.isfinite(sol.u)):
                 guesses[i] = (sol.x[0], sol.u[0])
                 paths[i] = sol.x[0, :, :2]
