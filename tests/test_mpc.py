@@ -438,6 +438,38 @@ def test_a_set_constrained_by_its_nearest_pieces_only_still_passes_clear() -> No
     assert not failed
 
 
+def _intersection_apart(gap_m: float | None) -> tuple[SandboxView, list[dict]]:
+    view = intersection_case()
+    mpc = SemanticMPC(
+        coordination="dynamic", config=MPCConfig.from_dict({"sets": {"solve_apart_m": gap_m}})
+    )
+    return view, run_closed_loop(mpc, view, max_steps=200)["telemetry"]
+
+
+def test_robots_of_a_set_whose_ways_stay_apart_are_solved_as_separate_problems() -> None:
+    view, tel = _intersection_apart(2.0)
+    assert len(view.done) == 4 and not view.collisions
+    assert not [s for t in tel for s in t["status"].values() if s.failed]
+    split = [t for t in tel if len(t["solve_groups"]) > len(t["sets"])]
+    assert split  # a set of 4 is solved as a robot alone and three together
+    for t in split:  # each problem within one set, every robot in one problem
+        assert sorted(a for g in t["solve_groups"] for a in g) == sorted(
+            a for m in t["sets"] for a in m
+        )
+        assert all(any(g <= m for m in t["sets"]) for g in t["solve_groups"])
+
+
+def test_problems_of_one_set_whose_new_plans_meet_are_solved_again_as_one() -> None:
+    # 1 cm apart: every set falls apart on its last plans; only the check of the new plans
+    # (SemanticMPC._rejoin) keeps robots that meet in one problem.
+    view, tel = _intersection_apart(0.01)
+    assert len(view.done) == 4 and not view.collisions
+    rejoined = [k for t in tel for k in t["rejoined"]]
+    assert rejoined
+    for t in tel:
+        assert all(frozenset(k.split("+")) in t["solve_groups"] for k in t["rejoined"])
+
+
 def test_problem_shapes_are_cached_and_reconfiguration_reuses_them() -> None:
     view = corridor_case()
     mpc = SemanticMPC(coordination="never")

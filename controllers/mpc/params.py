@@ -277,6 +277,11 @@ class Sets(_Group):
     # Robots of two sets whose plans come within 2 r_soft in the next this many seconds are
     # solved in one set (not under "never"); None: the strategy's sets as they are (the paper).
     plan_merge_s: float | None = 4.0
+    # Robots of one set whose ways ahead (their last plans, over the prediction horizon) stay
+    # farther apart than this are solved as separate problems: no pair constraint between them
+    # could act, and a joint QP's cost grows with the cube of its robots. None: one problem per
+    # set (not under "always", whose one joint problem is the paper's baseline).
+    solve_apart_m: float | None = 2.0
     max_size: int | None = None  # None: every set is one problem (not under "always")
     peer_slots: int = 3  # robots of earlier groups a robot avoids as moving discs
     peer_range_m: float = 6.0  # ... within this distance
@@ -286,6 +291,7 @@ class Sets(_Group):
             "max_size is None or >= 1": self.max_size is None or self.max_size >= 1,
             "peer_slots >= 0": self.peer_slots >= 0,
             "plan_merge_s is None or > 0": self.plan_merge_s is None or self.plan_merge_s > 0,
+            "solve_apart_m is None or > 0": self.solve_apart_m is None or self.solve_apart_m > 0,
         }
 
 

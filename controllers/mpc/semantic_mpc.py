@@ -361,7 +361,12 @@ class SemanticMPC:
         self._restored = set()
         # sets whose plan came inside r_v and were solved again from a clear guess (_restore)
         tel["restored"] = []
-        for names, (sol, status, iters, dt) in self._solve_all(groups, states, view, tel):
+        tel["rejoined"] = []  # problems of one set solved again as one (_rejoin)
+        results = self._solve_all(groups, states, view, tel)
+        if len(groups) > len(self._sets):  # sets solved apart: did their new plans meet?
+            results = self._rejoin(results, states, view, tel)
+        set_size = {a: len(m) for m in self._sets for a in m}
+        for names, (sol, status, iters, dt) in results:
             key = _set_key(names)
             tel["solve_time_s"][key] = dt
             tel["iterations"][key] = iters
@@ -378,7 +383,7 @@ class SemanticMPC:
                     streak + 1 if a in self._restored else (streak if status.failed else 0)
                 )
                 # Nothing but its own plan holds a robot alone in its set and at no stop line.
-                alone = len(names) == 1
+                alone = set_size[a] == 1
                 still = alone and self._free_to_turn(a, np.asarray(states[a], dtype=float)[None])
                 self._still_steps[a] = self._still_steps.get(a, 0) + 1 if still else 0
                 actions[a] = act
@@ -412,13 +417,14 @@ class SemanticMPC:
         into; with both sides avoiding each other's plans instead, the office did worse).
         """
         self._peers = {}
-        if not any(self._splits(len(m)) for m in self._sets):
-            return self._sets
+        parts = tuple(c for m in self._sets for c in self._apart(m, states))
+        if not any(self._splits(len(m)) for m in parts):
+            return parts
         k = self.config.sets.max_size
         assert k is not None  # _splits: a size is set
         out: list[frozenset[str]] = []
         held = {a for q in self._arbiter.queues.values() for a in q}
-        for members in self._sets:
+        for members in parts:
             if not self._splits(len(members)):
                 out.append(members)
                 continue
@@ -434,6 +440,79 @@ class SemanticMPC:
                 left = [a for a in left if a not in group]
                 out.append(frozenset(group))
         return tuple(out)
+
+    def _apart(
+        self, members: frozenset[str], states: Mapping[str, np.ndarray]
+    ) -> tuple[frozenset[str], ...]:
+        """A set as the problems it falls into (``sets.solve_apart_m``): robots linked where
+        their ways ahead come within that distance of each other at one time of the prediction
+        horizon. Each robot must have a plan of the last step and no step on the fallback:
+        otherwise its new plan may go anywhere its old one did not (a cold start, a recovery),
+        and the set is one problem. What the set shares stays the set's (stop lines, grants)."""
+        gap = self.config.sets.solve_apart_m
+        if gap is None or len(members) < 2 or getattr(self.strategy, "name", "") == "always":
+            return (members,)
+        names = sorted(members)
+        for a in names:
+            plan = self._plans.get(a)
+            if plan is None or plan.step != self._step - 1 or self._failed_steps.get(a, 0):
+                return (members,)
+        cfg = self.config.horizon
+        times = cfg.step_s * np.arange(cfg.steps + 1)
+        ways = np.stack(
+            [self._way_ahead(a, np.asarray(states[a], dtype=float), times) for a in names]
+        )
+        near = np.linalg.norm(ways[:, None] - ways[None], axis=-1).min(axis=-1) < gap
+        links = [(names[i], names[j]) for i, j in zip(*np.nonzero(near), strict=True)]
+        return closure(names, links)
+
+    def _rejoin(
+        self,
+        results: list[tuple[list[str], tuple[SetSolution | None, SolveStatus, int, float]]],
+        states: Mapping[str, np.ndarray],
+        view: WorldView,
+        tel: dict[str, Any],
+    ) -> list[tuple[list[str], tuple[SetSolution | None, SolveStatus, int, float]]]:
+        """The step's results, with the problems of one set whose new plans came within
+        2 r_soft of each other (:meth:`_apart` judged on the last plans) solved again as one."""
+        which = {a: i for i, m in enumerate(self._sets) for a in m}
+        plans: dict[str, np.ndarray] = {}
+        for names, (sol, *_rest) in results:
+            for k, a in enumerate(names):
+                if sol is not None and np.all(np.isfinite(sol.x[k])):
+                    plans[a] = sol.x[k, :, :2]
+        part = {a: i for i, (names, _) in enumerate(results) for a in names}
+        reach = 2.0 * self.robot.soft_radius_m
+        links = [
+            (a, b)
+            for a, b in itertools.combinations(sorted(plans), 2)
+            if which[a] == which[b]
+            and part[a] != part[b]
+            and float(np.linalg.norm(plans[a] - plans[b], axis=-1).min()) < reach
+        ]
+        if not links:
+            return results
+        joined = {part[a] for pair in links for a in pair}
+        agents = sorted(a for i in joined for a in results[i][0])
+        within = [(results[i][0][0], a) for i in joined for a in results[i][0]]
+        merged = [m for m in closure(agents, [*within, *links]) if len(m) > 1]
+        tel["solve_groups"] = (
+            *(frozenset(results[i][0]) for i in range(len(results)) if i not in joined),
+            *merged,
+        )
+        for a in agents:  # what the discarded solves left for the next step
+            self._restored.discard(a)
+            if (it := self._iterates.get(a)) is not None and it.step == self._step:
+                del self._iterates[a]
+        tel["rejoined"] = sorted(_set_key(sorted(m)) for m in merged)
+        again = self._solve_all(tuple(merged), states, view, tel)
+        # The discarded solves took their time too: the step paid for both.
+        spent = {a: results[i][1][3] for i in joined for a in results[i][0][:1]}
+        out = [r for i, r in enumerate(results) if i not in joined]
+        for names, (sol, status, iters, dt) in again:
+            dt += sum(t for a, t in spent.items() if a in names)
+            out.append((names, (sol, status, iters, dt)))
+        return out
 
     def _splits(self, size: int) -> bool:
         """Is a set of ``size`` robots solved as smaller groups (see :meth:`_solve_groups`)?"""

@@ -52,7 +52,7 @@ class PaperFormulation(CompiledProblem):
     config_overrides: ClassVar[dict[str, dict[str, Any]]] = {
         "costs": {"progress_stage_weight": 0.0},
         "traffic": {"right_of_way": False},
-        "sets": {"plan_merge_s": None},
+        "sets": {"plan_merge_s": None, "solve_apart_m": None},
         "paper_ipopt": {"options": ()},
     }
     additions: ClassVar[dict[str, dict[str, dict[str, Any]]]] = {
