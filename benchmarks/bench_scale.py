@@ -614,6 +614,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     # MPCConfig.solver.hessian (the SQP loop's Hessian); None keeps MPCConfig's default.
     p.add_argument("--hessian", default=None, help="MPCConfig.solver.hessian (default: its own)")
     p.add_argument(
+        "--config",
+        type=json.loads,
+        default={},
+        help='changes to MPCConfig as a JSON object of its groups, e.g. \'{"sets": '
+        '{"solve_apart_m": null}}\' (applied after the flags above)',
+    )
+    p.add_argument(
         "--out",
         type=Path,
         default=None,
@@ -649,6 +656,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         changes["solver"] = {"hessian": args.hessian}
     if args.max_set_size is not None:
         changes["sets"] = {"max_size": args.max_set_size}
+    for group, values in args.config.items():
+        changes[group] = {**changes.get(group, {}), **values}
     config = MPCConfig.from_dict(changes)
     if args.lanes is not None and args.workers is not None:
         p.error("give --lanes or --workers/--backend, not both")

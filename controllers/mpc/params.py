@@ -152,7 +152,8 @@ class Constraints(_Group):
     # Hyperplane slots per robot and prediction segment, filled with the pieces whose
     # linearised constraint has the least margin at the guess there (None: one slot per piece
     # of the semantic horizon). A joint QP's cost grows with its rows: 44 pieces at a junction.
-    nearest_pieces: int | None = 8
+    # Off by default: faster on such maps, but more layout runs with a failed solve (NOTES).
+    nearest_pieces: int | None = None
 
     def _checks(self) -> dict[str, bool]:
         return {
@@ -280,8 +281,9 @@ class Sets(_Group):
     # Robots of one set whose ways ahead (their last plans, over the prediction horizon) stay
     # farther apart than this are solved as separate problems: no pair constraint between them
     # could act, and a joint QP's cost grows with the cube of its robots. None: one problem per
-    # set (not under "always", whose one joint problem is the paper's baseline).
-    solve_apart_m: float | None = 2.0
+    # set (not under "always", whose one joint problem is the paper's baseline). Off by
+    # default: at 2 m a 128-robot fleet's plans met too late for the joint problem (NOTES).
+    solve_apart_m: float | None = None
     max_size: int | None = None  # None: every set is one problem (not under "always")
     peer_slots: int = 3  # robots of earlier groups a robot avoids as moving discs
     peer_range_m: float = 6.0  # ... within this distance
