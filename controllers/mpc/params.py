@@ -280,7 +280,7 @@ class Sets(_Group):
     plan_merge_s: float | None = 4.0
     # Robots of one set whose ways ahead (their last plans, over the prediction horizon) stay
     # farther apart than this are solved as separate problems: no pair constraint between them
-    # could act, and a joint QP's cost grows with the cube of its robots. None: one problem per
+    # could act, and a joint QP's cost grows faster than its robots. None: one problem per
     # set (not under "always", whose one joint problem is the paper's baseline). Off by
     # default: at 2 m a 128-robot fleet's plans met too late for the joint problem (NOTES).
     solve_apart_m: float | None = None
