@@ -474,11 +474,14 @@ class SemanticMPC:
         tel: dict[str, Any],
     ) -> list[tuple[list[str], tuple[SetSolution | None, SolveStatus, int, float]]]:
         """The step's results, with the problems of one set whose new plans came within
-        2 r_soft of each other (:meth:`_apart` judged on the last plans) solved again as one."""
+        2 r_soft of each other (:meth:`_apart` judged on the last plans) solved again as one.
+        Groups of ``sets.max_size`` are not: they avoid each other by their peers' plans."""
         which = {a: i for i, m in enumerate(self._sets) for a in m}
         plans: dict[str, np.ndarray] = {}
         for names, (sol, *_rest) in results:
             for k, a in enumerate(names):
+                if a in self._peers:  # a group of a set larger than sets.max_size
+                    continue
                 if sol is not None and np.all(np.isfinite(sol.x[k])):
                     plans[a] = sol.x[k, :, :2]
         part = {a: i for i, (names, _) in enumerate(results) for a in names}
