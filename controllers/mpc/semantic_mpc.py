@@ -1336,17 +1336,19 @@ class SemanticMPC:
         warm: SetSolution | None,
         max_qp: int | None,
         per_solve: int | None = None,
+        inp: SetInputs | None = None,
     ) -> Generator[SolveRequest, SetSolution, tuple[SetSolution, int]]:
-        """Solve the set from ``guesses``; while its plan comes inside r_v of pieces its slots
-        missed (:meth:`_missed_pieces`), again from the same guesses with them kept. At most
-        ``max_qp`` QPs in all (None: no cap) and ``per_solve`` per solve; returns the last
-        solution and the QPs taken."""
+        """Solve the set from ``guesses`` (``inp``: their inputs, if already made); while its
+        plan comes inside r_v of pieces its slots missed (:meth:`_missed_pieces`), again from
+        the same guesses with them kept. At most ``max_qp`` QPs in all (None: no cap) and
+        ``per_solve`` per solve; returns the last solution and the QPs taken."""
         keep: list[frozenset[int]] = [frozenset()] * len(names)
+        if inp is None:
+            inp = self._inputs(names, shape, states, guesses, paths, keep)
         qps = 0
         while True:
             left = None if max_qp is None else max_qp - qps
             caps = [c for c in (left, per_solve) if c is not None]
-            inp = self._inputs(names, shape, states, guesses, paths, keep)
             sol = yield SolveRequest(shape, inp, warm, min(caps) if caps else None)
             qps += max(sol.iterations, 0)
             grown = [k | m for k, m in zip(keep, self._missed_pieces(inp, sol), strict=True)]
@@ -1354,6 +1356,7 @@ class SemanticMPC:
             if grown == keep or out_of_qps or sol.iterations < 0:
                 return sol, qps
             keep = grown
+            inp = self._inputs(names, shape, states, guesses, paths, keep)
 
     def _missed_pieces(self, inp: SetInputs, sol: SetSolution) -> list[frozenset[int]]:
         """Per agent, the pieces its plan came inside r_v of that were not in its slots at every
@@ -1424,7 +1427,14 @@ class SemanticMPC:
             try:
                 return (
                     yield from self._solve_keeping(
-                        names, shape, states, guesses, paths, None, self.config.solver.qp_budget
+                        names,
+                        shape,
+                        states,
+                        guesses,
+                        paths,
+                        None,
+                        self.config.solver.qp_budget,
+                        inp=inp,
                     )
                 )
             except Exception:
