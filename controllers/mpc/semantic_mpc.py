@@ -510,10 +510,10 @@ class SemanticMPC:
         tel["rejoined"] = sorted(_set_key(sorted(m)) for m in merged)
         again = self._solve_all(tuple(merged), states, view, tel)
         # The discarded solves took their time too: the step paid for both.
-        spent = {a: results[i][1][3] for i in joined for a in results[i][0][:1]}
+        spent = [(set(results[i][0]), results[i][1][3]) for i in joined]
         out = [r for i, r in enumerate(results) if i not in joined]
         for names, (sol, status, iters, dt) in again:
-            dt += sum(t for a, t in spent.items() if a in names)
+            dt += sum(t for group, t in spent if group <= set(names))
             out.append((names, (sol, status, iters, dt)))
         return out
 
