@@ -151,3 +151,43 @@ def test_a_robot_waits_for_a_junction_one_diameter_back_only_where_nothing_keeps
     lines = arb.stop_lines(world, view, states, everyone, r)
     assert list(lines) == ["robot_1"]
     assert lines["robot_1"][:, 0] == pytest.approx([6.0, 6.0])
+
+
+# A corridor H, a spoke S only 1.2 m deep, then a 2 x 2 m junction J (a bay N above it, a
+# corridor E beyond it): braking from 1 m/s takes 1 m, more than S is deep.
+SPOKE = FloorPlan(
+    name="spoke",
+    areas=[
+        AreaSpec(name="H", polygon=[(0, 0), (4.8, 0), (4.8, 2), (0, 2)]),
+        AreaSpec(name="S", polygon=[(4.8, 0), (6, 0), (6, 2), (4.8, 2)]),
+        AreaSpec(name="J", polygon=[(6, 0), (8, 0), (8, 2), (6, 2)]),
+        AreaSpec(name="N", polygon=[(6, 2), (8, 2), (8, 5), (6, 5)]),
+        AreaSpec(name="E", polygon=[(8, 0), (14, 0), (14, 2), (8, 2)]),
+    ],
+)
+
+
+@pytest.mark.parametrize(
+    "look_ahead_m, x, waits", [(1.55, 4.1, True), (1.55, 3.0, False), (0.0, 4.1, False)]
+)
+def test_a_stop_line_comes_while_the_robot_can_still_stop_before_it(
+    look_ahead_m: float, x: float, waits: bool
+) -> None:
+    """robot_1 runs east at 1 m/s in H towards J, which robot_0 (come from N) holds. Its stop
+    line at J's entry comes as soon as that entry is within the look-ahead (+ r_soft), through
+    the spoke between, while robot_1 can still stop r_v before it; counted from the next area
+    only (``look_ahead_m`` 0) it would come in S, 1.2 m from the line, too late."""
+    world = load_map_from_string(build_turtle(SPOKE), "spoke.ttl").world
+    arb = JunctionArbiter(3, -0.5, 0.3, passing_width_m=4 * R_SOFT, look_ahead_m=look_ahead_m)
+    assert arb.kind(world, "J") == "junction" and arb.kind(world, "S") is None
+    view = _View(
+        {"robot_0": 1, "robot_1": 0},
+        {"robot_0": ("N", "J", "E"), "robot_1": ("H", "S", "J", "E")},
+    )
+    states = {"robot_0": _state(7.0, 1.0), "robot_1": _state(x, 1.0, v=1.0)}
+    lines = arb.stop_lines(world, view, states, (frozenset(states),), dict.fromkeys(states, R_SOFT))
+    assert ("robot_1" in lines) is waits
+    if waits:
+        assert lines["robot_1"][:, 0] == pytest.approx([6.0, 6.0])  # J's entry; S has lanes
+        braking = 1.0**2 / (2 * 0.5)
+        assert 6.0 - x >= braking + 0.4  # it can stop its hard radius r_v short of the line

@@ -237,11 +237,16 @@ class Traffic(_Group):
     # A junction's inscribed circle is below this; None: 6 r_soft (halls are open).
     junction_max_size_m: float | None = None
     commit_margin_m: float = 0.3  # closer than braking distance + r_soft + this: go
+    # An exclusive area further on than the next is approached once its entry is this close
+    # (+ r_soft), so the stop line comes while the robot can still stop. None: braking from
+    # v_max + commit_margin_m + one control period at v_max; 0: the next area only.
+    approach_m: float | None = None
 
     def _checks(self) -> dict[str, bool]:
         return {
             "lane_weight >= 0": self.lane_weight >= 0.0,
             "lane_offset_m >= 0": self.lane_offset_m >= 0.0,
+            "approach_m is None or >= 0": self.approach_m is None or self.approach_m >= 0.0,
         }
 
 

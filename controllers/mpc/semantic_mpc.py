@@ -247,6 +247,11 @@ class SemanticMPC:
             else 6.0 * robot.soft_radius_m,
             # A strategy written before the attribute existed shares them, like all but never.
             shared=getattr(self.strategy, "shares_grants", True),
+            look_ahead_m=traffic.approach_m
+            if traffic.approach_m is not None
+            else robot.v_max_mps**2 / (2.0 * abs(robot.a_min_mps2))
+            + traffic.commit_margin_m
+            + robot.v_max_mps * self.control_period_s,
         )
         self.precompile_time_s = 0.0
         if self.config.shapes.precompile:

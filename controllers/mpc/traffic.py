@@ -93,6 +93,7 @@ class JunctionArbiter:
         junction_max_size_m: float = float("inf"),
         chain_max: int = 4,
         shared: bool = True,
+        look_ahead_m: float = 0.0,
     ) -> None:
         self.min_interfaces = min_interfaces
         self.a_brake = abs(a_brake)
@@ -101,6 +102,7 @@ class JunctionArbiter:
         self.junction_max_size_m = junction_max_size_m
         self.chain_max = chain_max
         self.shared = shared  # grants bind robots of other sets too (else only one's own set)
+        self.look_ahead_m = look_ahead_m  # see _approach
         self._exclusive: dict[str, str | None] = {}  # area -> kind, for the world version below
         self._version = -1
         self.queues: dict[str, list[str]] = {}
@@ -124,6 +126,7 @@ class JunctionArbiter:
         inside: dict[str, list[str]] = {}
         chain: dict[str, list[str]] = {}  # agent -> the exclusive areas it is about to enter
         dist: dict[str, float] = {}  # agent -> distance to the entry of its chain
+        before: dict[str, str] = {}  # agent -> the area in front of that entry
         for a in states:
             route, m = view.route(a), int(view.mode(a))
             cur = route[m]
@@ -134,7 +137,7 @@ class JunctionArbiter:
                     if itf is not None:
                         self.entry[(a, cur)] = itf.name
             ahead: list[str] = []
-            k = m + 1
+            k = self._approach(world, route, m, np.asarray(states[a], dtype=float), r_soft[a])
             while k < len(route) and len(ahead) < self.chain_max:
                 x = route[k]
                 if x == cur or x in ahead or not self._is_junction(world, x):
@@ -147,6 +150,7 @@ class JunctionArbiter:
                 k += 1
             if ahead:
                 chain[a] = ahead
+                before[a] = route[k - len(ahead) - 1]
                 entry_line = world.interfaces[self.entry[(a, ahead[0])]].line
                 p0, p1 = (np.asarray(p, dtype=float) for p in entry_line)
                 dist[a] = _seg_distance(np.asarray(states[a], dtype=float)[:2], p0, p1)
@@ -199,13 +203,42 @@ class JunctionArbiter:
                 s_ahead, b = last[key]
                 shift = max(min(s_ahead + 2.0 * r_soft[b], room), 0.0)
             else:
-                cur = view.route(a)[int(view.mode(a))]
-                if self.kind(world, areas[0]) == "passage" or not self.has_lanes(world, cur):
-                    back = self._set_back_m(world, cur, line, away, r_soft[a])
+                front = before[a]
+                if self.kind(world, areas[0]) == "passage" or not self.has_lanes(world, front):
+                    back = self._set_back_m(world, front, line, away, r_soft[a])
                     shift = max(min(back, room), 0.0)
             lines[a] = line + shift * away
             last[key] = (shift, a)
         return lines
+
+    def _approach(
+        self, world: WorldModel, route: Sequence[str], m: int, state: np.ndarray, r_soft: float
+    ) -> int:
+        """Route position of the first area an agent at route position ``m`` approaches: the
+        next one, or an exclusive area further on whose entry lies within ``look_ahead_m +
+        r_soft`` of it (through the areas between, at most ``chain_max``). A robot at full
+        speed must hear of a stop line while it can still stop before it: counted from the next
+        area only, it heard as it entered a spoke 1.26 m deep in front of a ring's junction,
+        1.75 m short of what braking from 1 m/s takes, and ran the line (ring seed 4)."""
+        k = m + 1
+        if self.look_ahead_m <= 0.0:
+            return k
+        j = k
+        while (
+            j < len(route)
+            and j - k < self.chain_max
+            and route[j] != route[m]
+            and not self._is_junction(world, route[j])
+        ):
+            j += 1
+        if j == k or j >= len(route) or not self._is_junction(world, route[j]):
+            return k
+        itf = world.interface_between(route[j - 1], route[j])
+        if itf is None:
+            return k
+        p0, p1 = (np.asarray(p, dtype=float) for p in itf.line)
+        near = _seg_distance(state[:2], p0, p1) <= self.look_ahead_m + r_soft
+        return j if near else k
 
     def _braking_m(self, state: np.ndarray) -> float:
         """Distance to stop from the state's speed at ``a_brake``."""
