@@ -191,13 +191,20 @@ def _bench(args: argparse.Namespace) -> int:
     from semnav_bench import layouts
     from semnav_bench.outputs import OUT, choose_output
     from semnav_bench.report import write_layouts_report, write_report
-    from semnav_bench.sweep import PAPER_CONFIGURATIONS, PAPER_SCENARIOS, plan, run_sweep
+    from semnav_bench.sweep import (
+        PAPER_CONFIGURATIONS,
+        PAPER_SCENARIOS,
+        mpc_config_json,
+        plan,
+        run_sweep,
+    )
 
     other = "layouts" if args.suite == "paper" else "paper"
     given = [f"--{name}" for name in _SUITE_ONLY[other] if getattr(args, name) is not None]
     if given:
         raise ValueError(f"{', '.join(given)}: not an option of --suite {args.suite}")
     command = "semnav " + " ".join(args.argv)
+    changes = mpc_config_json(args.config)
     if args.suite == "layouts":
         results = Path(args.results or layouts.DEFAULT_RESULTS)
         manifest = layouts.prepare(
@@ -207,7 +214,7 @@ def _bench(args: argparse.Namespace) -> int:
             configurations=args.configurations or layouts.LAYOUT_CONFIGURATIONS,
             robots=args.robots,
         )
-        jobs = manifest.jobs(results)
+        jobs = manifest.jobs(results, changes)
         for skipped in manifest.skipped():
             print(
                 f"skipping {skipped.configuration} on {skipped.family} seed {skipped.seed} "
@@ -226,6 +233,7 @@ def _bench(args: argparse.Namespace) -> int:
             args.configurations or PAPER_CONFIGURATIONS,
             25 if args.runs is None else args.runs,
             base_seed=args.seed or 0,
+            mpc_config=changes,
         )
     start = time.perf_counter()
     with tqdm(total=len(jobs), desc="sweep", unit="run", file=sys.stderr) as bar:
@@ -379,6 +387,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="folder for records and report (default: out/bench; layouts suite: out/bench_layouts)",
     )
     add_update_flag(bench, "sweep (results/bench: records, report, plots)")
+    bench.add_argument(
+        "--config",
+        default=None,
+        help="changes to the MPC's MPCConfig as a JSON object of its groups, e.g. "
+        '\'{"traffic": {"approach_m": 0}}\' (stored in each record; a results folder '
+        "holds the runs of one config)",
+    )
     bench.add_argument("--backend", choices=("process", "ray"), default="process")
     bench.add_argument("--workers", type=int, default=None, help="parallel runs (default: cores)")
     bench.add_argument("--ray-address", default=None, help="attach to this Ray cluster")

@@ -93,11 +93,17 @@ class Manifest:
             if c.split("/")[0] == "always" and e.robots > ALWAYS_MAX_ROBOTS
         ]
 
-    def jobs(self, results: Path) -> list[Job]:
-        """Every (layout, configuration) pair not skipped; the episode seed is the layout's."""
+    def jobs(self, results: Path, mpc_config: str = "") -> list[Job]:
+        """Every (layout, configuration) pair not skipped; the episode seed is the layout's;
+        ``mpc_config``: the MPC's config changes (``sweep.mpc_config_json``)."""
         skipped = {(s.family, s.seed, s.configuration) for s in self.skipped()}
         return [
-            Job(scenario=str(self.scenario_path(results, e)), configuration=c, seed=e.seed)
+            Job(
+                scenario=str(self.scenario_path(results, e)),
+                configuration=c,
+                seed=e.seed,
+                mpc_config=mpc_config,
+            )
             for e in self.layouts
             for c in self.configurations
             if (e.family, e.seed, c) not in skipped

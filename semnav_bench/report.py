@@ -4,6 +4,7 @@ the provenance (machine, commit, command, packages) of the runs it summarises.""
 from __future__ import annotations
 
 import datetime as _dt
+import json
 import math
 from collections import Counter, defaultdict
 from collections.abc import Sequence
@@ -488,6 +489,11 @@ _PROVENANCE_FIELDS = {
     "Host": lambda p: p.get("host"),
     "Commit": lambda p: p.get("commit"),
     "Command": lambda p: f"`{p['command']}`" if p.get("command") else None,
+    "MPC config changes": lambda p: (
+        f"`{json.dumps(p['mpc_config'], sort_keys=True)}`"
+        if p.get("mpc_config")
+        else ("none" if p else None)
+    ),
     "Packages": lambda p: (
         ", ".join(f"{k} {v}" for k, v in sorted(p.get("packages", {}).items())) or None
     ),

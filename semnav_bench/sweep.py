@@ -29,7 +29,7 @@ import os
 import signal
 import threading
 import warnings
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -52,11 +52,14 @@ class RecordsRepaired(UserWarning):
 
 @dataclass(frozen=True, kw_only=True)
 class Job:
-    """One run: a scenario, a configuration ``coordination[/formulation]`` and a seed."""
+    """One run: a scenario, a configuration ``coordination[/formulation]`` and a seed; and
+    ``mpc_config``, changes to the MPC's ``MPCConfig`` as canonical JSON (``""``: its defaults;
+    see :func:`mpc_config_json`), stored in the run's provenance."""
 
     scenario: str
     configuration: str
     seed: int
+    mpc_config: str = ""
 
     @property
     def key(self) -> tuple[str, str, int]:
@@ -100,10 +103,38 @@ def validate_configuration(configuration: str) -> None:
         raise ValueError(f"configuration {configuration!r}: {exc}") from None
 
 
-def make_policy(configuration: str) -> Any:
+def mpc_config_json(changes: str | Mapping[str, Any] | None) -> str:
+    """Changes to ``MPCConfig`` (a JSON object of its groups, or the mapping) as the canonical
+    JSON a :class:`Job` carries (``""`` for none), checked: an unknown group or field, or a
+    value its checks reject, raises ``ValueError`` naming it before any run starts.
+
+    Example:
+        >>> mpc_config_json('{"traffic": {"approach_m": 0}}')
+        '{"traffic": {"approach_m": 0}}'
+    """
+    if changes is None or changes == "":
+        return ""
+    if isinstance(changes, str):
+        try:
+            changes = json.loads(changes)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"MPC config changes: not JSON ({exc}): {changes!r}") from None
+    if not isinstance(changes, Mapping):
+        raise ValueError(f"MPC config changes must be a JSON object, got {changes!r}")
+    from controllers.mpc.params import MPCConfig
+
+    try:
+        MPCConfig().with_changes(changes)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"MPC config changes {json.dumps(changes)}: {exc}") from None
+    return json.dumps(changes, sort_keys=True) if changes else ""
+
+
+def make_policy(configuration: str, mpc_config: str = "") -> Any:
     """The policy a configuration names: ``rl`` (the shipped PPO navigation policy, no MPC),
     ``orca`` or ``hrvo`` (navground's reactive planners, no MPC), or the semantic MPC with the
-    named coordination strategy and formulation."""
+    named coordination strategy and formulation, its ``MPCConfig`` changed by ``mpc_config``
+    (:func:`mpc_config_json`; the other policies take none)."""
     if configuration == "rl":
         from controllers.rl_navigation import make_rl_policy
 
@@ -114,9 +145,11 @@ def make_policy(configuration: str) -> Any:
 
         return make_reactive_policy(configuration)
     from controllers import SemanticMPC
+    from controllers.mpc.params import MPCConfig
 
     coordination, formulation = parse_configuration(configuration)
-    return SemanticMPC(coordination=coordination, formulation=formulation)
+    config = MPCConfig().with_changes(json.loads(mpc_config)) if mpc_config else None
+    return SemanticMPC(coordination=coordination, formulation=formulation, config=config)
 
 
 def run_job(job: Job) -> dict[str, Any]:
@@ -127,7 +160,7 @@ def run_job(job: Job) -> dict[str, Any]:
 
     env = semnav_env.parallel_env(job.scenario)
     try:
-        policy = make_policy(job.configuration)
+        policy = make_policy(job.configuration, job.mpc_config)
         try:
             record = run_episode(
                 env,
@@ -143,6 +176,8 @@ def run_job(job: Job) -> dict[str, Any]:
     finally:
         env.close()
     record.provenance = dict(provenance())
+    if job.mpc_config:
+        record.provenance["mpc_config"] = json.loads(job.mpc_config)
     return record.to_dict()
 
 
@@ -157,14 +192,19 @@ def validate_scenario(scenario: str) -> None:
 
 
 def plan(
-    scenarios: Sequence[str], configurations: Sequence[str], runs: int, base_seed: int = 0
+    scenarios: Sequence[str],
+    configurations: Sequence[str],
+    runs: int,
+    base_seed: int = 0,
+    mpc_config: str | Mapping[str, Any] | None = None,
 ) -> list[Job]:
     """All jobs of a sweep. Run ``k`` of every configuration uses seed ``base_seed + k``, so the
-    configurations are compared on the same random start poses.
+    configurations are compared on the same random start poses; every MPC runs with the
+    ``MPCConfig`` changes ``mpc_config`` (:func:`mpc_config_json`).
 
     Raises:
         ValueError: ``runs`` or ``base_seed`` not a usable integer, no scenario or
-            configuration, or an unknown configuration name.
+            configuration, an unknown configuration name, or bad MPC config changes.
         ScenarioError, MapError: a scenario (or its map) that cannot be loaded.
     """
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
@@ -179,10 +219,11 @@ def plan(
         raise ValueError("a sweep needs at least one configuration")
     for configuration in configurations:
         validate_configuration(configuration)
+    changes = mpc_config_json(mpc_config)
     for scenario in dict.fromkeys(scenarios):
         validate_scenario(scenario)
     return [
-        Job(scenario=s, configuration=c, seed=base_seed + k)
+        Job(scenario=s, configuration=c, seed=base_seed + k, mpc_config=changes)
         for s in scenarios
         for c in configurations
         for k in range(runs)
@@ -313,6 +354,13 @@ def run_sweep(
     jobs = list(jobs)
     repair_records(results)
     done = {(r.scenario, r.configuration, r.seed): r for r in load_records(results)}
+    for j in jobs:  # a resumed run must be the run this sweep would make
+        if j.key in done and (made := _mpc_config_of(done[j.key])) != j.mpc_config:
+            raise ValueError(
+                f"{results / RECORDS_FILE}: run {j.key} was recorded with MPC config changes "
+                f"{made or 'none'}, this sweep's are {j.mpc_config or 'none'}; use another "
+                "results folder"
+            )
     todo = [j for j in jobs if j.key not in done]
     workers = max(1, workers or os.cpu_count() or 1)
     runner = {"process": _run_processes, "ray": _run_ray}.get(backend)
@@ -335,6 +383,12 @@ def run_sweep(
     finally:
         os.close(fd)
     return [done[j.key] for j in jobs]
+
+
+def _mpc_config_of(record: EpisodeRecord) -> str:
+    """The MPC config changes a record's run was made with, as a :class:`Job` carries them."""
+    changes = (record.provenance or {}).get("mpc_config")
+    return json.dumps(changes, sort_keys=True) if changes else ""
 
 
 def _worker_init(parent: int) -> None:

@@ -73,3 +73,31 @@ def test_ray_backend_gives_the_same_records(tiny_sweep, tmp_path):
     jobs, _results, records = tiny_sweep
     ray_records = sweep.run_sweep(jobs, tmp_path, backend="ray", workers=2)
     assert [_deterministic(r) for r in ray_records] == [_deterministic(r) for r in records]
+
+
+def test_mpc_config_changes_reach_the_controller_the_record_and_guard_the_folder(tmp_path):
+    """``semnav bench --config``: the changes build the MPC, stand in each record's provenance,
+    and a results folder refuses to resume its runs under other changes."""
+    changes = '{"traffic": {"approach_m": 0.0}}'
+    jobs = sweep.plan(["scenario1"], ["never"], runs=1, mpc_config=changes)
+    assert jobs[0].mpc_config == sweep.mpc_config_json(changes)
+    assert sweep.make_policy("dynamic", jobs[0].mpc_config).config.traffic.approach_m == 0.0
+    assert sweep.make_policy("dynamic").config.traffic.approach_m is None
+    (record,) = sweep.run_sweep(jobs, tmp_path, workers=1)
+    assert record.provenance["mpc_config"] == {"traffic": {"approach_m": 0.0}}
+    with pytest.raises(ValueError, match=r"recorded with MPC config changes.*another results"):
+        sweep.run_sweep(sweep.plan(["scenario1"], ["never"], runs=1), tmp_path, workers=1)
+
+
+@pytest.mark.parametrize(
+    "changes, says",
+    [
+        ('{"traffic": {"approach": 1}}', "unknown key 'traffic.approach'"),
+        ('{"traffic": {"approach_m": -1}}', "approach_m is None or >= 0"),
+        ("{traffic", "not JSON"),
+        ("[1]", "must be a JSON object"),
+    ],
+)
+def test_bad_mpc_config_changes_fail_before_any_run(changes: str, says: str) -> None:
+    with pytest.raises(ValueError, match=re.escape(says)):
+        sweep.plan(["scenario1"], ["dynamic"], runs=1, mpc_config=changes)
