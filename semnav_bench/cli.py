@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -137,7 +138,7 @@ def _run_episode(args: argparse.Namespace, out_dir: Path, recorder: Any) -> None
     from semnav_bench.provenance import provenance
 
     # The record says where it came from, as the sweep's records do.
-    record.provenance = {**provenance(), "command": "semnav " + " ".join(args.argv)}
+    record.provenance = {**provenance(), "command": "semnav " + shlex.join(args.argv)}
     (out_dir / f"{stem}.json").write_text(json.dumps(record.to_dict()), encoding="utf-8")
     if args.video:
         video = save_video(frames, out_dir / f"{stem}.mp4", fps=env.metadata["render_fps"])
@@ -203,7 +204,7 @@ def _bench(args: argparse.Namespace) -> int:
     given = [f"--{name}" for name in _SUITE_ONLY[other] if getattr(args, name) is not None]
     if given:
         raise ValueError(f"{', '.join(given)}: not an option of --suite {args.suite}")
-    command = "semnav " + " ".join(args.argv)
+    command = "semnav " + shlex.join(args.argv)
     changes = mpc_config_json(args.config)
     if args.suite == "layouts":
         results = Path(args.results or layouts.DEFAULT_RESULTS)
@@ -276,7 +277,7 @@ def _report(args: argparse.Namespace) -> int:
             "(--update-committed writes back into it)",
             file=sys.stderr,
         )
-    command = "semnav " + " ".join(args.argv)
+    command = "semnav " + shlex.join(args.argv)
     manifest = load_manifest(results)  # a layouts suite's folder has one
     if manifest is not None:
         print(f"wrote {write_layouts_report(records, results, manifest, out=out)}")

@@ -4,6 +4,7 @@ suite end to end (on a stand-in layouts module, and on the real one where it is 
 from __future__ import annotations
 
 import json
+import shlex
 import sys
 import types
 from pathlib import Path
@@ -324,7 +325,7 @@ def test_suite_writes_maps_records_report_and_plot(suite_run):
         "dynamic",
         0,
     )
-    assert record.provenance["command"] == "semnav " + " ".join(argv)
+    assert record.provenance["command"] == "semnav " + shlex.join(argv)
     assert record.provenance["commit"] and "casadi" in record.provenance["packages"]
     report = (results / "report_layouts.md").read_text()
     # The row from the record, counted here by hand.

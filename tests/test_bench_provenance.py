@@ -8,6 +8,7 @@ they differ.
 from __future__ import annotations
 
 import json
+import shlex
 
 import pytest
 
@@ -142,6 +143,6 @@ def test_semnav_run_record_carries_provenance(tmp_path, monkeypatch):
     assert cli.main(argv) == 0
     record = json.loads((tmp_path / "scenario1_never_seed0.json").read_text())
     p = record["provenance"]
-    assert p["command"] == "semnav " + " ".join(argv)
+    assert p["command"] == "semnav " + shlex.join(argv)
     assert (p["machine"], p["commit"]) == (provenance()["machine"], provenance()["commit"])
     assert "numpy" in p["packages"]
