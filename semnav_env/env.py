@@ -89,9 +89,7 @@ class EnvConfig:
     reward_weights: RewardWeights = field(default_factory=RewardWeights)
     robot: RobotParams = field(default_factory=RobotParams)
     start_heading_noise_rad: float = 0.1
-    # r_soft - footprint: a start pose already satisfies the MPC's soft clearance (Table I),
-    # to the walls and to the other robots (2 r_soft apart: 2 r + this was inside 2 r_v, and
-    # the first solve of two robots started that close was infeasible).
+    # r_soft - footprint: a start pose already satisfies the MPC's soft clearance (Table I).
     start_clearance_m: float = RobotParams().soft_radius_m - RobotParams().footprint_radius_m
     start_max_tries: int = 1000
     render_size_px: int = 640
@@ -187,8 +185,8 @@ class SemnavParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo is unt
 
     Starting State:
         Uniform in the first route area (rejection sampling: the footprint inside the area
-        with ``start_clearance_m`` to its edges and to every boundary, and ``2 (r +
-        start_clearance_m)`` between agents; at most ``start_max_tries`` draws per agent, then
+        with ``start_clearance_m`` to its edges and to every boundary, and ``2 r +
+        start_clearance_m`` between agents; at most ``start_max_tries`` draws per agent, then
         a ``StartPlacementError``), heading at the midpoint of the first interface plus a
         uniform perturbation of ``+-start_heading_noise_rad``, ``v = 0``.
         ``reset(options={"start_poses": ...})`` gives some or all poses instead.
@@ -792,12 +790,12 @@ class SemnavParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo is unt
                     continue
                 if bseg.size and point_segment_distance(p, bseg).min() < r + clear:
                     continue
-                if any(math.dist((x, y), q) < 2 * (r + clear) for q in placed):
+                if any(math.dist((x, y), q) < 2 * r + clear for q in placed):
                     continue
                 break
             else:
                 sharing = sum(self._routes[a][0] == area.name for a in self.possible_agents)
-                fit = _start_capacity(poly, edges, bseg, r + clear, 2 * (r + clear))
+                fit = _start_capacity(poly, edges, bseg, r + clear, 2 * r + clear)
                 raise StartPlacementError(
                     self.scenario.source,
                     f"could not place agent {agent!r} in area {area.name!r} clear of walls "

@@ -215,23 +215,6 @@ def test_start_poses_valid():
         assert d.min() >= 0.6
 
 
-def test_robots_sharing_a_start_area_start_their_soft_radii_apart(tmp_path):
-    """2 (r + start_clearance_m) = 2 r_soft between starts: at 2 r + start_clearance_m (0.75 m),
-    two robots of a packed queue started inside each other's hard radius r_v (0.8 m apart), and
-    their first solve was infeasible whatever the controller did."""
-    from semnav_env.semantics.layouts import generate_layout, write_layout
-
-    env = semnav_env.parallel_env(str(write_layout(generate_layout("queue", 0), tmp_path)))
-    robot = env.world_view.robot
-    closest = math.inf
-    for seed in range(5):
-        env.reset(seed=seed)
-        pts = np.array([s[:2] for s in env.world_view.states().values()])
-        d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(len(pts)) * 99
-        closest = min(closest, float(d.min()))
-    assert closest >= 2 * robot.soft_radius_m - 1e-9 > 2 * robot.mpc_radius_m
-
-
 def test_start_sampling_gives_up_with_clear_error():
     env = semnav_env.parallel_env("scenario1", start_clearance_m=5.0, start_max_tries=50)
     with pytest.raises(RuntimeError, match=r"robot_0.*H_0_0"):

@@ -213,7 +213,7 @@ def _start_capacity(draft: _Draft, area: str, *, loose: bool = False) -> int:
     """How many robots may start in ``area`` so that the env's start sampling cannot get stuck.
 
     The env draws starts one by one, uniformly in the first route area, at least r + clearance
-    (0.45 m) from the area's edges and every boundary and d = 2 (r + clearance) (0.9 m) from the
+    (0.45 m) from the area's edges and every boundary and d = 2 r + clearance (0.75 m) from the
     robots placed before; whatever it drew first may block the rest. Robots placed d apart form a
     d-covering once nothing fits, and a d-covering has at least as many points as a packing of
     points 2 d apart; so with fewer robots than such a packing (here 2 d + 0.2 m apart, found by
@@ -227,7 +227,7 @@ def _start_capacity(draft: _Draft, area: str, *, loose: bool = False) -> int:
     """
     poly = Polygon(draft.areas[area])
     edge = r = _ROBOT_RADIUS_M + _START_CLEARANCE_M
-    apart = 2 * (_ROBOT_RADIUS_M + _START_CLEARANCE_M)
+    apart = 2 * _ROBOT_RADIUS_M + _START_CLEARANCE_M
     spacing = apart if loose else 2 * apart + 0.2
     obstacles = [Polygon(o) for o in draft.obstacles.values()]
     near = shapely.union_all([o for o in obstacles if o.distance(poly) < edge])
