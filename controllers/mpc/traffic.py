@@ -219,7 +219,8 @@ class JunctionArbiter:
         r_soft`` of it (through the areas between, at most ``chain_max``). A robot at full
         speed must hear of a stop line while it can still stop before it: counted from the next
         area only, it heard as it entered a spoke 1.26 m deep in front of a ring's junction,
-        1.75 m short of what braking from 1 m/s takes, and ran the line (ring seed 4)."""
+        where stopping from 1 m/s r_soft + the commit margin short of the line takes 1.75 m,
+        and ran the line (ring seed 4)."""
         k = m + 1
         if self.look_ahead_m <= 0.0:
             return k
