@@ -54,17 +54,13 @@ def _mpc_config(text: str | None) -> Any:
     if text is None:
         return None
     from controllers import MPCConfig
+    from semnav_bench.sweep import mpc_config_json
 
     try:
-        changes = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"--config is not JSON ({exc.msg}, character {exc.pos}): {text}") from None
-    if not isinstance(changes, dict):
-        raise ValueError(f"--config must be a JSON object of MPCConfig groups, got: {text}")
-    try:
-        return MPCConfig.from_dict(changes)
-    except TypeError as exc:  # a field of the wrong type
+        changes = mpc_config_json(text)
+    except ValueError as exc:
         raise ValueError(f"--config: {exc}") from None
+    return MPCConfig.from_dict(json.loads(changes) if changes else {})
 
 
 def _run_episode(args: argparse.Namespace, out_dir: Path, recorder: Any) -> None:

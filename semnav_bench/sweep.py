@@ -105,14 +105,15 @@ def validate_configuration(configuration: str) -> None:
 
 def mpc_config_json(changes: str | Mapping[str, Any] | None) -> str:
     """Changes to ``MPCConfig`` (a JSON object of its groups, or the mapping) as the canonical
-    JSON a :class:`Job` carries (``""`` for none), checked: an unknown group or field, or a
-    value its checks reject, raises ``ValueError`` naming it before any run starts.
+    JSON a :class:`Job` carries (``""`` for none: ``changes`` None or empty), checked: text that
+    is not a JSON object, an unknown group or field, or a value its checks reject, raises
+    ``ValueError`` naming it before any run starts (``semnav run`` and ``semnav bench``).
 
     Example:
         >>> mpc_config_json('{"traffic": {"approach_m": 0}}')
         '{"traffic": {"approach_m": 0}}'
     """
-    if changes is None or changes == "":
+    if changes is None:
         return ""
     if isinstance(changes, str):
         try:
@@ -219,7 +220,7 @@ def plan(
         raise ValueError("a sweep needs at least one configuration")
     for configuration in configurations:
         validate_configuration(configuration)
-    changes = mpc_config_json(mpc_config)
+    changes = mpc_config_json(mpc_config or None)
     for scenario in dict.fromkeys(scenarios):
         validate_scenario(scenario)
     return [
