@@ -69,6 +69,7 @@ from controllers import MPCConfig, SemanticMPC
 from semnav_bench.outputs import OUT, add_update_flag, choose_output
 from semnav_bench.provenance import machine_description, provenance
 from semnav_bench.rollout import EpisodeRecord, run_episode
+from semnav_bench.sweep import mpc_config_json
 from semnav_env.semantics import load_map
 from semnav_env.semantics.generate import GridWarehouse, random_scenario, scenario_toml
 
@@ -615,8 +616,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--hessian", default=None, help="MPCConfig.solver.hessian (default: its own)")
     p.add_argument(
         "--config",
-        type=json.loads,
-        default={},
+        default=None,
         help='changes to MPCConfig as a JSON object of its groups, e.g. \'{"sets": '
         '{"solve_apart_m": null}}\' (applied after the flags above)',
     )
@@ -656,7 +656,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         changes["solver"] = {"hessian": args.hessian}
     if args.max_set_size is not None:
         changes["sets"] = {"max_size": args.max_set_size}
-    for group, values in args.config.items():
+    try:  # checked as semnav bench checks it: the error names the field, before any run
+        given = json.loads(mpc_config_json(args.config) or "{}")
+    except ValueError as exc:
+        p.error(f"--config: {exc}")
+    for group, values in given.items():
         changes[group] = {**changes.get(group, {}), **values}
     config = MPCConfig.from_dict(changes)
     if args.lanes is not None and args.workers is not None:

@@ -195,6 +195,52 @@ def test_batched_hyperplanes_match_per_agent() -> None:
         np.testing.assert_array_equal(sb[i], sup)
 
 
+def test_a_failed_plan_past_a_door_jamb_is_pushed_out_and_lets_the_robot_stand() -> None:
+    # Office seed 7: a robot standing 0.45 m from a jamb's corner, turned away from its way;
+    # the failed plan it starts from runs west 0.3 m below the jamb, inside r_v of it.
+    from controllers.mpc.geometry import consistent_hyperplanes_batch, piece_distances, push_out
+
+    jamb = np.array([[[[9.23, 4.03], [9.43, 4.03], [9.43, 4.23], [9.23, 4.23]]]])
+    x0, N, r_v = np.array([9.81, 3.79]), 25, 0.4
+    guess = np.stack([np.linspace(9.81, 4.0, N + 1), np.full(N + 1, 3.73)], axis=1)[None]
+    guess[0, 0] = x0
+    standing = np.repeat(x0[None, None], N + 1, axis=1)
+
+    def margins(n: np.ndarray, sup: np.ndarray, at: np.ndarray) -> np.ndarray:  # (N,)
+        return np.einsum("ki,ki->k", n[0, :, 0], at) - sup[0, :, 0]
+
+    held = consistent_hyperplanes_batch(guess, jamb, True, r_v)
+    assert (margins(*held, np.repeat(x0[None], N, axis=0)) < r_v).all()  # standing excluded
+    pushed = consistent_hyperplanes_batch(
+        guess, jamb, True, r_v, push_to=np.array([0.45]), braking=standing
+    )
+    assert (margins(*pushed, np.repeat(x0[None], N, axis=0)) >= r_v - 1e-9).all()
+    # Where one hyperplane keeps both clear, the pushed guess keeps its way too (the first
+    # segment); further on no line separates the jamb from both the robot and the guess, and
+    # standing comes first.
+    out = push_out(guess, jamb, r_v, np.array([0.45]))
+    assert piece_distances(out[:, 1:], jamb).min() >= 0.45 - 1e-9
+    assert margins(*pushed, out[0, 1:])[0] >= r_v
+    # Not asked to (no push): the batch gives the held hyperplanes, bit for bit.
+    again = consistent_hyperplanes_batch(guess, jamb, True, r_v, push_to=np.array([0.0]))
+    for a, b in zip(again, held, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_only_a_failed_iterate_is_a_guess_to_push_out() -> None:
+    from controllers.mpc.semantic_mpc import Plan
+
+    view = corridor_case()
+    mpc = SemanticMPC(coordination="never")
+    mpc.reset(view)
+    mpc.predict({}, view)
+    state = np.asarray(view.state("robot_0"), dtype=float)
+    assert not mpc._guess("robot_0", state).failed  # the applied plan
+    plan = mpc._plans["robot_0"]
+    mpc._iterates["robot_0"] = Plan(plan.x.copy(), plan.u.copy(), plan.step, "iterate")
+    assert mpc._guess("robot_0", state).failed  # the iterate a failed solve left
+
+
 def test_objective_sign_convention_progress_lowers_cost() -> None:
     world = sandbox_map().world
     itf = world.interface_between("H_0_0", "X_1_0")
@@ -888,7 +934,8 @@ def test_a_plan_through_a_new_stop_line_is_replaced_by_braking_before_it() -> No
     old = mpc._guess("robot_0", state).x
     assert old[-1, 0] > line[0, 0] + 1.0  # the plan made alone drives through the junction
     mpc._stop_lines = {"robot_0": line}
-    xs, u, cold, _ = mpc._guess("robot_0", state)
+    guess = mpc._guess("robot_0", state)
+    xs, u, cold = guess.x, guess.u, guess.cold
     gap = piece_distances(xs[None, :, :2], line[None, None])[0, :, 0]
     r_soft = mpc.setup("robot_0").r_soft
     assert not cold and gap.min() > r_soft - 0.02 and xs[-1, 0] < line[0, 0]

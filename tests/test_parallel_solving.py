@@ -242,3 +242,17 @@ def test_bench_scale_lockstep_makespan_and_merge(tmp_path):
     (tmp_path / "bad.json").write_text("[]")
     with pytest.raises(SystemExit, match="not a bench_scale output"):
         bench_scale.merge([tmp_path / "bad.json"], tmp_path / "m2")
+
+
+def test_bench_scale_checks_its_config_changes_before_any_run(tmp_path, capsys):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import bench_scale
+
+    for bad, named in (('{"sets": {"nope": 1}}', "sets.nope"), ("[1]", "JSON object")):
+        with pytest.raises(SystemExit):
+            bench_scale.main(["--quick", "--config", bad, "--out", str(tmp_path)])
+        assert named in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # nothing ran, nothing written

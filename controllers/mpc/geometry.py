@@ -349,10 +349,19 @@ def consistent_hyperplanes_batch(
     segments: bool = True,
     r_hard: float = 0.0,
     offsets: np.ndarray | None = None,
+    push_to: np.ndarray | float | None = None,
+    braking: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`consistent_hyperplanes` for ``B`` agents at once: ``positions (B, N+1, 2)``,
     ``pieces (B, S, V, 2)``, ``offsets (B, N+1, S, 2)`` or None -> ``normal (B, N, S, 2)``,
-    ``support (B, N, S)``."""
+    ``support (B, N, S)``.
+
+    ``push_to`` (one distance per agent ``(B,)``, 0: none): an agent whose guess comes closer
+    than ``r_hard`` to a static piece has its guessed positions 1..N pushed out to this
+    distance (:func:`push_out`) before the hold below, which then acts on it only where a
+    segment still penetrates a piece. None: the hold alone. ``braking (B, N+1, 2)``: where each
+    agent would be braking to a stand; a pushed agent's static hyperplanes then keep those
+    positions on their free side too, where one hyperplane can (:func:`_admit_braking`)."""
     if offsets is None:
         seg_pieces, half = pieces[:, None], None  # (B,1,S,V,2)
     else:
@@ -384,13 +393,36 @@ def consistent_hyperplanes_batch(
     near = sep if moving is None else np.where(moving[:, None, :], np.inf, sep)
     close = np.min(near, axis=2) < r_hard  # (B,N)
     held = False
+    rows = np.array([], dtype=int)
+    if push_to is not None:
+        rows = np.flatnonzero(close.any(axis=1) & (np.asarray(push_to) > 0.0))
+    if rows.size:
+        # A failed plan that cut a corner (a robot turning beside a pillar): held, every later
+        # hyperplane is taken at one point and stands across the way round the corner, so the
+        # plan cannot leave; pushed out, the hyperplanes follow the corner.
+        static = pieces[rows]
+        if moving is not None:
+            static = np.where(moving[rows][:, :, None, None], np.nan, static)
+        positions, held = positions.copy(), True
+        positions[rows] = push_out(positions[rows], static, r_hard, np.asarray(push_to)[rows])
+        normal, support, sep = planes(positions)
+        near = sep if moving is None else np.where(moving[:, None, :], np.inf, sep)
+        again = np.min(near, axis=2)
+        close = again < r_hard
+        close[rows] = again[rows] < 0.0  # a pushed guess is held only where it crosses
+        if braking is not None and segments:
+            normal[rows], support[rows] = _admit_braking(
+                positions[rows], braking[rows], static, normal[rows], support[rows], r_hard
+            )
+    hold = False
     for i in np.flatnonzero(close.any(axis=1)):
         k = int(np.argmax(close[i]))
         if k > 0 or not segments:
             if not held:
                 positions, held = positions.copy(), True
             positions[i, k + 1 :] = positions[i, k]
-    if held:
+            hold = True
+    if hold:
         normal, support, sep = planes(positions)
     bad = sep < 0.0  # (B,N,S)
     if bad[:, 0].any():
@@ -415,6 +447,81 @@ def consistent_hyperplanes_batch(
     unused = np.isnan(pieces[:, :, 0, 0])[:, None, :]
     support = np.where(unused, -np.inf, support)
     return normal, support
+
+
+def _admit_braking(
+    positions: np.ndarray,
+    braking: np.ndarray,
+    pieces: np.ndarray,
+    normal: np.ndarray,
+    support: np.ndarray,
+    r_hard: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Segment hyperplanes ``normal (B, N, S, 2)``, ``support (B, N, S)`` of guessed
+    ``positions (B, N+1, 2)``, replaced where the braking positions ``(B, N+1, 2)`` at the
+    same times lie within ``r_hard`` of their free side: by the hyperplane that keeps braking
+    ``r_hard`` clear and leaves the guess the most room, among the closest directions of the
+    chords between the four points of the segment and its braking.
+
+    A hyperplane taken from a failed plan the robot cannot follow in time (standing beside a
+    door jamb, turned away from its way) can exclude where the robot already stands: the
+    linearised problem is then infeasible though stopping is clear. Where braking itself is
+    within ``r_hard`` of a piece nothing changes. Static pieces only (NaN slots for the rest).
+    """
+    a, b = positions[:, :-1], positions[:, 1:]
+    c, d = braking[:, :-1], braking[:, 1:]
+
+    def margin(n: np.ndarray, sup: np.ndarray, *ends: np.ndarray) -> np.ndarray:
+        return np.asarray(np.min([np.einsum("bksi,bki->bks", n, e) for e in ends], axis=0) - sup)
+
+    todo = margin(normal, support, c, d) < r_hard
+    todo &= np.isfinite(support) & ~np.isnan(pieces[:, None, :, 0, 0])
+    if not todo.any():
+        return normal, support
+    best_n, best_sup, best = normal.copy(), support.copy(), np.full(todo.shape, -np.inf)
+    for p, q in ((c, d), (a, c), (b, d), (a, d), (c, b)):
+        n, _, _ = _closest_directions(p, q, pieces[:, None])
+        sup = _support(n, pieces[:, None])
+        ok = (margin(n, sup, c, d) >= r_hard) & (np.linalg.norm(n, axis=-1) > 0.5)
+        room = np.where(ok, margin(n, sup, a, b), -np.inf)
+        better = room > best
+        best_n = np.where(better[..., None], n, best_n)
+        best_sup = np.where(better, sup, best_sup)
+        best = np.maximum(best, room)
+    take = todo & np.isfinite(best)
+    normal = np.where(take[..., None], best_n, normal)
+    support = np.where(take, best_sup, support)
+    return normal, support
+
+
+def push_out(
+    positions: np.ndarray, pieces: np.ndarray, r_hard: float, push_to: np.ndarray | float
+) -> np.ndarray:
+    """Guessed positions ``(B, N+1, 2)`` with each of 1..N that lies closer than ``r_hard`` to
+    one of the convex ``pieces (B, S, V, 2)`` (outside it) moved away from the pieces it is
+    within ``push_to`` of, to ``push_to`` from them (``push_to``: a distance, or one per agent
+    ``(B,)``). Between two pieces nearer together than twice that, the mean of the two pushes
+    leaves it midway. Position 0 (the robot) and positions inside a piece stay.
+
+    Example:
+        >>> wall = np.array([[[[0.0, -1.0], [4.0, -1.0], [4.0, -0.8], [0.0, -0.8]]]])
+        >>> path = np.array([[[0.0, 0.0], [1.0, -0.5], [2.0, 0.0]]])
+        >>> push_out(path, wall, 0.4, 0.45).round(3).tolist()
+        [[[0.0, 0.0], [1.0, -0.35], [2.0, 0.0]]]
+    """
+    out = positions.copy()
+    to = np.asarray(push_to, dtype=float).reshape(-1, 1, 1)
+    for _ in range(3):  # a push off one piece can bring a point within reach of another
+        pts = out[:, 1:]
+        n, d, over = _closest_directions(pts, pts, pieces[:, None])  # (B,N,S,·)
+        trigger = np.any((d < r_hard) & ~over, axis=2, keepdims=True)  # (B,N,1)
+        within = (d < to) & ~over & trigger
+        if not within.any():
+            break
+        step = np.where(within[..., None], (to - d)[..., None] * n, 0.0)  # NaN slots: none
+        count = np.maximum(np.sum(within, axis=2), 1)[..., None]  # (B,N,1)
+        out[:, 1:] += np.sum(step, axis=2) / count
+    return out
 
 
 def piece_distances(points: np.ndarray, pieces: np.ndarray) -> np.ndarray:

@@ -149,6 +149,10 @@ class Constraints(_Group):
     # samples stays clear (the paper's collisions "between sample points").
     segment_constraints: bool = True
     hard_violation_tol_m: float = 1.0e-3  # above this the solve is reported "infeasible"
+    # A failed plan that the next solve starts from, where it comes inside r_v of a static
+    # piece, is pushed out to r_soft before the hyperplanes are taken from it
+    # (geometry.push_out); off: held at its last clear point.
+    push_guess: bool = False
     # Hyperplane slots per robot and prediction segment, filled with the pieces whose
     # linearised constraint has the least margin at the guess there (None: one slot per piece
     # of the semantic horizon). A joint QP's cost grows with its rows: 44 pieces at a junction.

@@ -96,6 +96,7 @@ class Guess(NamedTuple):
     u: np.ndarray  # (N, 2)
     cold: bool  # no plan to shift: the set's first solve
     around: bool  # a recovery guess round robots of its set that stand (SemanticMPC._turn_guess)
+    failed: bool = False  # the shifted iterate of a failed solve (it may lie inside r_v)
 
 
 def _set_key(agents: Sequence[str]) -> str:
@@ -832,7 +833,7 @@ class SemanticMPC:
         braked = self._stop_guess(agent, x0, xs, u)
         if braked is not None:
             return Guess(*braked, cold=False, around=False)
-        return Guess(xs, u, cold=False, around=False)
+        return Guess(xs, u, cold=False, around=False, failed=plan is it)
 
     def _in_the_way(
         self, agent: str, names: Sequence[str], states: Mapping[str, np.ndarray]
@@ -1029,9 +1030,12 @@ class SemanticMPC:
         guesses: list[tuple[np.ndarray, np.ndarray]],
         weight_paths: list[np.ndarray],
         keep: Sequence[frozenset[int]] = (),
+        push: Sequence[bool] = (),
     ) -> SetInputs:
         """The set's numerical inputs around ``guesses``; ``keep[i]``: pieces agent ``i``'s
-        slots hold whatever their margin (see :meth:`_missed_pieces`)."""
+        slots hold whatever their margin (see :meth:`_missed_pieces`); ``push[i]``: agent
+        ``i``'s guess is a failed plan, pushed out of r_v before the hyperplanes are taken from
+        it (``constraints.push_guess``)."""
         cfg, robot = self.config, self.robot
         N, A, S, n_obj = cfg.horizon.steps, shape.n_agents, shape.n_slots, shape.n_objectives
         V = max(
@@ -1055,8 +1059,19 @@ class SemanticMPC:
         form = self._form
         seg = cfg.constraints.segment_constraints and form.segment_hyperplanes
         offsets = self._piece_offsets(names, S_all) if form.moving_pieces else None
+        pushed = cfg.constraints.push_guess and any(push)
         wn, sup = consistent_hyperplanes_batch(
-            gx[:, :, :2], pieces, segments=seg, r_hard=robot.mpc_radius_m, offsets=offsets
+            gx[:, :, :2],
+            pieces,
+            segments=seg,
+            r_hard=robot.mpc_radius_m,
+            offsets=offsets,
+            push_to=np.where(np.asarray(push, dtype=bool), r_soft, 0.0) if pushed else None,
+            braking=np.stack(
+                [self._braking_way(x, cfg.horizon.step_s * np.arange(N + 1)) for x in x0]
+            )
+            if pushed
+            else None,
         )
         if form.opens_hyperplanes and cfg.constraints.open_hyperplanes:
             wn, sup = self._open(names, gx, pieces, wn, sup, r_soft, offsets)
@@ -1249,11 +1264,12 @@ class SemanticMPC:
         (here: :func:`solve_here`; a worker pool: :mod:`controllers.mpc.parallel`)."""
         shape = self._shape(names)
         guesses, cold = [], False
-        paths, around = [], set()
+        paths, around, push = [], set(), []
         for a in names:
             standing = self._in_the_way(a, names, states)
             g = self._guess(a, np.asarray(states[a], dtype=float), standing)
             guesses.append((g.x, g.u))
+            push.append(g.failed)
             cold |= g.cold
             if g.around:
                 around.add(a)
@@ -1291,7 +1307,7 @@ class SemanticMPC:
             left = None if budget is None else budget - iters
             try:
                 sol, qps = yield from self._solve_keeping(
-                    names, shape, states, guesses, paths, warm, left
+                    names, shape, states, guesses, paths, warm, left, push=push
                 )
             except Exception as exc:  # never crash the episode: the fallback acts
                 self._errors[_set_key(names)] = f"{type(exc).__name__}: {exc}"
@@ -1305,6 +1321,7 @@ class SemanticMPC:
             if (rank, -sol.hard_violation_m) >= best_rank:  # the better, then the clearer
                 best, best_rank = sol, (rank, -sol.hard_violation_m)
             guesses = [(sol.x[i], sol.u[i]) for i in range(len(names))]
+            push = [sol.status.failed] * len(names)
             if not sol.status.failed:
                 paths = [sol.x[i, :, :2] for i in range(len(names))]
                 warm = sol
@@ -1342,14 +1359,16 @@ class SemanticMPC:
         max_qp: int | None,
         per_solve: int | None = None,
         inp: SetInputs | None = None,
+        push: Sequence[bool] = (),
     ) -> Generator[SolveRequest, SetSolution, tuple[SetSolution, int]]:
         """Solve the set from ``guesses`` (``inp``: their inputs, if already made); while its
         plan comes inside r_v of pieces its slots missed (:meth:`_missed_pieces`), again from
         the same guesses with them kept. At most ``max_qp`` QPs in all (None: no cap) and
-        ``per_solve`` per solve; returns the last solution and the QPs taken."""
+        ``per_solve`` per solve; returns the last solution and the QPs taken. ``push[i]``:
+        agent ``i``'s guess is a failed plan (:meth:`_inputs`)."""
         keep: list[frozenset[int]] = [frozenset()] * len(names)
         if inp is None:
-            inp = self._inputs(names, shape, states, guesses, paths, keep)
+            inp = self._inputs(names, shape, states, guesses, paths, keep, push)
         qps = 0
         while True:
             left = None if max_qp is None else max_qp - qps
@@ -1361,7 +1380,7 @@ class SemanticMPC:
             if grown == keep or out_of_qps or sol.iterations < 0:
                 return sol, qps
             keep = grown
-            inp = self._inputs(names, shape, states, guesses, paths, keep)
+            inp = self._inputs(names, shape, states, guesses, paths, keep, push)
 
     def _missed_pieces(self, inp: SetInputs, sol: SetSolution) -> list[frozenset[int]]:
         """Per agent, the pieces its plan came inside r_v of that were not in its slots at every
