@@ -2,7 +2,7 @@
 # runs the same lint and type checks as CI (.ci/run).
 repos:
   - repo: https://github.com/astral-sh/ruff-pre-commit
-    rev: v0.17.7  # the ruff of the test extra (ruff --version)
+    rev: v0.17.8  # the ruff of the test extra (ruff --version)
     hooks:
       - id: ruff-check
         args: [--fix]

@@ -628,7 +628,7 @@ class SemnavParallelEnv(ParallelEnv):  # type: ignore[misc]  # pettingzoo is unt
                 lim = self._speed_limits.get(area)
                 if lim is not None:
                     caps[i, m] = min(caps[i, m], lim)
-        return caps.tolist()
+        return [[float(c) for c in row] for row in caps]
 
     @staticmethod
     def _area_speed_limits(world: WorldModel) -> dict[str, float]:

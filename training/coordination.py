@@ -208,7 +208,8 @@ class PairCoordinationEnv(ParallelEnv):
         for a, info in infos.items():
             for c in info.get("collisions", ()):
                 if c.get("kind") == "agent":
-                    touched.add(tuple(sorted((a, str(c["with"])))))
+                    first, second = sorted((a, str(c["with"])))
+                    touched.add((first, second))
             st["reached"] += int(bool(info.get("reached_goal")))
         st["collision_steps"] += int(bool(touched))
         progress = {a: float(infos[a]["reward_terms"]["progress"]) for a in infos}

@@ -358,7 +358,9 @@ class SetSolverPool:
             tel["solve_backend"] = self.backend
             tel["solve_workers"] = self.n_workers
         self.crashes += int(stats["crashes"])
-        return [(*results[i], own_s[i] + work_s[i]) for i in range(n)]
+        # Each generator's return value, with its time appended.
+        timed: list[Any] = [(*r, own_s[i] + work_s[i]) for i, r in enumerate(results)]
+        return timed
 
     def _collect(self) -> list[tuple[int, Message | None]]:
         """Wait for answers; a worker silent past the timeout is killed (a crash)."""

@@ -250,8 +250,9 @@ class JunctionArbiter:
     def _away(line: np.ndarray, state: np.ndarray) -> np.ndarray:
         """Unit normal of ``line`` on the side of ``state``."""
         t = line[1] - line[0]
-        n = np.array([-t[1], t[0]]) / max(float(np.linalg.norm(t)), 1e-12)
-        return n if float(np.dot(np.asarray(state[:2], dtype=float) - line[0], n)) >= 0.0 else -n
+        n: np.ndarray = np.array([-t[1], t[0]]) / max(float(np.linalg.norm(t)), 1e-12)
+        side = float(np.dot(np.asarray(state[:2], dtype=float) - line[0], n))
+        return n if side >= 0.0 else -n
 
     def _is_junction(self, world: WorldModel, area: str) -> bool:
         """Junction or narrow passage (see the module docstring)."""
