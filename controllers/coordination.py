@@ -122,8 +122,7 @@ class Dynamic:
     def __init__(self, horizon: int = 1, min_depth_m: float = 0.0) -> None:
         self.horizon = horizon
         self.min_depth_m = min_depth_m
-        self._thin: dict[str, bool] = {}
-        self._version: int | None = None
+        self._thin = ThinAreas(min_depth_m)
 
     def __call__(self, view: WorldView) -> Partition:
         routes = {a: tuple(view.route(a)) for a in view.agents}
@@ -131,35 +130,63 @@ class Dynamic:
         if self.min_depth_m <= 0.0:
             return normalise(coordinating_sets(routes, modes, horizon=self.horizon), view.agents)
         world = view.world
-        if world.version != self._version:
-            self._thin.clear()
-            self._version = world.version
         first: dict[str, str] = {}
         pairs = []
+        thin = self._thin.of(world)
         for a in sorted(routes):
-            for area in self._route_horizon(world, routes[a], modes[a]):
+            for area in route_horizon(routes[a], modes[a], self.horizon, thin):
                 other = first.setdefault(area, a)
                 if other != a:
                     pairs.append((a, other))
         return closure(sorted(routes), pairs)
 
-    def _route_horizon(self, world: Any, route: tuple[str, ...], mode: int) -> list[str]:
-        """``P[m ..]`` up to ``N_hA`` areas past the current one, thin areas not counted."""
-        out, counted, k = [route[mode]], 0, mode + 1
-        while k < len(route) and (counted < self.horizon or self._is_thin(world, out[-1])):
-            out.append(route[k])
-            counted += not self._is_thin(world, route[k])
-            k += 1
-        return out
 
-    def _is_thin(self, world: Any, area: str) -> bool:
-        hit = self._thin.get(area)
-        if hit is None:
-            from controllers.mpc.traffic import inscribed_diameter
+def route_horizon(
+    route: Sequence[str], mode: int, horizon: int, thin: Callable[[str], bool]
+) -> list[str]:
+    """``route[mode ..]`` up to ``horizon`` areas past the current one, ``thin`` areas not
+    counted, and never ending in a thin area (while the route goes on): a horizon that ends in
+    a door area 0.2 m deep sees 0.2 m ahead.
 
-            hit = inscribed_diameter(world.areas[area].polygon) < self.min_depth_m
-            self._thin[area] = hit
-        return hit
+    Example:
+        >>> route_horizon(["C0", "D", "C1", "C2"], 0, 1, lambda area: area == "D")
+        ['C0', 'D', 'C1']
+    """
+    out, counted, k = [route[mode]], 0, mode + 1
+    while k < len(route) and (counted < horizon or thin(out[-1])):
+        out.append(route[k])
+        counted += not thin(route[k])
+        k += 1
+    return out
+
+
+class ThinAreas:
+    """Which areas are thinner than ``min_depth_m`` (largest inscribed circle), cached per map
+    version; ``min_depth_m <= 0`` (the paper's reading): none."""
+
+    def __init__(self, min_depth_m: float) -> None:
+        self.min_depth_m = min_depth_m
+        self._hit: dict[str, bool] = {}
+        self._version: int | None = None
+
+    def of(self, world: Any) -> Callable[[str], bool]:
+        """The test on ``world``'s areas."""
+        if world.version != self._version:
+            self._hit.clear()
+            self._version = world.version
+
+        def thin(area: str) -> bool:
+            if self.min_depth_m <= 0.0:
+                return False
+            hit = self._hit.get(area)
+            if hit is None:
+                from controllers.mpc.traffic import inscribed_diameter
+
+                hit = inscribed_diameter(world.areas[area].polygon) < self.min_depth_m
+                self._hit[area] = hit
+            return hit
+
+        return thin
 
 
 class Distance:

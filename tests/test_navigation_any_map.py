@@ -116,6 +116,28 @@ def test_two_robots_swap_rooms_through_one_door(tmp_path: Path, seed: int) -> No
     _assert_arrived(record, 2)
 
 
+@pytest.mark.parametrize(
+    ("min_depth_m", "horizon"), [(None, ("R0", "D", "R1")), (0.0, ("R0", "D"))]
+)
+def test_a_semantic_horizon_does_not_end_in_a_door(
+    tmp_path: Path, min_depth_m: float | None, horizon: tuple[str, ...]
+) -> None:
+    """N_h = 1 from a room counted in areas ends in the 0.4 m door: the walls of the room behind
+    are not in the problem, and the plan runs on past the door blind to them. The door does not
+    count (2 r_soft), so they are; 0 keeps the paper's count."""
+    env = semnav_env.parallel_env(str(_write(tmp_path, DOOR, _agent("robot_0", ["R0", "D", "R1"]))))
+    observations, _ = env.reset(seed=0)
+    view = env.world_view
+    changes = {"horizon": {"semantic": 1, "semantic_min_depth_m": min_depth_m}}
+    mpc = SemanticMPC(coordination="never", config=MPCConfig().with_changes(changes))
+    mpc.reset(view)
+    mpc.predict(observations, view)
+    su = mpc.setup("robot_0")
+    assert su.relevant.horizon_areas == horizon
+    behind = set(view.world.areas["R1"].boundaries) - set(view.world.areas["D"].boundaries)
+    assert behind and (behind <= set(su.piece_sources)) == ("R1" in horizon)
+
+
 def test_a_door_and_a_narrowed_corridor_are_narrow_passages(tmp_path: Path) -> None:
     door = load_map(_write(tmp_path, DOOR, "").with_suffix(".ttl")).world
     assert free_width(door, "D") == pytest.approx(1.2)

@@ -86,6 +86,8 @@ class Horizon(_Group):
     step_s: float = 0.5  # ΔT, prediction time step [s]
     rk4_substeps: int = 2  # RK4 substeps per ΔT of the prediction model (error < 1e-4 m)
     semantic: int = 2  # N_h (Algorithm 1)
+    # Areas thinner than this (a door) do not count towards N_h; None: 2 r_soft; 0: the paper.
+    semantic_min_depth_m: float | None = None
     coordination: int = 1  # N_hA (Algorithm 2)
     # Areas thinner than this (a door) do not count towards N_hA; None: 2 r_soft; 0: the paper.
     coordination_min_depth_m: float | None = None
@@ -97,6 +99,10 @@ class Horizon(_Group):
             "rk4_substeps >= 1": self.rk4_substeps >= 1,
             "semantic >= 0": self.semantic >= 0,
             "coordination >= 0": self.coordination >= 0,
+            "semantic_min_depth_m is None or >= 0": self.semantic_min_depth_m is None
+            or self.semantic_min_depth_m >= 0.0,
+            "coordination_min_depth_m is None or >= 0": self.coordination_min_depth_m is None
+            or self.coordination_min_depth_m >= 0.0,
         }
 
 

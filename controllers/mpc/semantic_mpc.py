@@ -28,7 +28,14 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from controllers.coordination import Partition, Strategy, closure, make_strategy
+from controllers.coordination import (
+    Partition,
+    Strategy,
+    ThinAreas,
+    closure,
+    make_strategy,
+    route_horizon,
+)
 from controllers.mpc.detour import detour, free_region
 from controllers.mpc.formulations import (
     GOAL_ROW,
@@ -228,6 +235,8 @@ class SemanticMPC:
         if self._cache is None or self._cache.robot != robot or self._cache.config != self.config:
             self._cache = ProblemCache(self.config, robot)
         self._robot = robot
+        depth = self.config.horizon.semantic_min_depth_m
+        self._thin = ThinAreas(2.0 * robot.soft_radius_m if depth is None else depth)
         if self._pool is not None and not self._pool.serves(self.config, robot):
             self.close()
         if self._pool is None:
@@ -317,8 +326,14 @@ class SemanticMPC:
     def _relevant_at(
         self, view: WorldView, agent: str, route: tuple[str, ...], mode: int
     ) -> RelevantElements:
-        """Algorithm 1 anywhere on a route (the view only answers for the agent's mode)."""
-        return view.semantic_map.relevant_elements(agent, route, mode, self.config.horizon.semantic)
+        """Algorithm 1 anywhere on a route (the view only answers for the agent's mode), its
+        horizon N_h counted without thin areas (``horizon.semantic_min_depth_m``): counted in
+        areas, a horizon ending past a door area 0.2 m deep held none of the walls of the room
+        behind it, and plans ran through them (office floors)."""
+        reach = len(
+            route_horizon(route, mode, self.config.horizon.semantic, self._thin.of(view.world))
+        )
+        return view.semantic_map.relevant_elements(agent, route, mode, reach - 1)
 
     @property
     def cache(self) -> ProblemCache:
