@@ -328,8 +328,8 @@ class SemanticMPC:
     ) -> RelevantElements:
         """Algorithm 1 anywhere on a route (the view only answers for the agent's mode), its
         horizon N_h counted without thin areas (``horizon.semantic_min_depth_m``): counted in
-        areas, a horizon ending past a door area 0.2 m deep held none of the walls of the room
-        behind it, and plans ran through them (office floors)."""
+        areas, a door area 0.2 m deep used up one of the N_h, the walls of the room beyond were
+        not in the problem, and plans ran through them (office floors)."""
         reach = len(
             route_horizon(route, mode, self.config.horizon.semantic, self._thin.of(view.world))
         )
