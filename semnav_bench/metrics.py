@@ -251,6 +251,7 @@ class RobustnessCell:
     failed_solve_runs: int  # some set-solve infeasible or solver_failed
     failed_solve_steps: int  # steps with such a set-solve, summed over the runs
     restored_steps: int  # steps with a set-solve solved again from a clear guess (not failed)
+    inside_steps: int  # steps with a set-solve that started inside r_v
     solve_steps: int  # steps with any solve telemetry, summed over the runs (0: no MPC)
     solve_time_s: Percentiles  # per step, max over sets, pooled over the runs' steps
 
@@ -265,6 +266,7 @@ def robustness_cell(records: Sequence[EpisodeRecord]) -> RobustnessCell:
         failed_solve_runs=sum(infeasible(r) for r in records),
         failed_solve_steps=sum(failed_solve_steps(r) for r in records),
         restored_steps=sum(len({e["step"] for e in r.restored_solves}) for r in records),
+        inside_steps=sum(len({e["step"] for e in r.started_inside}) for r in records),
         solve_steps=sum(len(r.solve_time_max_s) for r in records),
         solve_time_s=Percentiles.of(t for r in records for t in r.solve_time_max_s),
     )

@@ -478,7 +478,10 @@ def _solve_cell(m: RobustnessCell, mpc: bool) -> str:
     times = m.solve_time_s.fmt(1e3)
     if not mpc:
         return times
-    return f"{times}; {m.failed_solve_steps}/{m.solve_steps}; {m.restored_steps} restored"
+    return (
+        f"{times}; {m.failed_solve_steps}/{m.solve_steps}; {m.restored_steps} restored; "
+        f"{m.inside_steps} started inside"
+    )
 
 
 NOT_RECORDED = "not recorded"

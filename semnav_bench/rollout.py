@@ -46,6 +46,8 @@ class EpisodeRecord:
     coordinated_pairs: list[int] = field(default_factory=list)
     # step, set: set-solves whose plan came inside r_v and were solved again from a clear guess
     restored_solves: list[dict[str, Any]] = field(default_factory=list)
+    # step, set, depth_m: set-solves that started inside r_v (constraints.start_relief_s)
+    started_inside: list[dict[str, Any]] = field(default_factory=list)
     min_agent_distance_m: float = math.inf  # centre to centre, over the episode
     min_wall_clearance_m: float = math.inf  # centre to nearest physical boundary
     trajectories: dict[str, list[list[float]]] = field(default_factory=dict)  # agent -> [[x, y]]
@@ -189,6 +191,8 @@ def _record_telemetry(
         record.coordinated_pairs.append(sum(len(s) * (len(s) - 1) // 2 for s in sets))
     for key in telemetry.get("restored") or ():
         record.restored_solves.append({"step": step, "set": str(key)})
+    for key, depth in (telemetry.get("started_inside") or {}).items():
+        record.started_inside.append({"step": step, "set": str(key), "depth_m": float(depth)})
     for key, raw in (telemetry.get("status") or {}).items():
         status = SolveStatus.parse(raw)
         if status.failed:

@@ -100,6 +100,8 @@ class Telemetry(TypedDict, total=False):
     iterations: Mapping[str, int]  # per set: solver iterations
     predicted: Mapping[str, Any]  # per agent: predicted positions (N+1, 2)
     fallback: Mapping[str, bool]  # per agent: a fallback action was applied
+    # per set that started inside the hard radius: how deep [m]
+    started_inside: Mapping[str, float]
     solve_time_max_s: float  # max over sets [s]
     solve_time_sum_s: float  # sum over sets [s]
 

@@ -18,7 +18,7 @@ from controllers.mpc.geometry import (
     separating_hyperplanes,
 )
 from controllers.mpc.model import rk4_numpy, rk4_rollout, unicycle_exact
-from controllers.mpc.params import MPCConfig, Sets, Solver, Traffic
+from controllers.mpc.params import Constraints, MPCConfig, Sets, Solver, Traffic
 from controllers.mpc.sandbox import (
     SandboxView,
     corner_case,
@@ -1102,3 +1102,41 @@ def test_the_paper_formulation_keeps_algorithm_2s_sets() -> None:
     assert SemanticMPC(formulation="paper").config.sets.plan_merge_s is None
     assert SemanticMPC(formulation="paper+merge").config.sets.plan_merge_s == 4.0
     assert SemanticMPC().config.sets.plan_merge_s == 4.0
+
+
+@pytest.mark.parametrize("relief_s", [8.0, 0.0])
+def test_a_robot_that_starts_inside_r_v_of_a_wall_may_stay_as_deep_then_must_come_out(
+    relief_s: float,
+) -> None:
+    """Standing 2 cm inside r_v of a corridor's wall, heading along it: no plan is clear at
+    position 1 (a unicycle does not move sideways). Relieved (constraints.start_relief_s), the
+    solve succeeds with a plan never deeper than the start and clear by the relief's end; with
+    the paper's constraint from position 1 on, the same start is infeasible."""
+    from controllers.mpc.sandbox import _view
+
+    view = _view({"robot_0": ("H_0_1", "X_1_1", "H_1_1")}, {"robot_0": (4.0, 7.38, 0.0, 0.0)})
+    cfg = MPCConfig(
+        constraints=Constraints(start_relief_s=relief_s), traffic=Traffic(right_of_way=False)
+    )
+    mpc = SemanticMPC(coordination="never", config=cfg)
+    mpc.reset(view)
+    _, tel = mpc.predict({}, view)
+    status = SolveStatus.parse(tel["status"]["robot_0"])
+    if relief_s == 0.0:
+        assert status is SolveStatus.INFEASIBLE
+        assert tel["started_inside"]["robot_0"] == pytest.approx(0.02, abs=1e-6)
+        return
+    assert not status.failed
+    assert tel["started_inside"]["robot_0"] == pytest.approx(0.02, abs=1e-6)
+    walls = shapely.MultiLineString(
+        [
+            [*b.vertices, b.vertices[0]] if b.closed else list(b.vertices)
+            for b in view.world.boundaries.values()
+        ]
+    )
+    plan = np.asarray(tel["predicted"]["robot_0"])
+    gap = np.array([walls.distance(shapely.Point(p)) for p in plan[1:]])
+    r_v, dt = RobotParams().mpc_radius_m, cfg.horizon.step_s
+    t = dt * np.arange(1, len(plan))
+    assert gap.min() >= r_v - 0.02 - 1e-3  # never deeper than it starts
+    assert gap[t >= relief_s].min() >= r_v - 1e-3  # and out by the relief's end

@@ -16,6 +16,7 @@ Everything here is plain numpy so it can run every control step outside the solv
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -560,6 +561,7 @@ def hard_radius_violation(
     r_hard: float,
     midpoints: bool = True,
     offsets: np.ndarray | None = None,
+    relief: StartRelief | None = None,
 ) -> float:
     """How far a joint plan comes inside the hard radius, metres (0 when clear).
 
@@ -569,15 +571,86 @@ def hard_radius_violation(
     of the prediction segments, where the formulation constrains the chords), against the
     pieces (``r_hard``) and between agents (``2 r_hard``), on the true geometry: the linear
     constraints of the fast formulation are conservative, so their slack can be positive where
-    the plan is in fact clear.
+    the plan is in fact clear. With ``relief``, a piece or robot the plan starts inside the
+    hard radius of is measured from the depth it starts at, for as long as the relief lasts.
     """
-    pts, dist = _plan_distances(xy, pieces, midpoints, offsets)
-    worst = float(np.max(r_hard - dist, initial=0.0))
+    pts, depth = _piece_depths(xy, pieces, r_hard, midpoints, offsets, relief)
+    worst = float(np.max(depth, initial=0.0))
+    hold = np.zeros(pts.shape[1]) if relief is None else relief.hold(xy.shape[1] - 1, midpoints)
+    pairs = np.zeros((xy.shape[0],) * 2) if relief is None else relief.pairs
     for i in range(xy.shape[0]):
         for j in range(i + 1, xy.shape[0]):
             gap = np.linalg.norm(pts[i] - pts[j], axis=-1)
-            worst = max(worst, float(np.max(2.0 * r_hard - gap)))
+            allowed = pairs[i, j] * hold
+            worst = max(worst, float(np.max(2.0 * r_hard - gap - allowed)))
     return max(worst, 0.0)
+
+
+@dataclass(frozen=True)
+class StartRelief:
+    """How far a set's robots start inside the hard radius, and for how long a plan may stay
+    that deep (``constraints.start_relief_s``).
+
+    A robot the physics or its start placed inside r_v of a piece or of another robot (a start
+    0.76 m from another, a plan applied a few millimetres inside) cannot be clear at its next
+    position: a unicycle does not move sideways, and a standing one must turn first. Measured
+    from position 1 on, every such solve is infeasible whatever the plan. Relieved, a plan may
+    stay as deep as it starts (never deeper) for the first half of ``release_s``, then must
+    come out linearly, clear by ``release_s``.
+
+    ``walls (A, S)``: depth inside r_v of each agent's pieces at its start; ``pairs (A, A)``:
+    inside 2 r_v of each other (symmetric); ``step_s``: the prediction step.
+
+    Example:
+        >>> wall = np.array([[[[0.0, 0.0], [4.0, 0.0]]]])
+        >>> relief = StartRelief.at(np.array([[1.0, 0.38]]), wall, 0.4, None, 4.0, 1.0)
+        >>> relief.walls.round(3).tolist(), relief.hold(4, midpoints=False).tolist()
+        ([[0.02]], [1.0, 1.0, 0.5, 0.0])
+    """
+
+    walls: np.ndarray
+    pairs: np.ndarray
+    release_s: float
+    step_s: float
+
+    @classmethod
+    def at(
+        cls,
+        xy0: np.ndarray,
+        pieces: np.ndarray,
+        r_hard: float,
+        offsets0: np.ndarray | None,
+        release_s: float,
+        step_s: float,
+    ) -> StartRelief:
+        """The relief of a set starting at ``xy0 (A, 2)`` (``offsets0 (A, S, 2)``: where the
+        pieces are then; None: static)."""
+        at = pieces if offsets0 is None else pieces + offsets0[:, :, None, :]
+        walls = np.maximum(r_hard - piece_distances(xy0[:, None], at)[:, 0], 0.0)
+        gaps = np.linalg.norm(xy0[:, None] - xy0[None], axis=-1)
+        pairs = np.maximum(2.0 * r_hard - gaps, 0.0)
+        np.fill_diagonal(pairs, 0.0)
+        return cls(walls=walls, pairs=pairs, release_s=release_s, step_s=step_s)
+
+    @property
+    def depth_m(self) -> float:
+        """The deepest start inside the hard radius (0: none)."""
+        return float(max(np.max(self.walls, initial=0.0), np.max(self.pairs, initial=0.0)))
+
+    def fraction(self, times_s: np.ndarray) -> np.ndarray:
+        """Share of the start depth allowed at ``times_s`` after the start."""
+        if self.release_s <= 0.0:
+            return np.zeros_like(times_s)
+        return np.asarray(np.clip(2.0 * (1.0 - times_s / self.release_s), 0.0, 1.0))
+
+    def hold(self, n_steps: int, midpoints: bool) -> np.ndarray:
+        """:meth:`fraction` at the points :func:`hard_radius_violation` checks: positions
+        1..N, then the segments' midpoints (each at the earlier end's share)."""
+        k = np.arange(1, n_steps + 1, dtype=float)
+        times = k * self.step_s
+        if midpoints:
+            times = np.concatenate([times, (k - 1.0) * self.step_s])
+        return self.fraction(times)
 
 
 def pieces_inside(
@@ -587,6 +660,7 @@ def pieces_inside(
     midpoints: bool = True,
     offsets: np.ndarray | None = None,
     tol: float = 0.0,
+    relief: StartRelief | None = None,
 ) -> np.ndarray:
     """``(A, S)``: the pieces each agent's plan comes inside ``r_hard`` of (by more than
     ``tol``), checked as :func:`hard_radius_violation` does.
@@ -597,8 +671,26 @@ def pieces_inside(
         >>> pieces_inside(plan, wall, 0.4).tolist()
         [[True, False]]
     """
-    _, dist = _plan_distances(xy, pieces, midpoints, offsets)
-    return np.asarray(np.any(dist < r_hard - tol, axis=1))
+    _, depth = _piece_depths(xy, pieces, r_hard, midpoints, offsets, relief)
+    return np.asarray(np.any(depth > tol, axis=1))
+
+
+def _piece_depths(
+    xy: np.ndarray,
+    pieces: np.ndarray,
+    r_hard: float,
+    midpoints: bool,
+    offsets: np.ndarray | None,
+    relief: StartRelief | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The checked points ``(A, M, 2)`` and how far inside ``r_hard`` of each piece they come,
+    ``(A, M, S)``, less the start depth ``relief`` allows there."""
+    pts, dist = _plan_distances(xy, pieces, midpoints, offsets)
+    depth = r_hard - dist
+    if relief is not None:
+        hold = relief.hold(xy.shape[1] - 1, midpoints)
+        depth = depth - relief.walls[:, None, :] * hold[None, :, None]
+    return pts, depth
 
 
 def _plan_distances(

@@ -164,10 +164,16 @@ class Constraints(_Group):
     # of the semantic horizon). A joint QP's cost grows with its rows: 44 pieces at a junction.
     # Off by default: faster on such maps, but more layout runs with a failed solve (NOTES).
     nearest_pieces: int | None = None
+    # A robot that starts inside r_v of a piece or robot (placed there, or pushed by the
+    # physics) may stay as deep for the first half of this, then must be clear by its end
+    # (geometry.StartRelief): from position 1 on such a start is infeasible whatever the plan.
+    # 0: r_v from position 1 (the paper's constraint).
+    start_relief_s: float = 8.0
 
     def _checks(self) -> dict[str, bool]:
         return {
             "hard_violation_tol_m >= 0": self.hard_violation_tol_m >= 0.0,
+            "start_relief_s >= 0": self.start_relief_s >= 0.0,
             "nearest_pieces is None or >= 1": self.nearest_pieces is None
             or self.nearest_pieces >= 1,
         }

@@ -46,6 +46,7 @@ from controllers.mpc.formulations import (
     parse_formulation,
 )
 from controllers.mpc.geometry import (
+    StartRelief,
     consistent_hyperplanes_batch,
     element_pieces,
     hard_radius_violation,
@@ -383,15 +384,19 @@ class SemanticMPC:
         # sets whose plan came inside r_v and were solved again from a clear guess (_restore)
         tel["restored"] = []
         tel["rejoined"] = []  # problems of one set solved again as one (_rejoin)
+        tel["started_inside"] = {}
         results = self._solve_all(groups, states, view, tel)
         if len(groups) > len(self._sets):  # sets solved apart: did their new plans meet?
             results = self._rejoin(results, states, view, tel)
         set_size = {a: len(m) for m in self._sets for a in m}
+        cfg_tol = self.config.constraints.hard_violation_tol_m
         for names, (sol, status, iters, dt) in results:
             key = _set_key(names)
             tel["solve_time_s"][key] = dt
             tel["iterations"][key] = iters
             tel["status"][key] = status
+            if sol is not None and sol.start_violation_m > cfg_tol:
+                tel["started_inside"][key] = sol.start_violation_m
             if self._restored.issuperset(names):
                 tel["restored"].append(key)
             for k, a in enumerate(names):
@@ -1149,6 +1154,16 @@ class SemanticMPC:
             reach = x0[i, 3] + robot.a_min_mps2 * cfg.horizon.step_s * np.arange(1, N + 1)
             vmax[i] = np.minimum(np.maximum(lim, reach), robot.v_max_mps)
             vmax[i] = np.maximum(vmax[i], robot.v_min_mps)
+        relief = None
+        if form.relieves_start and cfg.constraints.start_relief_s > 0.0:
+            relief = StartRelief.at(
+                x0[:, :2],
+                pieces,
+                robot.mpc_radius_m,
+                None if offsets is None else offsets[:, 0],
+                cfg.constraints.start_relief_s,
+                cfg.horizon.step_s,
+            )
         return SetInputs(
             x0=x0,
             guess_x=gx,
@@ -1165,6 +1180,7 @@ class SemanticMPC:
             goals=goals,
             funnels=funnels if form.uses_funnels else None,
             slot_pieces=slot_pieces,
+            relief=relief,
         )
 
     def _open(
@@ -1413,6 +1429,7 @@ class SemanticMPC:
             midpoints=self.config.constraints.segment_constraints,
             offsets=inp.piece_offsets,
             tol=self.config.constraints.hard_violation_tol_m,
+            relief=inp.relief,
         )
         out = []
         for i in range(len(sol.x)):
@@ -1459,7 +1476,11 @@ class SemanticMPC:
             paths = [g[0][:, :2] for g in guesses]
             inp = self._inputs(names, shape, states, guesses, paths)
             inside = hard_radius_violation(
-                inp.guess_x[:, :, :2], inp.pieces, r_v, offsets=inp.piece_offsets
+                inp.guess_x[:, :, :2],
+                inp.pieces,
+                r_v,
+                offsets=inp.piece_offsets,
+                relief=inp.relief,
             )
             if inside > self.config.constraints.hard_violation_tol_m:
                 continue

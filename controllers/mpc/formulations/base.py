@@ -26,7 +26,7 @@ from typing import Any, ClassVar
 import casadi as ca
 import numpy as np
 
-from controllers.mpc.geometry import hard_radius_violation
+from controllers.mpc.geometry import StartRelief, hard_radius_violation
 from controllers.mpc.model import rk4_numpy, rk4_step
 from controllers.mpc.params import MPCConfig
 from semnav_env.api import SolveStatus
@@ -70,7 +70,8 @@ class SetInputs:
     (None: no goals); ``funnels (A,n_obj,3)``: fast, rows ``(m_x, m_y, a)`` measuring the
     terminal progress to each objective's segment (None: to the infinite lines);
     ``slot_pieces (A,N,S)``: the index into ``pieces`` of the piece each slot holds (None: slot
-    ``s`` holds piece ``s``).
+    ``s`` holds piece ``s``); ``relief``: how deep inside the hard radius the agents start,
+    and for how long their plans may stay so (None: r_v from position 1).
     """
 
     x0: np.ndarray
@@ -88,6 +89,7 @@ class SetInputs:
     goals: np.ndarray | None = None
     funnels: np.ndarray | None = None
     slot_pieces: np.ndarray | None = None
+    relief: StartRelief | None = None
 
 
 @dataclass
@@ -154,6 +156,7 @@ class CompiledProblem:
     opens_hyperplanes: ClassVar[bool] = False  # geometry.open_hyperplanes on the guess
     uses_lanes: ClassVar[bool] = False  # SetInputs.lanes
     uses_funnels: ClassVar[bool] = False  # SetInputs.funnels
+    relieves_start: ClassVar[bool] = False  # SetInputs.relief (constraints.start_relief_s)
     # Real-time iteration (SemanticMPC._solve_set): cold-start rounds, repair rounds and the
     # QP budget per set and step; keep the last unapplied iterate to continue from.
     real_time_iteration: ClassVar[bool] = False
@@ -517,7 +520,9 @@ class CompiledProblem:
                     status = SolveStatus.INEXACT
                 solver_status += note
         start = 0.0
-        if status is SolveStatus.INFEASIBLE:  # how far inside the agents are already (x0: pos. 1)
+        if inp.relief is not None:
+            start = inp.relief.depth_m
+        elif status is SolveStatus.INFEASIBLE:  # how far inside the agents are already
             start = hard_radius_violation(
                 np.repeat(inp.x0[:, None, :2], 2, axis=1),
                 inp.pieces,

@@ -57,6 +57,7 @@ class FastFormulation(CompiledProblem):
     uses_lanes = True
     uses_funnels = True
     real_time_iteration = True
+    relieves_start = True
 
     def build(self) -> dict[str, Any]:
         sh, cfg = self.shape, self.cfg
@@ -254,11 +255,17 @@ class FastFormulation(CompiledProblem):
         self, inp: SetInputs, lbx: np.ndarray, ubx: np.ndarray, w0: np.ndarray
     ) -> None:
         lay, r_v = self.layout, self.robot.mpc_radius_m
+        # Positions 1..N of an agent that starts inside r_v may keep its start depth for a
+        # while (SetInputs.relief): one soft slack per agent and step serves all its slots.
+        relief = inp.relief
+        held = 0.0 if relief is None else relief.hold(self.cfg.horizon.steps, midpoints=False)
         for i in range(self.shape.n_agents):
-            ubx[lay.sl("sw", i)] = max(inp.r_soft[i] - r_v, 0.0)
+            deep = 0.0 if relief is None else float(np.max(relief.walls[i], initial=0.0))
+            ubx[lay.sl("sw", i)] = max(inp.r_soft[i] - r_v, 0.0) + deep * held
             lbx[lay.sl("hw", i)] = 0.0
         for j, (a, b) in enumerate(self.pairs):
-            ubx[lay.sl("sp", j)] = max(inp.r_soft[a] + inp.r_soft[b] - 2 * r_v, 0.0)
+            deep = 0.0 if relief is None else float(relief.pairs[a, b])
+            ubx[lay.sl("sp", j)] = max(inp.r_soft[a] + inp.r_soft[b] - 2 * r_v, 0.0) + deep * held
             lbx[lay.sl("hp", j)] = 0.0
 
     def hard_violation(self, xs: np.ndarray, inp: SetInputs) -> float:
@@ -268,6 +275,7 @@ class FastFormulation(CompiledProblem):
             self.robot.mpc_radius_m,
             midpoints=self.cfg.constraints.segment_constraints,
             offsets=inp.piece_offsets,
+            relief=inp.relief,
         )
 
     def recover(self, inp: SetInputs, us: np.ndarray) -> tuple[np.ndarray, float, bool, str] | None:
