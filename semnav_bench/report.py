@@ -649,9 +649,10 @@ def write_layouts_report(
         "set-solve infeasible or solver_failed; – without an MPC) of N runs. Solve: the "
         "planner's time per control step, p50/p99/max in ms pooled over the steps of the cell's "
         "runs (MPC: the slowest of its set-solves, then steps with a failed set-solve / steps "
-        "with a solve, and steps with a set-solve whose plan came inside r_v and was solved "
-        "again from a clear guess, `recovery.restore_patience`; orca, hrvo: the slowest robot's "
-        "navground computation).",
+        "with a solve, steps with a set-solve whose plan came inside r_v and was solved "
+        "again from a clear guess, `recovery.restore_patience`, and steps with a set-solve "
+        "that started inside r_v, `constraints.start_relief_s`; orca, hrvo: the slowest "
+        "robot's navground computation).",
         "",
         layouts_table(records, manifest),
         "",
