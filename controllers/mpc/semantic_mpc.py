@@ -816,13 +816,12 @@ class SemanticMPC:
         States and inputs are interpolated at ``t_k = k + shift`` (in prediction steps); the
         last half step is extrapolated with the last input. The shifted *plan* (not a rollout
         of its inputs, which drifts over 12.5 s) is what the hyperplanes are computed from: it
-        satisfied the previous constraints, so it lies in the free space. A cold start brakes
-        to a stand from the current state (standing: zero inputs); rolled out at its speed, a
-        robot starting afresh after failed steps ran 8 m straight on through the walls, and
-        the hyperplanes taken there held nothing. ``standing``: where the other robots of its set
+        satisfied the previous constraints, so it lies in the free space. A cold start rolls
+        out zero inputs from the current state. ``standing``: where the other robots of its set
         stand still; a recovery guess (:meth:`_turn_guess`) goes round them.
         """
         cfg = self.config
+        N = cfg.horizon.steps
         plan = self._plans.get(agent)
         it = self._iterates.get(agent)
         if it is not None and (plan is None or it.step >= plan.step):  # >=: a restored plan
@@ -830,11 +829,17 @@ class SemanticMPC:
         patience = cfg.recovery.fresh_start_after_failures
         afresh = patience is not None and self._failed_steps.get(agent, 0) >= patience
         if plan is None or afresh:
+            u = np.zeros((N, 2))
             if afresh and self._free_to_turn(agent, x0[None]):
                 turned = self._turn_guess(agent, x0, standing)
                 if turned is not None:
                     return Guess(*turned[:2], cold=True, around=turned[2])
-            return Guess(*self._brake_guess(x0), cold=True, around=False)
+            return Guess(
+                rk4_rollout(x0[None], u[None], cfg.horizon.step_s, cfg.horizon.rk4_substeps)[0],
+                u,
+                cold=True,
+                around=False,
+            )
         xs, u = self._shifted(plan, x0)
         # A plan that stands, or one that keeps putting off its start while the robot, alone in
         # its set, has stood for turn_after_still_steps (beside a door, turned away from it, the
