@@ -411,6 +411,7 @@ def test_a_plan_inside_the_margin_is_solved_again_for_patience_steps_only() -> N
             status=status,
             hard_violation_m=inside_m,
             start_violation_m=0.0,
+            depth_m=None,
             constraint_violation=0.0,
         )
 

@@ -1600,14 +1600,17 @@ class SemanticMPC:
         whose hard-radius violation stays inside the margin r_v - footprint (still
         collision-free, and it moves the agent out of the violation, typically a start inside
         the margin) or is no deeper than where the agents are now (pushed inside r_v, e.g.
-        onto a virtual line, braking would keep them there for good)."""
+        onto a virtual line, braking would keep them there for good). Depths on the true
+        geometry, not relieved (``SetSolution.depth_m``): the relief already allows the start's
+        depth, and counted twice a plan into a wall from 5 cm at full speed was applied."""
         if sol is None:
             return False
         margin = self.robot.mpc_radius_m - self.robot.footprint_radius_m
         allowed = max(margin, sol.start_violation_m + self.config.constraints.hard_violation_tol_m)
+        depth = sol.hard_violation_m if sol.depth_m is None else sol.depth_m
         return not status.failed or (
             status is SolveStatus.INFEASIBLE
-            and sol.hard_violation_m < allowed
+            and depth < allowed
             and sol.constraint_violation <= self.config.solver.inexact_tol
         )
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 import itertools
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar
 
 import casadi as ca
@@ -105,6 +105,8 @@ class SetSolution:
     hard_violation_m: float
     constraint_violation: float = 0.0
     start_violation_m: float = 0.0  # the same measure at the initial positions (pushed in)
+    # hard_violation_m without SetInputs.relief (None: no relief, the same number)
+    depth_m: float | None = None
     lam_x: np.ndarray | None = None
     lam_g: np.ndarray | None = None
     w: np.ndarray | None = None
@@ -519,9 +521,11 @@ class CompiledProblem:
                 if usable:
                     status = SolveStatus.INEXACT
                 solver_status += note
-        start = 0.0
+        start, depth = 0.0, None
         if inp.relief is not None:
             start = inp.relief.depth_m
+            if status is SolveStatus.INFEASIBLE and start > 0.0:
+                depth = self.hard_violation(xs, replace(inp, relief=None))
         elif status is SolveStatus.INFEASIBLE:  # how far inside the agents are already
             start = hard_radius_violation(
                 np.repeat(inp.x0[:, None, :2], 2, axis=1),
@@ -540,6 +544,7 @@ class CompiledProblem:
             hard_violation_m=hard,
             constraint_violation=viol,
             start_violation_m=start,
+            depth_m=depth,
             lam_x=lam_x,
             lam_g=lam_g,
             w=w,
