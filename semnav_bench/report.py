@@ -259,6 +259,7 @@ def write_plots(records: Sequence[EpisodeRecord], out: Path) -> list[Path]:
 
     for scenario_name, rs in sorted(by_scenario.items()):
         scenario = load_scenario(scenario_name)
+        # A scenario file is named by its stem: its path in the file name made folders.
         world = load_map(scenario.map_path).world
         example = min(
             (r for r in rs if r.configuration == "dynamic"),
@@ -268,7 +269,7 @@ def write_plots(records: Sequence[EpisodeRecord], out: Path) -> list[Path]:
         written.append(
             save_map_png(
                 world,
-                out / f"trajectories_{scenario_name}.png",
+                out / f"trajectories_{Path(scenario_name).stem}.png",
                 routes=scenario.routes,
                 trajectories={a: np.asarray(p) for a, p in example.trajectories.items()},
                 title=f"{scenario_name}: {example.configuration}, seed {example.seed}",

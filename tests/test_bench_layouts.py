@@ -21,7 +21,7 @@ from semnav_bench.metrics import (
     robustness_cell,
     stall_onset,
 )
-from semnav_bench.report import coordination_table, layouts_table
+from semnav_bench.report import coordination_table, layouts_table, write_report
 from semnav_bench.rollout import EpisodeRecord
 from semnav_bench.sweep import RECORDS_FILE, load_records
 
@@ -164,6 +164,11 @@ def test_table_counts_runs_and_pools_solve_steps():
                 {"step": 7, **failure},
             ],
             restored_solves=[{"step": 8, "set": "robot_0"}, {"step": 8, "set": "robot_1"}],
+            started_inside=[
+                {"step": 0, "set": "robot_0", "depth_m": 0.02},
+                {"step": 0, "set": "robot_1", "depth_m": 0.01},
+                {"step": 4, "set": "robot_0", "depth_m": 0.01},
+            ],
         ),
         # orca on tiny seed 0: planner times but no set-solve statuses; a collision, completed.
         _record(
@@ -183,6 +188,7 @@ def test_table_counts_runs_and_pools_solve_steps():
     cell = robustness_cell(records[:3])
     assert (cell.failed_solve_runs, cell.failed_solve_steps, cell.solve_steps) == (1, 2, 100)
     assert cell.restored_steps == 1  # two sets restored at one step
+    assert cell.inside_steps == 2  # three sets started inside r_v, at two steps
     lines = layouts_table(records, _manifest()).splitlines()
     assert lines[0] == (
         "| family | dynamic: runs | dynamic: solve [ms] | always: runs | "
@@ -190,7 +196,8 @@ def test_table_counts_runs_and_pools_solve_steps():
     )
     # Pooled 50 x 10 ms, 49 x 20 ms, 1 x 100 ms: p50 = (10 + 20) / 2, p99 = 20 + 0.01 x 80.
     assert lines[2] == (
-        "| tiny | 2/1/1/1 of 3 | 15.0/20.8/100; 2/100; 1 restored | – | – | 1/0/1/– of 1 | "
+        "| tiny | 2/1/1/1 of 3 | 15.0/20.8/100; 2/100; 1 restored; 2 started inside | – | – | "
+        "1/0/1/– of 1 | "
         "2.0/3.0/3.0 |"
     )
     assert lines[3] == "| big | – | – | – | – | – | – |"
@@ -409,3 +416,15 @@ def test_the_real_layouts_module_runs_through_the_suite(tmp_path):
     (record,) = load_records(tmp_path)
     assert len(record.agents) == 2 and record.route_progress_m
     assert f"| {family} |" in (tmp_path / "report_layouts.md").read_text()
+
+
+def test_the_general_report_of_layout_runs_names_each_plot_by_its_scenario_file(
+    suite_run, tmp_path
+):
+    # `semnav report` on a layouts folder: a scenario is a file path, and the path in the
+    # plot's name made nested folders under plots/.
+    results, _argv = suite_run
+    write_report(load_records(results), tmp_path, command="semnav report (test)")
+    plots = tmp_path / "plots"
+    assert (plots / "trajectories_tiny_s0.png").stat().st_size > 1000
+    assert all(p.parent == plots for p in plots.rglob("*"))

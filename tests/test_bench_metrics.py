@@ -174,3 +174,15 @@ def test_interrupted_sweep_resumes_without_repeating_or_losing_runs(tmp_path, mo
 def test_unknown_backend_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match="unknown backend 'slurm'"):
         sweep.run_sweep(sweep.plan(["scenario1"], ["always"], runs=1), tmp_path, backend="slurm")
+
+
+def test_solves_that_start_inside_r_v_are_recorded_with_their_depth():
+    from semnav_bench.rollout import _record_telemetry
+
+    record = _record(0)
+    _record_telemetry(record, 3, {"started_inside": {"robot_0+robot_1": 0.043}})
+    _record_telemetry(record, 4, {"started_inside": {}})
+    assert record.started_inside == [{"step": 3, "set": "robot_0+robot_1", "depth_m": 0.043}]
+    assert type(record.started_inside[0]["depth_m"]) is float  # JSON-serialisable
+    again = EpisodeRecord.from_dict(json.loads(json.dumps(record.to_dict())))
+    assert again.started_inside == record.started_inside
